@@ -259,8 +259,10 @@ def create_app(config: Optional[Mapping[str, Any]] = None) -> Flask:
             mesh = runner._decode_mesh_item(item, state.solver, 0)
             vm = runner._mesh_arrays(mesh, state.solver)
             opts = state.solver.options(options)
+            # ?layers=labels,nesting&units=Millimeters: also the .3dm writer's labels / nesting layers
+            layers = runner.parse_fetch_layers(request.args.get("layers"))
             out = state.solver.solve(vm, opts)
-            return json_response(runner.fetch_answer(out), 200,
+            return json_response(runner.fetch_answer(out, request.args.get("units"), layers), 200,
                                  {"X-Equiclass-Cache": "hit" if out.cached else "miss"})
         except BAD_INPUT as e:
             return _exception_response(e, hops_style=False)

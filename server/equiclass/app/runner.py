@@ -417,7 +417,73 @@ def run_discretize(req: SolveRequest, solver: Solver, budget: float,
     return SolveAnswer(status=status, body=body, cached=cached, timings=timings)
 
 
-def fetch_answer(out: Outcome, model_units: Optional[str] = None) -> dict:
+#: the layers of the .3dm writer a ``ComputeFetch`` caller may ask for (``?layers=labels,nesting``)
+FETCH_LAYERS = ("labels", "nesting")
+
+
+def parse_fetch_layers(text: Optional[str]) -> tuple:
+    """``"labels,nesting"`` -> ("labels", "nesting"); None or "" -> (); HopsError for another name."""
+    names = [t.strip().lower() for t in str(text or "").split(",") if t.strip()]
+    unknown = sorted(set(names) - set(FETCH_LAYERS))
+    if unknown:
+        raise HopsError(f"unknown layers {', '.join(unknown)} (known: {', '.join(FETCH_LAYERS)})")
+    return tuple(n for n in FETCH_LAYERS if n in names)
+
+
+def fetch_layers(out: Outcome, units: Optional[str], layers: tuple) -> dict:
+    """The ``labels`` / ``nesting`` layers exactly as the .3dm writer makes them for this result
+    (:func:`equiclass.io.model3dm.add_result_to_model`, outline grid and sheets at the same places),
+    as plain data for a client that bakes them itself (the Rhino command):
+    ``{"labels": {"color": [r, g, b, a], "objects": [obj, ...]}, "nesting": {...}, "warnings": [str]}``
+    where obj is ``{"kind": "dot", "text", "point": [x, y, z], ...}`` or ``{"kind": "polyline",
+    "points": [[x, y, z], ...], ...}`` with ``"name"``, ``"user"`` (attribute user strings) and
+    ``"geometry_user"`` (user strings on the geometry).  ``units``: the document's unit system name
+    (``RhinoDoc.ModelUnitSystem``), which sizes the default sheet."""
+    import rhino3dm
+    from ..io.model3dm import add_result_to_model
+
+    def build():
+        warnings = []
+        f = rhino3dm.File3dm()
+        known = {n.lower(): n for n in dir(rhino3dm.UnitSystem) if not n.startswith("_")}
+        if units:
+            if str(units).strip().lower() in known:
+                f.Settings.ModelUnitSystem = getattr(rhino3dm.UnitSystem, known[str(units).strip().lower()])
+            else:
+                warnings.append(f"the document units {units!r} are not known here: the sheets are sized "
+                                "in millimetres")
+        added = add_result_to_model(f, out.result, "result", labels="labels" in layers,
+                                    nesting=None if "nesting" in layers else False)
+        warnings += added["warnings"]
+        by_layer = {}
+        for i in range(len(f.Layers)):
+            lay = f.Layers[i]
+            by_layer[i] = (lay.Name, list(lay.Color))
+        answer = {name: {"color": None, "objects": []} for name in layers}
+        for o in f.Objects:
+            name, color = by_layer.get(o.Attributes.LayerIndex, ("", None))
+            if name not in answer:
+                continue
+            g, a = o.Geometry, o.Attributes
+            if isinstance(g, rhino3dm.TextDot):
+                obj = {"kind": "dot", "text": g.Text, "point": [g.Point.X, g.Point.Y, g.Point.Z]}
+            elif isinstance(g, rhino3dm.PolylineCurve):
+                pts = [g.Point(k) for k in range(g.PointCount)]
+                obj = {"kind": "polyline", "points": [[p.X, p.Y, p.Z] for p in pts]}
+            else:  # the writer puts only dots and polylines on these layers
+                continue
+            obj["name"] = a.Name or ""
+            obj["user"] = {k: v for k, v in a.GetUserStrings()}
+            obj["geometry_user"] = {k: v for k, v in g.GetUserStrings()}
+            answer[name]["color"] = color
+            answer[name]["objects"].append(obj)
+        answer["warnings"] = warnings
+        return answer
+    key = f"fetch_layers:{str(units or '').strip().lower()}:{','.join(layers)}"
+    return out.entry.extra(key, build)
+
+
+def fetch_answer(out: Outcome, model_units: Optional[str] = None, layers: tuple = ()) -> dict:
     """The ``ComputeFetch("equiclass/discretize", [mesh, options])`` response: rhino3dm-decodable
     geometry as ``Encode()`` dicts, and plain lists."""
     import json as _json
@@ -438,4 +504,5 @@ def fetch_answer(out: Outcome, model_units: Optional[str] = None) -> dict:
         "warnings": list(out.warnings),
         "report": report_text(out, req, list(out.warnings), False),
         "cached": out.cached,
+        **({"layers": fetch_layers(out, model_units, layers)} if layers else {}),
     })
