@@ -19,8 +19,8 @@ import numpy as np
 from ..core.options import Options
 
 
-def result_key(vertices: np.ndarray, faces: np.ndarray, options: Options) -> str:
-    """sha256 of the mesh arrays (float64, int64, C order) and the options except ``time_limit``."""
+def mesh_key(vertices: np.ndarray, faces: np.ndarray) -> str:
+    """sha256 of the mesh arrays (float64, int64, C order)."""
     h = hashlib.sha256()
     V = np.ascontiguousarray(vertices, dtype=np.float64)
     F = np.ascontiguousarray(faces, dtype=np.int64)
@@ -28,6 +28,15 @@ def result_key(vertices: np.ndarray, faces: np.ndarray, options: Options) -> str
     h.update(V.tobytes())
     h.update(b"F%d:" % F.shape[0])
     h.update(F.tobytes())
+    return h.hexdigest()
+
+
+def result_key(vertices: np.ndarray, faces: np.ndarray, options: Options,
+               mesh: Optional[str] = None) -> str:
+    """sha256 of the mesh (its :func:`mesh_key`, given or computed) and the options except
+    ``time_limit``."""
+    h = hashlib.sha256()
+    h.update((mesh or mesh_key(vertices, faces)).encode())
     opts = options.to_dict()
     opts.pop("time_limit", None)
     h.update(json.dumps(opts, sort_keys=True, default=str).encode())
@@ -38,6 +47,7 @@ def result_key(vertices: np.ndarray, faces: np.ndarray, options: Options) -> str
 class Entry:
     result: Any
     time_limit: float
+    mesh: Optional[str] = None
     extras: dict = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -60,6 +70,7 @@ class ResultCache:
         self.max_faces = int(max_faces)  # total faces kept: big meshes make big entries
         self._faces = 0
         self._d: OrderedDict = OrderedDict()
+        self._by_mesh: dict = {}  # mesh key -> result key of its newest entry (warm starts)
         self._lock = threading.Lock()
         self.hits = 0
         self.misses = 0
@@ -74,11 +85,19 @@ class ResultCache:
             self.misses += 1
             return None
 
-    def put(self, key: str, result: Any, time_limit: float) -> Entry:
-        e = Entry(result=result, time_limit=float(time_limit))
+    def latest_for_mesh(self, mesh: str) -> Optional[Entry]:
+        """The newest entry of this mesh (any options), or None."""
+        with self._lock:
+            key = self._by_mesh.get(mesh)
+            return self._d.get(key) if key is not None else None
+
+    def put(self, key: str, result: Any, time_limit: float, mesh: Optional[str] = None) -> Entry:
+        e = Entry(result=result, time_limit=float(time_limit), mesh=mesh)
         if self.size <= 0:
             return e
         with self._lock:
+            if mesh is not None:
+                self._by_mesh[mesh] = key
             old = self._d.get(key)
             # never replace a better answer by a worse one
             if old is not None and (old.result.converged or old.time_limit >= e.time_limit) \
@@ -91,8 +110,10 @@ class ResultCache:
             self._d.move_to_end(key)
             self._faces += _faces(e)
             while len(self._d) > 1 and (len(self._d) > self.size or self._faces > self.max_faces):
-                _, gone = self._d.popitem(last=False)
+                gone_key, gone = self._d.popitem(last=False)
                 self._faces -= _faces(gone)
+                if gone.mesh is not None and self._by_mesh.get(gone.mesh) == gone_key:
+                    del self._by_mesh[gone.mesh]
         return e
 
     def stats(self) -> dict:
@@ -103,6 +124,7 @@ class ResultCache:
     def clear(self) -> None:
         with self._lock:
             self._d.clear()
+            self._by_mesh.clear()
             self._faces = 0
 
 

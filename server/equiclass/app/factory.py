@@ -7,12 +7,20 @@ Every answer is JSON, errors included (Hops cannot read an HTML error page):
   in the Hops envelope ``{"values": [], "errors": [...], "warnings": [...]}``;
 * everything else answers ``{"error": {"code", "message", ...}}``.
 
-Statuses: 400 malformed request or wrong type, 404 unknown component/route/job, 405 wrong method,
-413 request or mesh too large, 422 a mesh or option value the engine refuses, 429 job queue full,
-500 a bug (the server keeps serving).
+Statuses: 400 malformed request or wrong type (or JSON nested too deep), 401 missing or wrong API
+key, 403 a foreign ``Origin`` or an unexpected ``Host``, 404 unknown component/route/job, 405 wrong
+method, 413 request or mesh too large, 422 a mesh or option value the engine refuses, 429 job queue
+full, 503 every solver busy and the waiting queue full (with ``Retry-After``) or a solver process
+that died mid-solve, 500 a bug (logged with its traceback; the server keeps serving).
+
+Who may call: with ``EQUICLASS_API_KEY`` set, every route but ``/health`` needs the key in the
+``RhinoComputeKey`` header (what Hops and compute_rhino3d send), compared in constant time.  A
+request with an ``Origin`` header (a web page) is refused unless that origin is allowed, and one
+whose ``Host`` is not an allowed name (a DNS-rebinding page) too.
 """
 from __future__ import annotations
 
+import hmac
 import json
 import logging
 import sys
@@ -29,7 +37,8 @@ from ..core.result import _plain, result_to_json
 from . import hops, runner
 from .config import make_config
 from .hops import HopsError
-from .service import Busy, FINISHED, JobManager, Solver
+from .service import Busy, FINISHED, JobManager, JobsFull, Solver, WorkerLost, \
+    mesh_arrays_from_json
 
 log = logging.getLogger("equiclass.server")
 
@@ -47,9 +56,14 @@ class ServerState:
                                max_kept=config["EQUICLASS_MAX_KEPT_JOBS"])
         self.started = time.time()
 
+    @property
+    def executor(self):
+        return self.solver.executor
+
     def shutdown(self, wait: bool = True) -> None:
-        """Cancel running jobs and stop the job threads."""
+        """Cancel running jobs, stop the job threads and the solver processes."""
         self.jobs.shutdown(wait=wait)
+        self.solver.shutdown(wait=wait)
 
 
 def json_response(body: Any, status: int = 200, headers: Optional[Mapping[str, str]] = None) -> Response:
@@ -74,8 +88,22 @@ def hops_error(status: int, message: str, component: Optional[hops.Component] = 
     return json_response(hops.envelope(component, errors=[message], warnings=warnings), status)
 
 
+def _unavailable(e: Exception, hops_style: bool) -> Response:
+    """Every solver busy (Busy) or a solver process lost (WorkerLost): a JSON 503."""
+    if isinstance(e, Busy):
+        code, retry = "busy", e.retry_after
+    else:
+        code, retry = "worker_lost", 1.0
+    msg = str(e)
+    resp = hops_error(503, msg) if hops_style else rest_error(503, code, msg)
+    resp.headers["Retry-After"] = str(max(1, int(round(retry))))
+    return resp
+
+
 def _exception_response(e: Exception, hops_style: bool) -> Response:
     """Map a bad-input exception to its JSON answer."""
+    if isinstance(e, (Busy, WorkerLost)):
+        return _unavailable(e, hops_style)
     status = runner.status_of(e)
     if hops_style:
         msg = runner.hops_words(str(e)) if isinstance(e, OptionsError) else str(e)
@@ -90,12 +118,16 @@ def _exception_response(e: Exception, hops_style: bool) -> Response:
     return rest_error(500, "internal", f"{type(e).__name__}: {e}")
 
 
-BAD_INPUT = (HopsError, MeshError, OptionsError)
+#: what routes answer with a JSON 4xx (bad input) or 503 (no solver free, or one lost)
+BAD_INPUT = (HopsError, MeshError, OptionsError, Busy, WorkerLost)
 
 
 def _body() -> Any:
-    """The request body as JSON, whatever the Content-Type (compute_rhino3d sends none)."""
-    return hops.load_json_body(request.get_data(cache=False))
+    """The request body as JSON, whatever the Content-Type (compute_rhino3d sends none), refused
+    when nested deeper than ``EQUICLASS_JSON_MAX_DEPTH``."""
+    from flask import current_app
+    return hops.load_json_body(request.get_data(cache=False),
+                               max_depth=int(current_app.config["EQUICLASS_JSON_MAX_DEPTH"]))
 
 
 def _mesh_from_rest(body: Any, solver: Solver):
@@ -114,7 +146,8 @@ def _mesh_from_rest(body: Any, solver: Solver):
                             f"got {type(body[k]).__name__}", code="bad_request")
     solver.check_face_count(len(body["faces"]))  # cheap refusal before validating a huge list
     opts = solver.options(body.get("options"))
-    vm = solver.validate(body["vertices"], body["faces"])
+    V, F = mesh_arrays_from_json(body["vertices"], body["faces"])
+    vm = solver.validate(V, F)
     return vm, opts
 
 
@@ -159,11 +192,57 @@ def create_app(config: Optional[Mapping[str, Any]] = None) -> Flask:
             return hops_error(500, msg)
         return rest_error(500, "internal", msg)
 
+    # ---------------------------------------------------------------- who may call
+    api_key = cfg["EQUICLASS_API_KEY"]
+    allowed_origins = set(cfg["EQUICLASS_ALLOWED_ORIGINS"])
+    allowed_hosts = set(cfg["EQUICLASS_ALLOWED_HOSTS"])
+
+    def _refuse(status: int, code: str, message: str) -> Response:
+        log.warning("refused %s %s from %s: %s", request.method, request.path,
+                    request.remote_addr, message)
+        if request.path in HOPS_PATHS:
+            resp = hops_error(status, message)
+            resp.headers["X-Equiclass-Error"] = code
+        else:
+            resp = rest_error(status, code, message)
+        if status == 401:
+            resp.headers["WWW-Authenticate"] = 'RhinoComputeKey realm="equiclass"'
+        return resp
+
+    @app.before_request
+    def check_caller():
+        origin = request.headers.get("Origin")
+        if origin is not None and "*" not in allowed_origins \
+                and origin.strip().rstrip("/").lower() not in allowed_origins:
+            return _refuse(403, "forbidden_origin",
+                           f"requests from web pages are refused (Origin {origin[:100]!r}); "
+                           "Hops and compute_rhino3d send no Origin. To allow this page, start "
+                           "the server with --allow-origin ORIGIN")
+        if "*" not in allowed_hosts:
+            host = _host_name(request.host)
+            if host not in allowed_hosts:
+                return _refuse(403, "forbidden_host",
+                               f"the Host {request.host[:100]!r} is not a name of this server "
+                               f"(accepted: {', '.join(sorted(allowed_hosts))}); connect to "
+                               "http://127.0.0.1:PORT, or start the server with --allow-host NAME")
+        if api_key is not None and request.path != "/health":
+            given = request.headers.get("RhinoComputeKey")
+            if not given:
+                return _refuse(401, "missing_api_key",
+                               "this server needs an API key: set it in Hops' preferences (API "
+                               "key) or compute_rhino3d.Util.apiKey; it is sent in the "
+                               "RhinoComputeKey header")
+            if not hmac.compare_digest(given.strip().encode("utf-8", "replace"),
+                                       api_key.encode("utf-8")):
+                return _refuse(401, "wrong_api_key", "the API key (RhinoComputeKey header) is wrong")
+        return None
+
     # ---------------------------------------------------------------- service
     @app.get("/health")
     def health():
         return json_response({"status": "ok", "uptime": round(time.time() - state.started, 3),
-                              "jobs": state.jobs.counts(), "cache": state.solver.cache.stats()})
+                              "jobs": state.jobs.counts(), "cache": state.solver.cache.stats(),
+                              "solvers": state.executor.stats()})
 
     @app.get("/version")
     def version():
@@ -288,10 +367,12 @@ def create_app(config: Optional[Mapping[str, Any]] = None) -> Flask:
         try:
             vm, opts = _mesh_from_rest(_body(), state.solver)
             job = state.jobs.submit(vm, opts)
+        except JobsFull as e:
+            resp = rest_error(429, "busy", str(e))
+            resp.headers["Retry-After"] = "10"
+            return resp
         except BAD_INPUT as e:
             return _exception_response(e, hops_style=False)
-        except Busy as e:
-            return rest_error(429, "busy", str(e))
         return json_response(job.summary(), 202, {"Location": f"/api/v1/jobs/{job.id}"})
 
     @app.get("/api/v1/jobs")
@@ -320,5 +401,17 @@ def create_app(config: Optional[Mapping[str, Any]] = None) -> Flask:
         state.jobs.cancel(job_id)
         return json_response(job.summary(), 202)
 
+    import weakref
+    weakref.finalize(app, state.shutdown, False)  # an app dropped without shutdown: stop its workers
     return app
+
+
+def _host_name(host: str) -> str:
+    """The name part of a Host header ("127.0.0.1:8750" -> "127.0.0.1", "[::1]:80" -> "::1")."""
+    h = (host or "").strip().lower()
+    if h.startswith("["):
+        return h[1:h.find("]")] if "]" in h else h[1:]
+    if h.count(":") == 1:
+        h = h.split(":", 1)[0]
+    return h.rstrip(".")
 

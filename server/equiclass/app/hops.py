@@ -261,16 +261,37 @@ def format_path(path: Sequence[int]) -> str:
 # request decoding
 
 
-def load_json_body(raw: bytes) -> Any:
-    """Parse a request body as JSON whatever its Content-Type (compute_rhino3d sends none)."""
+#: JSON strings (with their escapes), removed before the nesting depth is measured
+_JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"?', re.S)
+
+
+def json_depth(raw: bytes) -> int:
+    """The deepest nesting of ``[`` / ``{`` in a JSON text (brackets inside strings ignored),
+    measured without decoding, so that no recursion can fail on a hostile body."""
+    import numpy as np
+    b = np.frombuffer(_JSON_STRING.sub(b"", raw), np.uint8)
+    step = (b == 0x5B).astype(np.int32) + (b == 0x7B) - (b == 0x5D) - (b == 0x7D)
+    return int(np.cumsum(step).max()) if len(step) else 0
+
+
+def load_json_body(raw: bytes, max_depth: Optional[int] = None) -> Any:
+    """Parse a request body as JSON whatever its Content-Type (compute_rhino3d sends none);
+    a body nested deeper than ``max_depth`` is refused before it is decoded."""
     if not raw:
         raise HopsError("the request body is empty; expected JSON")
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError:
         raise HopsError("the request body is not UTF-8 text; expected JSON") from None
+    if max_depth is not None:
+        depth = json_depth(raw)
+        if depth > max_depth:
+            raise HopsError(f"the request body is nested {depth} levels deep; this server accepts "
+                            f"at most {max_depth}", code="too_deep")
     try:
         return json.loads(text)
+    except RecursionError:
+        raise HopsError("the request body is nested too deeply", code="too_deep") from None
     except ValueError as e:
         raise HopsError(f"the request body is not valid JSON: {e}") from None
 

@@ -3,6 +3,7 @@ background jobs.  No Flask here; routes parse, call this, and encode.
 """
 from __future__ import annotations
 
+import math
 import threading
 import time
 import uuid
@@ -14,10 +15,14 @@ from typing import Any, Callable, Optional
 from ..core.mesh import MeshError, ValidatedMesh, validate_mesh
 from ..core.options import Options, OptionsError, parse_options
 from ..core.result import result_to_json
-from .cache import Entry, ResultCache, result_key
+from .cache import Entry, ResultCache, mesh_key, result_key
+from .executor import Busy, SolveExecutor, WorkerLost, engine_accepts_initial, engine_cancelled, \
+    make_executor
+
+__all__ = ["Busy", "Cancelled", "JobManager", "Outcome", "Solver", "WorkerLost"]
 
 
-class Busy(RuntimeError):
+class JobsFull(Busy):
     """Too many jobs are waiting or running."""
 
 
@@ -25,10 +30,97 @@ class Cancelled(RuntimeError):
     """The run was cancelled before it finished."""
 
 
-def _engine():
-    # imported on first use: the app (and its component descriptions) load without the engine
-    from ..core.pipeline import Cancelled as EngineCancelled, discretize
-    return discretize, EngineCancelled
+def _kind(x: Any) -> str:
+    if x is None:
+        return "null"
+    if isinstance(x, bool):
+        return "a boolean"
+    if isinstance(x, str):
+        return "a string"
+    if isinstance(x, list):
+        return f"a list of {len(x)}"
+    if isinstance(x, dict):
+        return "an object"
+    return _short(x)
+
+
+def mesh_arrays_from_json(vertices: Any, faces: Any) -> tuple:
+    """JSON ``vertices`` / ``faces`` -> (V (n, 3) float64, F (m, k) int64 or a ragged list).
+
+    Checks the JSON shapes before numpy sees them: every vertex a list of 3 finite numbers, every
+    face a list of 3 (or, for quads, 4 or more) whole numbers; booleans, strings, nulls and
+    deeper lists are refused with a :class:`MeshError` naming the first bad place, e.g.
+    ``faces[12][1]``.  What remains (index ranges, quads, degenerate faces) is the one
+    validator's job."""
+    import numpy as np
+    if not isinstance(vertices, list):
+        raise MeshError("shape", f"vertices must be a list of [x, y, z] points, got {_kind(vertices)}")
+    if not isinstance(faces, list):
+        raise MeshError("shape", f"faces must be a list of vertex index triples, got {_kind(faces)}")
+    num = (int, float)
+    if not all(type(v) is list and len(v) == 3 for v in vertices) or \
+            not {type(c) for v in vertices for c in v} <= set(num):
+        for i, v in enumerate(vertices):
+            if not isinstance(v, list):
+                raise MeshError("shape", f"vertices[{i}] must be a list of 3 numbers [x, y, z], "
+                                         f"got {_kind(v)}", [i], "vertex")
+            if len(v) != 3:
+                raise MeshError("shape", f"vertices[{i}] must have 3 coordinates [x, y, z], got "
+                                         f"{len(v)}", [i], "vertex")
+            for j, c in enumerate(v):
+                if type(c) not in num:
+                    raise MeshError("shape", f"vertices[{i}][{j}] must be a number, got "
+                                             f"{_kind(c)}", [i], "vertex")
+    try:
+        V = np.array(vertices, dtype=np.float64).reshape(-1, 3)
+    except OverflowError:  # an integer too large for a float
+        V = None
+    if V is None or not np.all(np.isfinite(V)):
+        bad = [i for i, v in enumerate(vertices) if not all(_finite(c) for c in v)]
+        i = bad[0]
+        j = next(j for j, c in enumerate(vertices[i]) if not _finite(c))
+        raise MeshError("nan", f"vertices[{i}][{j}] must be a finite number, got "
+                               f"{_short(vertices[i][j])}", bad, "vertex")
+    if not all(type(f) is list and len(f) >= 3 for f in faces) or \
+            not {type(c) for f in faces for c in f} <= set(num):
+        for i, f in enumerate(faces):
+            if not isinstance(f, list):
+                raise MeshError("shape", f"faces[{i}] must be a list of 3 vertex indices, got "
+                                         f"{_kind(f)}", [i], "face")
+            if len(f) < 3:
+                raise MeshError("shape", f"faces[{i}] must have 3 vertex indices, got {len(f)}",
+                                [i], "face")
+            for j, c in enumerate(f):
+                if type(c) not in num:
+                    raise MeshError("shape", f"faces[{i}][{j}] must be a vertex index (a whole "
+                                             f"number), got {_kind(c)}", [i], "face")
+    for i, f in enumerate(faces):
+        for j, c in enumerate(f):
+            if type(c) is float and not (math.isfinite(c) and c == int(c)):
+                raise MeshError("index", f"faces[{i}][{j}] must be a whole number, got {_short(c)}",
+                                [i], "face")
+            if not -2**62 < c < 2**62:
+                raise MeshError("index", f"faces[{i}][{j}] = {_short(c)} is not a vertex index (there "
+                                         f"are {len(vertices)} vertices)", [i], "face")
+    if faces and len({len(f) for f in faces}) == 1:
+        F = np.array(faces, dtype=np.float64 if any(type(c) is float for f in faces for c in f)
+                     else np.int64)
+        return V, F.astype(np.int64)
+    return V, [[int(c) for c in f] for f in faces]
+
+
+def _short(x: Any, n: int = 40) -> str:
+    if isinstance(x, float) and not math.isfinite(x):  # as JSON spells them
+        return "NaN" if x != x else ("Infinity" if x > 0 else "-Infinity")
+    r = repr(x) if not isinstance(x, int) or abs(x) < 10**n else f"{'-' if x < 0 else ''}1e{len(str(abs(x))) - 1}"
+    return r if len(r) <= n else r[:n] + "..."
+
+
+def _finite(c: Any) -> bool:
+    try:
+        return math.isfinite(float(c))
+    except OverflowError:
+        return False
 
 
 @dataclass
@@ -62,12 +154,18 @@ class Outcome:
 class Solver:
     """Validates meshes with the server's limits and runs the engine through the result cache."""
 
-    def __init__(self, config: dict):
+    def __init__(self, config: dict, executor: Optional[SolveExecutor] = None):
         self.max_faces = int(config["EQUICLASS_MAX_FACES"])
         self.quads = config["EQUICLASS_QUADS"]
         self.max_time_limit = float(config["EQUICLASS_MAX_TIME_LIMIT"])
         self.cache = ResultCache(int(config["EQUICLASS_CACHE_SIZE"]),
                                  int(config["EQUICLASS_CACHE_FACES"]))
+        if executor is None:
+            executor = make_executor(int(config["EQUICLASS_WORKERS"]),
+                                     config["EQUICLASS_SCHEDULER"],
+                                     queue_size=config["EQUICLASS_QUEUE_SIZE"])
+        self.executor = executor
+        self.warm_starts = 0
 
     def validate(self, vertices: Any, faces: Any) -> ValidatedMesh:
         """validate_mesh with this server's face limit and quad policy (MeshError otherwise)."""
@@ -105,23 +203,35 @@ class Solver:
         solve runs for what is left of its budget (a little less each time, as decoding varies),
         but an identical request must still find the earlier answer."""
         t0 = time.perf_counter()
-        key = result_key(vm.vertices, vm.faces, opts)
+        mkey = mesh_key(vm.vertices, vm.faces)
+        key = result_key(vm.vertices, vm.faces, opts, mesh=mkey)
         nominal = opts.time_limit if nominal_time_limit is None else float(nominal_time_limit)
         entry = self.cache.get(key, nominal)
         if entry is not None:
             return Outcome(entry, True, time.perf_counter() - t0,
                            _merge_warnings(vm.warnings, entry.result.warnings), opts.time_limit)
-        discretize, EngineCancelled = _engine()
-        kwargs = opts.to_dict()
+        # the same mesh solved with other options: a warm start (vertices, labels, classes)
+        initial = None
+        if engine_accepts_initial():
+            prev = self.cache.latest_for_mesh(mkey)
+            if prev is not None:
+                initial = prev.result
+                self.warm_starts += 1
+        EngineCancelled = engine_cancelled()
+        handle = self.executor.submit(vm.vertices, vm.faces, opts.to_dict(), initial=initial,
+                                      progress=progress, cancel=cancel)
         try:
-            result = discretize(vm.vertices, vm.faces, **kwargs, progress=progress, cancel=cancel)
+            result = handle.result()
         except EngineCancelled:
             raise Cancelled("cancelled") from None
         if cancel is not None and cancel.is_set():
             raise Cancelled("cancelled")
-        entry = self.cache.put(key, result, nominal)
+        entry = self.cache.put(key, result, nominal, mesh=mkey)
         return Outcome(entry, False, time.perf_counter() - t0,
                        _merge_warnings(vm.warnings, result.warnings), opts.time_limit)
+
+    def shutdown(self, wait: bool = True) -> None:
+        self.executor.shutdown(wait=wait)
 
 
 def _merge_warnings(first: list, second: list) -> list:
@@ -194,7 +304,7 @@ class JobManager:
                 raise Busy("the server is shutting down")
             active = sum(1 for j in self._jobs.values() if j.state not in FINISHED)
             if active >= self.max_active:
-                raise Busy(f"{active} jobs are already waiting or running (limit {self.max_active}); "
+                raise JobsFull(f"{active} jobs are already waiting or running (limit {self.max_active}); "
                            "cancel one or try again later")
             self._jobs[job.id] = job
             self._evict()
@@ -218,11 +328,21 @@ class JobManager:
                             if k in p}
 
         try:
-            out = self.solver.solve(job.vm, job.options, progress=progress, cancel=job.cancel)
+            while True:
+                try:
+                    out = self.solver.solve(job.vm, job.options, progress=progress,
+                                            cancel=job.cancel)
+                    break
+                except Busy:  # every solver is busy: a job waits its turn
+                    if job.cancel.wait(0.5):
+                        raise Cancelled("cancelled") from None
         except Cancelled:
             self._finish(job, CANCELLED)
         except (MeshError, OptionsError) as e:
             job.error = {"code": "bad_input", "message": str(e)}
+            self._finish(job, FAILED)
+        except WorkerLost as e:
+            job.error = {"code": "worker_lost", "message": str(e)}
             self._finish(job, FAILED)
         except Exception as e:  # the job fails, the server keeps serving
             job.error = {"code": "internal", "message": f"{type(e).__name__}: {e}"}
