@@ -103,6 +103,29 @@ def test_compute_rhino3d_compute_fetch(server):
     assert "could not be decoded" in bad["error"]["message"]
 
 
+def test_compute_fetch_returns_the_sheets_of_the_hops_route(server):
+    """ComputeFetch answers the Sheets (sheet borders and nested outlines) as the Hops route does,
+    in the document units given by ?units=, from the same cached result."""
+    V, F = grid_mesh(4, seed=3)
+    h = HopsEmulator(http_transport(), server.url + "/discretize")
+    r = h.solve({"Mesh": rhino_mesh(V, F), "Tolerance": 0.7, "MaxClasses": 6},
+                modelunits="Millimeters")
+    assert r.status == 200, r.errors
+    hops_sheets = r.values("Sheets")
+    assert hops_sheets and all(isinstance(c, rhino3dm.PolylineCurve) for c in hops_sheets)
+    res = cu.ComputeFetch("equiclass/discretize?units=Millimeters",
+                          [rhino_mesh(V, F), {"tolerance": 0.7, "max_classes": 6}])
+    assert res["cached"] is True  # the Hops solve's result, with its sheets
+    fetched = [cu.DecodeToCommonObject(c) for c in res["sheets"]]
+    assert len(fetched) == len(hops_sheets)
+
+    def pts(c):
+        return [(round(p.X, 6), round(p.Y, 6)) for p in (c.Point(k) for k in range(c.PointCount))]
+    assert [pts(c) for c in fetched] == [pts(c) for c in hops_sheets]
+    assert res["sheets_summary"]["parts"] == len(F)
+    assert "sheets (Sheets output)" in res["report"]
+
+
 def test_four_and_more_concurrent_hops_solves(server):
     """Six solves at once (Hops sends up to 4) give exactly what the same solves give one by one
     on a fresh server: no state leaks between concurrent requests."""

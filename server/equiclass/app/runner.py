@@ -485,13 +485,19 @@ def fetch_layers(out: Outcome, units: Optional[str], layers: tuple) -> dict:
 
 def fetch_answer(out: Outcome, model_units: Optional[str] = None, layers: tuple = ()) -> dict:
     """The ``ComputeFetch("equiclass/discretize", [mesh, options])`` response: rhino3dm-decodable
-    geometry as ``Encode()`` dicts, and plain lists."""
+    geometry as ``Encode()`` dicts, and plain lists.  ``sheets`` are the Hops Sheets output (sheet
+    borders and nested outlines, in ``model_units``; built once per cached result), with
+    ``sheets_summary`` the nesting summary (None when nothing was nested)."""
     import json as _json
     from ..core.result import class_to_json, _plain
     r = out.result
     geo = _geometry_outputs(out)
     req = SolveRequest(pointer="discretize", trees={}, model_units=model_units)
+    sheets = _sheet_outputs(out, req)
+    warnings = list(out.warnings) + [w for w in sheets["warnings"] if w not in out.warnings]
     return _plain({
+        "sheets": [_json.loads(c) for c in sheets["Sheets"]],
+        "sheets_summary": sheets["summary"],
         "mesh": _json.loads(geo["Mesh"]),
         "labels": np.asarray(r.labels, np.int64),
         "outlines": [_json.loads(c) for c in geo["Outlines"]],
@@ -501,8 +507,8 @@ def fetch_answer(out: Outcome, model_units: Optional[str] = None, layers: tuple 
         "max_gap": r.stats.get("max_gap"),
         "classes": [class_to_json(c) for c in r.classes],
         "stats": r.stats,
-        "warnings": list(out.warnings),
-        "report": report_text(out, req, list(out.warnings), False),
+        "warnings": warnings,
+        "report": report_text(out, req, warnings, False, sheets["summary"]),
         "cached": out.cached,
         **({"layers": fetch_layers(out, model_units, layers)} if layers else {}),
     })

@@ -5,6 +5,7 @@ import argparse
 import logging
 import os
 import sys
+from typing import Optional
 
 
 def add_parser(subparsers) -> None:
@@ -33,7 +34,59 @@ def add_parser(subparsers) -> None:
                    help="meshes with quads: refuse them (default) or split them into triangles")
     p.add_argument("--job-workers", type=int, default=DEFAULTS["EQUICLASS_JOB_WORKERS"],
                    help=f"background jobs run at once (default {DEFAULTS['EQUICLASS_JOB_WORKERS']})")
+    p.add_argument("--workers", type=int, default=0, metavar="N",
+                   help="solver processes, solves that run at the same time (default 0: one per "
+                        f"core, here {os.cpu_count()})")
+    p.add_argument("--queue", type=int, default=None, metavar="N",
+                   help="solves that may wait for a free solver (default: 4 per solver); past it "
+                        "requests get a 503 with Retry-After")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run the solves elsewhere: 'inline' (in the request threads), 'local:N' "
+                        "or tcp://HOST:PORT (a Dask cluster; pip install \"equiclass[dask]\")")
+    p.add_argument("--api-key-file", default=None, metavar="FILE",
+                   help="require this key (the file's first line) in the RhinoComputeKey header "
+                        "of every request but /health; also EQUICLASS_API_KEY")
+    p.add_argument("--insecure", action="store_true",
+                   help="allow listening on a non-loopback address without an API key")
+    p.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
+                   help="let web pages from ORIGIN (e.g. http://localhost:3000) call the server "
+                        "(repeatable; by default any request with an Origin header is refused)")
+    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                   help="accept requests addressed to this host name too (repeatable; on "
+                        "loopback only 127.0.0.1, localhost and ::1 are accepted, against DNS "
+                        "rebinding; '*' accepts any)")
     p.set_defaults(func=run)
+
+
+LOOPBACK_NAMES = ("127.0.0.1", "localhost", "::1")
+
+
+def is_loopback(host: str) -> bool:
+    """Whether binding ``host`` keeps the server on this computer."""
+    import ipaddress
+    h = host.strip().strip("[]").lower()
+    if h == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(h).is_loopback
+    except ValueError:
+        return False
+
+
+def read_api_key(path: Optional[str]) -> Optional[str]:
+    """The key from --api-key-file (its first line) or EQUICLASS_API_KEY, or None.
+    ValueError with a sentence when the file cannot be read or the key is empty."""
+    if path:
+        try:
+            with open(path, encoding="utf-8") as f:
+                key = f.readline().strip()
+        except OSError as e:
+            raise ValueError(f"cannot read the API key file {path}: {e.strerror or e}") from None
+        if not key:
+            raise ValueError(f"the API key file {path} is empty (the key is its first line)")
+        return key
+    key = os.environ.get("EQUICLASS_API_KEY", "").strip()
+    return key or None
 
 
 def definition_path() -> str:
@@ -49,7 +102,8 @@ def definition_path() -> str:
     return candidates[-1]
 
 
-def banner(host: str, port: int, threads: int, budget: float) -> str:
+def banner(host: str, port: int, threads: int, budget: float, solvers: str = "",
+           api_key: bool = False) -> str:
     from .. import __version__
     shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
     if ":" in shown and not shown.startswith("["):
@@ -57,7 +111,8 @@ def banner(host: str, port: int, threads: int, budget: float) -> str:
     base = f"http://{shown}:{port}"
     ghx = definition_path()
     lines = [
-        f"equiclass {__version__} compute server on {base}/ ({threads} threads)",
+        f"equiclass {__version__} compute server on {base}/ ({threads} threads"
+        + (f", {solvers}" if solvers else "") + ")",
         "",
         f"  Hops component URL (paste into a Hops component):  {base}/discretize",
         f"  Grasshopper definition:  {ghx}" + ("" if os.path.isfile(ghx) else "  (not found)"),
@@ -67,8 +122,12 @@ def banner(host: str, port: int, threads: int, budget: float) -> str:
         f"A Hops solve returns its best result after {budget:g} s (Hops gives up at 100 s);",
         "use the jobs API for longer runs. Press Ctrl+C to stop.",
     ]
+    if api_key:
+        lines.append("An API key is required (RhinoComputeKey header: Hops' API key setting, "
+                     "compute_rhino3d.Util.apiKey).")
     if host not in ("127.0.0.1", "localhost", "::1"):
-        lines.append(f"warning: listening on {host}: other computers can reach this server")
+        lines.append(f"warning: listening on {host}: other computers can reach this server"
+                     + ("" if api_key else " and no API key is required (--insecure)"))
     return "\n".join(lines)
 
 
@@ -81,6 +140,24 @@ def run(args: argparse.Namespace) -> int:
     if args.threads < 1:
         print(f"error: --threads must be >= 1, got {args.threads}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if args.workers < 0:
+        print(f"error: --workers must be >= 0 (0: one per core), got {args.workers}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        api_key = read_api_key(args.api_key_file)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    loopback = is_loopback(args.host)
+    if not loopback and api_key is None and not args.insecure:
+        print(f"error: listening on {args.host} lets other computers run solves: give an API key "
+              "(--api-key-file FILE or EQUICLASS_API_KEY), or say --insecure", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    hosts = list(args.allow_host)
+    if loopback:
+        hosts = list(LOOPBACK_NAMES) + [args.host.strip("[]")] + hosts
+    elif not hosts:
+        hosts = ["*"]  # reached by many names; the API key guards it
     try:
         import waitress
         from ..app.factory import create_app
@@ -89,7 +166,13 @@ def run(args: argparse.Namespace) -> int:
                           "EQUICLASS_MAX_FACES": args.max_faces,
                           "MAX_CONTENT_LENGTH": max_bytes,
                           "EQUICLASS_QUADS": args.quads,
-                          "EQUICLASS_JOB_WORKERS": args.job_workers})
+                          "EQUICLASS_JOB_WORKERS": args.job_workers,
+                          "EQUICLASS_WORKERS": args.workers,
+                          "EQUICLASS_QUEUE_SIZE": args.queue,
+                          "EQUICLASS_SCHEDULER": args.scheduler,
+                          "EQUICLASS_API_KEY": api_key,
+                          "EQUICLASS_ALLOWED_ORIGINS": tuple(args.allow_origin),
+                          "EQUICLASS_ALLOWED_HOSTS": tuple(hosts)})
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -108,7 +191,12 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return EXIT_BAD_INPUT
     port = getattr(server, "effective_port", args.port)
-    print(banner(args.host, port, args.threads, args.hops_budget), flush=True)
+    ex = state.executor
+    ex.start()  # the solver processes start now, not at the first solve
+    solvers = f"{ex.workers} solver {'process' if ex.workers == 1 else 'processes'}" \
+        if ex.name == "process" else f"solves: {ex.name}"
+    print(banner(args.host, port, args.threads, args.hops_budget, solvers, api_key is not None),
+          flush=True)
     try:
         server.run()
     except KeyboardInterrupt:
