@@ -70,20 +70,56 @@ class ProtocolError(TransportError):
     """The answer is not what an equiclass server sends."""
 
 
+class BadAddress(TransportError, ValueError):
+    """A server address that is not one (a typo in ``EQUICLASS_URL`` or in the Server option)."""
+
+
 # ----------------------------------------------------------------------------------------------
 # addresses and HTTP
 
 def server_root(url=DEFAULT_URL):
     """``"127.0.0.1:8750"``, ``"http://localhost:8750/discretize"`` -> ``"http://localhost:8750"``.
 
-    Hops always solves at the root of the server over plain http, so the command does too."""
+    Hops always solves at the root of the server over plain http, so the command does too.  Raises
+    BadAddress (a TransportError and a ValueError) for what is not a server address."""
     u = (url or DEFAULT_URL).strip()
     if "://" not in u:
+        if ":/" in u:  # a mistyped scheme ("http:/host", "htp:/host")
+            raise BadAddress("not a server address: {0!r} (expected e.g. {1})".format(url, DEFAULT_URL))
         u = "http://" + u
-    p = urllib.parse.urlsplit(u)
-    if p.scheme not in ("http", "https") or not p.netloc:
-        raise ValueError("not a server address: {0!r} (expected e.g. {1})".format(url, DEFAULT_URL))
+    try:
+        p = urllib.parse.urlsplit(u)
+        port = p.port  # a port that is not a number raises here
+        host = p.hostname
+    except ValueError:
+        p, port, host = None, None, None
+    if (p is None or p.scheme not in ("http", "https") or not host or p.netloc.endswith(":")
+            or any(c.isspace() for c in u)):
+        raise BadAddress("not a server address: {0!r} (expected e.g. {1})".format(url, DEFAULT_URL))
     return "{0}://{1}".format(p.scheme, p.netloc)
+
+
+#: Where the command's server address comes from, strongest first.
+URL_ENV = "EQUICLASS_URL"
+
+
+def resolve_server_url(option=None, environ=None):
+    """``(server root, where it came from)``: the command's Server option (remembered in the
+    document) if set, else the environment variable ``EQUICLASS_URL``, else DEFAULT_URL.
+
+    A malformed address raises BadAddress naming where it came from, so that the user knows what to
+    fix (on macOS, Rhino started from the Dock does not see variables set in a shell profile, which
+    is why the option exists)."""
+    env = environ if environ is not None else {}
+    for value, origin in ((option, "the Server option"),
+                          (env.get(URL_ENV), "the environment variable " + URL_ENV)):
+        if value is not None and str(value).strip():
+            try:
+                return server_root(str(value)), origin
+            except BadAddress as e:
+                raise BadAddress("{0} ({1}); change it with the Server option of "
+                                 "EquiclassDiscretize".format(e, origin)) from None
+    return server_root(DEFAULT_URL), "the default"
 
 
 # Requests go straight to the server: a system proxy (common on office machines) must never see, or
@@ -204,6 +240,8 @@ class SolveResult:
     report         : str, the server's summary
     warnings       : [str]
     cached         : bool, answered from the server's cache
+    layers         : {"labels": {"color": (r, g, b, a), "objects": [...]}, "nesting": {...}} the
+                     .3dm writer's extra layers when asked for (see ``_layers``), and "warnings"
     """
 
     def __init__(self, body):
@@ -225,6 +263,7 @@ class SolveResult:
         self.report = str(body.get("report") or "")
         self.warnings = [str(w) for w in body.get("warnings") or []]
         self.cached = bool(body.get("cached", False))
+        self.layers = _layers(body.get("layers"))
         k = len(self.counts)
         if len(self.classes) != k or len(self.outlines) != k or len(self.outline_points) != k:
             raise ProtocolError("the answer has {0} counts, {1} classes and {2} outlines".format(
@@ -247,6 +286,47 @@ class SolveResult:
 
     def mirrored(self, i):
         return int(self.classes[i].get("mirrored", 0))
+
+
+def _layers(data):
+    """The ``layers`` of an answer, checked: per layer its colour and objects, each
+    ``{"kind": "dot", "text", "point": (x, y, z)}`` or ``{"kind": "polyline", "points": [(x, y, z)]}``
+    with ``name``, ``user`` and ``geometry_user`` (dicts of str); plus ``warnings``."""
+    if data is None:
+        return {"warnings": []}
+    if not isinstance(data, dict):
+        raise ProtocolError("the answer's layers are not a JSON object")
+    out = {"warnings": [str(w) for w in data.get("warnings") or []]}
+    for name in EXTRA_LAYERS:
+        if name not in data:
+            continue
+        layer = data[name]
+        try:
+            color = layer.get("color")
+            color = tuple(int(c) for c in color) if color else None
+            objects = []
+            for obj in layer["objects"]:
+                kind = obj["kind"]
+                o = {"kind": kind, "name": str(obj.get("name") or ""),
+                     "user": {str(k): str(v) for k, v in (obj.get("user") or {}).items()},
+                     "geometry_user": {str(k): str(v) for k, v in (obj.get("geometry_user") or {}).items()}}
+                if kind == "dot":
+                    o["text"] = str(obj["text"])
+                    o["point"] = tuple(float(c) for c in obj["point"])
+                    if len(o["point"]) != 3:
+                        raise ValueError("a dot's point has {0} coordinates".format(len(o["point"])))
+                elif kind == "polyline":
+                    o["points"] = [tuple(float(c) for c in p) for p in obj["points"]]
+                    if len(o["points"]) < 2 or any(len(p) != 3 for p in o["points"]):
+                        raise ValueError("a polyline needs two or more 3D points")
+                else:
+                    raise ValueError("unknown object kind {0!r}".format(kind))
+                objects.append(o)
+        except (AttributeError, KeyError, TypeError, ValueError) as e:
+            raise ProtocolError("the {0} layer of the answer cannot be read ({1}: {2})".format(
+                name, type(e).__name__, e)) from None
+        out[name] = {"color": color, "objects": objects}
+    return out
 
 
 def _geometry_text(g):
@@ -294,16 +374,40 @@ def check_server(url=DEFAULT_URL, timeout=5.0):
     return body
 
 
-def solve(mesh_json, options=None, url=DEFAULT_URL, timeout=DEFAULT_TIMEOUT):
+#: The .3dm writer's layers the command asks the server for, besides panels, classes and outlines.
+EXTRA_LAYERS = ("labels", "nesting")
+
+
+def fetch_url(url, units=None, layers=()):
+    """``<server>/equiclass/discretize`` with the query asking for ``layers`` (of EXTRA_LAYERS) sized
+    in the document's ``units`` (``RhinoDoc.ModelUnitSystem.ToString()``)."""
+    unknown = [n for n in layers if n not in EXTRA_LAYERS]
+    if unknown:
+        raise ValueError("unknown layers {0}; known: {1}".format(", ".join(unknown),
+                                                                 ", ".join(EXTRA_LAYERS)))
+    query = []
+    if layers:
+        query.append(("layers", ",".join(layers)))
+    if units:
+        query.append(("units", str(units)))
+    tail = ("?" + urllib.parse.urlencode(query)) if query else ""
+    return server_root(url) + FETCH_PATH + tail
+
+
+def solve(mesh_json, options=None, url=DEFAULT_URL, timeout=DEFAULT_TIMEOUT, units=None, layers=()):
     """Discretize one mesh on the running server; returns a SolveResult.
 
+    units, layers : also ask for the .3dm writer's ``labels`` / ``nesting`` layers (EXTRA_LAYERS),
+                    the sheets sized in the document's units; they come back in ``result.layers``.
+
     Raises ServerNotRunning (nothing at ``url``), ServerError (the server refused: its message),
-    ProtocolError (an answer that is not equiclass's) or TransportError (a time-out)."""
+    ProtocolError (an answer that is not equiclass's), BadAddress or TransportError (a time-out)."""
     body = build_request(mesh_json, options)
+    target = fetch_url(url, units, tuple(layers))
     limit = body[1].get("time_limit")
     if limit is not None:  # the server answers at its time limit: wait a little longer than that
         timeout = max(float(timeout), float(limit) + 60.0)
-    status, answer = _http("POST", server_root(url) + FETCH_PATH, body, timeout=timeout)
+    status, answer = _http("POST", target, body, timeout=timeout)
     return parse_response(status, answer)
 
 
@@ -312,19 +416,22 @@ class PendingSolve:
     while the server works.  Poll ``wait(seconds)``; then ``result()`` returns the SolveResult or raises
     what ``solve`` raised."""
 
-    def __init__(self, mesh_json, options=None, url=DEFAULT_URL, timeout=DEFAULT_TIMEOUT):
+    def __init__(self, mesh_json, options=None, url=DEFAULT_URL, timeout=DEFAULT_TIMEOUT, units=None,
+                 layers=()):
         build_request(mesh_json, options)  # refuse a bad request here, not on the thread
+        fetch_url(url, units, tuple(layers))
         self.started = time.time()
         self._done = threading.Event()
         self._result = None
         self._error = None
-        self._thread = threading.Thread(target=self._run, args=(mesh_json, options, url, timeout),
+        self._thread = threading.Thread(target=self._run,
+                                        args=(mesh_json, options, url, timeout, units, tuple(layers)),
                                         name="equiclass-solve", daemon=True)
         self._thread.start()
 
-    def _run(self, mesh_json, options, url, timeout):
+    def _run(self, mesh_json, options, url, timeout, units, layers):
         try:
-            self._result = solve(mesh_json, options, url, timeout)
+            self._result = solve(mesh_json, options, url, timeout, units, layers)
         except BaseException as e:  # handed to result()
             self._error = e
         finally:
@@ -350,9 +457,10 @@ class PendingSolve:
         return self._result
 
 
-def solve_in_background(mesh_json, options=None, url=DEFAULT_URL, timeout=DEFAULT_TIMEOUT):
+def solve_in_background(mesh_json, options=None, url=DEFAULT_URL, timeout=DEFAULT_TIMEOUT, units=None,
+                        layers=()):
     """Start ``solve`` on a background thread; returns a PendingSolve."""
-    return PendingSolve(mesh_json, options, url, timeout)
+    return PendingSolve(mesh_json, options, url, timeout, units, layers)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -394,30 +502,139 @@ def points_on_mesh(points, distances, diagonal, absolute_tolerance=0.0):
     return [tuple(p) for p, d in zip(points, distances) if d <= limit]
 
 
-def layer_base_name(object_name, index, taken=()):
-    """The parent layer of a processed mesh, named as the .3dm writer names it: the object's name
-    made a valid Rhino layer name (no control characters, ``::`` -> ``_``, no bracket at either end),
-    or ``mesh01``, ``mesh02``... for the ``index``-th object when it has none; made unique
-    (case-insensitively) among ``taken`` with ``_2``, ``_3``..."""
+#: The user string, on the attributes of every object the command bakes, holding the Id of the mesh
+#: object it came from: a re-run deletes exactly the objects of the meshes it processes.
+SOURCE_KEY = "equiclass.source"
+#: The sub-layers a result is baked on, under its parent layer.
+RESULT_SUBLAYERS = ("panels", "classes", "outlines", "labels", "nesting")
+#: User strings that mark an object as a result even without SOURCE_KEY (an earlier version of the
+#: command, or a .3dm file ``equiclass discretize`` wrote).
+_RESULT_KEYS = ("class", "label", "sheet")
+
+
+def clean_layer_name(object_name):
+    """An object's name made a valid Rhino layer name, as the .3dm writer does: no control
+    characters, ``::`` -> ``_``, no bracket at either end; "" when nothing is left."""
     name = "".join(c for c in (object_name or "") if ord(c) >= 32).replace("::", "_").strip()
-    name = name.strip("([{}])").strip()
-    if not name:
-        name = "mesh{0:02d}".format(int(index) + 1)
-    used = {str(t).lower() for t in taken}
-    base, k = name, 2
-    while name.lower() in used:
-        name = "{0}_{1}".format(base, k)
-        k += 1
-    return name
+    return name.strip("([{}])").strip()
+
+
+def layer_key(path):
+    """Rhino compares layer names without regard to case: the key to compare full paths by."""
+    return str(path).lower()
+
+
+def owner_of(user_strings):
+    """Who baked an object, from its user strings (attributes and geometry together): the Id of the
+    source mesh (lower case) for an object this command baked, "" for a result of unknown origin
+    (earlier versions of the command, .3dm files written by equiclass), None for anything else."""
+    keys = [str(k) for k in user_strings]
+    if SOURCE_KEY in keys:
+        return str(user_strings[SOURCE_KEY]).strip().lower()
+    if any(k.startswith("equiclass.") or k in _RESULT_KEYS for k in keys):
+        return ""
+    return None
+
+
+def owners_by_base(objects):
+    """``{parent layer key: set of owners}`` of the results in a document.
+
+    objects : [(layer full path, owner)]; entries whose owner is None are skipped."""
+    out = {}
+    for path, owner in objects:
+        if owner is None:
+            continue
+        out.setdefault(layer_key(str(path).split("::", 1)[0]), set()).add(owner)
+    return out
+
+
+def choose_bases(sources, owners):
+    """The parent layer of each processed mesh.
+
+    sources : [(source object Id, object name or None)] in selection order
+    owners  : ``owners_by_base`` of the document
+
+    A named mesh gets its name (``clean_layer_name``), an unnamed one ``mesh01``, ``mesh02``...; when
+    that layer holds results of another mesh (or of unknown origin) it gets the next of ``name_2``,
+    ``name_3``... (``mesh02``, ``mesh03``...) that holds none, so that a run never replaces the
+    results of a mesh it did not process.  The results of the mesh itself do not count: a re-run
+    lands where the last one did (unless the name changed).  Unique within the run, ignoring case."""
+    used, out = set(), []
+    for sid, name in sources:
+        me = {str(sid).strip().lower()}
+        base = clean_layer_name(name)
+        k = 1
+        while True:
+            if base:
+                cand = base if k == 1 else "{0}_{1}".format(base, k)
+            else:
+                cand = "mesh{0:02d}".format(k)
+            key = layer_key(cand)
+            if key not in used and owners.get(key, set()) <= me:
+                break
+            k += 1
+        used.add(key)
+        out.append(cand)
+    return out
+
+
+def stale_layers(layers, old_bases, new_paths=()):
+    """The layers left over once a mesh's earlier results are deleted, deepest first.
+
+    layers    : {full path: number of objects still on it} of the document
+    old_bases : parent layers that held the mesh's earlier results
+    new_paths : the layers the new results go on (never stale)
+
+    Stale: a result sub-layer (RESULT_SUBLAYERS, ``classes::Cnn``) of an old base that is empty
+    with all its sub-layers and is not one of ``new_paths``: the class layers of classes the new
+    result no longer has, and all the result layers of a base the mesh moved away from (renamed).
+    The parent layers themselves, and any layer holding objects, stay."""
+    keep = {layer_key(p) for p in new_paths}
+    count = {layer_key(p): int(n) for p, n in layers.items()}
+    original = {layer_key(p): p for p in layers}
+    bases = {layer_key(b) for b in old_bases}
+    stale = set()
+    for key in count:
+        for base in bases:
+            if not key.startswith(base + "::"):
+                continue
+            rel = key[len(base) + 2:].split("::")
+            ours = (len(rel) == 1 and rel[0] in RESULT_SUBLAYERS) or (len(rel) == 2 and rel[0] == "classes")
+            if not ours:
+                continue
+            subtree = [k for k in count if k == key or k.startswith(key + "::")]
+            if all(count[k] == 0 for k in subtree) and not any(k in keep for k in subtree):
+                stale.add(original[key])
+    return sorted(stale, key=lambda p: (-p.count("::"), layer_key(p)))
 
 
 def layer_paths(base, n_classes):
-    """Full layer paths, as issue #3's .3dm layout: panels, one sub-layer per class, outlines."""
+    """Full layer paths, as the .3dm writer lays them out: panels, one sub-layer per class, outlines,
+    labels, nesting."""
     return {"parent": base,
             "panels": base + "::panels",
             "classes": base + "::classes",
             "class": [base + "::classes::" + class_name(i) for i in range(n_classes)],
-            "outlines": base + "::outlines"}
+            "outlines": base + "::outlines",
+            "labels": base + "::labels",
+            "nesting": base + "::nesting"}
+
+
+def faces_to_drop(labels, cls):
+    """The faces not in class ``cls``, ascending: what to delete from a copy of the mesh so that it
+    holds that class's faces (one ``MeshFaceList.DeleteFaces`` call instead of one per face)."""
+    c = int(cls)
+    return [f for f, lab in enumerate(labels) if int(lab) != c]
+
+
+def failure_lines(base, failed):
+    """What the command prints when RhinoCommon refused objects (``Guid.Empty`` from ``AddMesh``,
+    ``AddCurve``, ``AddTextDot``): ``failed`` says what each one was."""
+    if not failed:
+        return []
+    shown = ", ".join(str(f) for f in failed[:8]) + (", ..." if len(failed) > 8 else "")
+    return ["equiclass: {0}: Rhino refused {1} of the result's objects ({2}); the result on the "
+            "layers {0}::... is incomplete".format(base, len(failed), shown)]
 
 
 def faces_by_class(labels, n_classes):

@@ -21,10 +21,9 @@ from pathlib import Path
 import pytest
 import rhino3dm
 
-ROOT = Path(__file__).resolve().parents[1]
-PLUGIN = ROOT / "plugin"
-sys.path.insert(0, str(PLUGIN))
-import equiclass_transport as transport  # noqa: E402
+from plugin_support import PLUGIN, ROOT, python39
+
+import equiclass_transport as transport  # noqa: E402  (plugin_support put the plugin on sys.path)
 
 from equiclass.app import create_app  # noqa: E402
 
@@ -256,7 +255,8 @@ def test_the_bake_reads_like_the_3dm_files_equiclass_writes(server):
     from equiclass.io.model3dm import add_result_to_model
     mesh = grid_mesh(5, skew=0.2)
     opts = {"tolerance": 0.5, "classes": 2, "time_limit": 20}
-    r = transport.solve(to_json(mesh), opts, server, timeout=60)
+    r = transport.solve(to_json(mesh), opts, server, timeout=60, units="Millimeters",
+                        layers=transport.EXTRA_LAYERS)
     vertices = [[p.X, p.Y, p.Z] for p in mesh.Vertices.ToPoint3dArray()]
     faces = [list(mesh.Faces[i])[:3] for i in range(len(mesh.Faces))]
     req = urllib.request.Request(server + "/api/v1/discretize", method="POST",
@@ -274,9 +274,8 @@ def test_the_bake_reads_like_the_3dm_files_equiclass_writes(server):
         parent = [l for l in layers.values() if str(l.Id) == str(layer.ParentLayerId)]
         full[i] = (full_path(parent[0], layers) + "::" if parent else "") + layer.Name
     paths = transport.layer_paths("membrane", r.n_classes)
-    expected = {paths["parent"], paths["panels"], paths["classes"], paths["outlines"], *paths["class"]}
-    # the .3dm files also hold the panel labels and the sheet layouts, which the command does not bake
-    assert set(full.values()) == expected | {"membrane::labels", "membrane::nesting"}
+    expected = {paths[k] for k in ("parent", "panels", "classes", "outlines", "labels", "nesting")}
+    assert set(full.values()) == expected | set(paths["class"])  # every layer the writer makes
     by_layer = {}
     for o in f.Objects:
         by_layer.setdefault(full[o.Attributes.LayerIndex], []).append(o)
@@ -289,11 +288,20 @@ def test_the_bake_reads_like_the_3dm_files_equiclass_writes(server):
     for key in ("equiclass.labels", "equiclass.classes", "equiclass.stats", "equiclass.warnings"):
         assert json.loads(panels.Geometry.GetUserString(key)) == json.loads(ours[key]), key
     faces_of = transport.faces_by_class(r.labels, r.n_classes)
+    out = decode(r.mesh)
+    corners = [[xyz(out.Vertices.Point3dAt(v)) for v in list(out.Faces[f])[:3]]
+               for f in range(len(out.Faces))]
     for i, path in enumerate(paths["class"]):
         (obj,) = by_layer[path]
         assert obj.Attributes.Name == transport.class_name(i)
         assert dict(obj.Geometry.GetUserStrings()) == \
             transport.class_mesh_user_strings(i, r, faces_of[i])
+        # the command's class mesh: the optimized mesh less faces_to_drop -- the writer's triangles
+        drop = set(transport.faces_to_drop(r.labels, i))
+        ours = [corners[f] for f in range(len(corners)) if f not in drop]
+        g = obj.Geometry
+        theirs = [[xyz(g.Vertices.Point3dAt(v)) for v in list(g.Faces[f])[:3]] for f in range(len(g.Faces))]
+        assert flat(ours) == pytest.approx(flat(theirs))
     curves = [o for o in by_layer[paths["outlines"]] if isinstance(o.Geometry, rhino3dm.PolylineCurve)]
     dots = [o for o in by_layer[paths["outlines"]] if isinstance(o.Geometry, rhino3dm.TextDot)]
     assert len(curves) == len(dots) == r.n_classes
@@ -304,6 +312,36 @@ def test_the_bake_reads_like_the_3dm_files_equiclass_writes(server):
         assert dot.Attributes.Name == transport.class_name(i) + " label"
         p = dot.Geometry.Point
         assert (p.X, p.Y, p.Z) == pytest.approx(transport.label_point(r, i))
+    # the labels and nesting layers: the writer's objects, one for one, as the command bakes them
+    for name in transport.EXTRA_LAYERS:
+        layer = next(layers[j] for j, p in full.items() if p == paths[name])
+        assert r.layers[name]["color"] == tuple(layer.Color)
+        theirs = by_layer[paths[name]]
+        ours = r.layers[name]["objects"]
+        assert len(ours) == len(theirs) > 0
+        for o, t in zip(ours, theirs):
+            assert o["name"] == t.Attributes.Name
+            assert o["user"] == dict(t.Attributes.GetUserStrings())
+            assert o["geometry_user"] == dict(t.Geometry.GetUserStrings())
+            if o["kind"] == "dot":
+                assert o["text"] == t.Geometry.Text
+                q = t.Geometry.Point
+                assert o["point"] == pytest.approx((q.X, q.Y, q.Z))
+            else:
+                g = t.Geometry
+                assert flat(o["points"]) == pytest.approx(flat([xyz(g.Point(k)) for k in range(g.PointCount)]))
+    assert len(r.layers["labels"]["objects"]) == r.n_faces  # a dot per face
+
+
+def xyz(p):
+    return (p.X, p.Y, p.Z)
+
+
+def flat(nested):
+    """Nested lists of numbers as one list (pytest.approx compares flat sequences)."""
+    if isinstance(nested, (list, tuple)):
+        return [x for n in nested for x in flat(n)]
+    return [nested]
 
 
 def full_path(layer, layers):
@@ -437,11 +475,11 @@ def test_addresses_and_layer_names():
     with pytest.raises(ValueError):
         transport.server_root("ftp://x")
     assert transport.DEFAULT_URL.endswith(":8750")
-    assert transport.layer_base_name("membrane", 0) == "membrane"
-    assert transport.layer_base_name("roof::north", 0) == "roof_north"
-    assert transport.layer_base_name("(roof)\t", 0) == "roof"
-    assert transport.layer_base_name("", 0) == "mesh01" and transport.layer_base_name(None, 2) == "mesh03"
-    assert transport.layer_base_name("A", 1, taken={"a", "a_2"}) == "A_3"
+    assert transport.clean_layer_name("membrane") == "membrane"
+    assert transport.clean_layer_name("roof::north") == "roof_north"
+    assert transport.clean_layer_name("(roof)\t") == "roof"
+    assert transport.choose_bases([("1", ""), ("2", None)], {}) == ["mesh01", "mesh02"]
+    assert transport.choose_bases([("1", "A")], {"a": {"9"}, "a_2": {""}}) == ["A_3"]
     assert transport.class_name(7) == "C07" and transport.class_name(123) == "C123"
 
 
@@ -471,39 +509,6 @@ def test_a_solve_in_the_background_keeps_the_caller_free(server):
 # ------------------------------------------------------------------------------------------------
 # under a real CPython 3.9, the interpreter Rhino 8 embeds
 
-def python39():
-    """A CPython 3.9 interpreter on this machine (PYTHON39, python3.9 on PATH, or a pyenv 3.9), or
-    None."""
-    import os
-    import shutil
-    import subprocess
-    candidates = []
-    if os.environ.get("PYTHON39"):
-        candidates.append(([os.environ["PYTHON39"]], None))
-    exe = shutil.which("python3.9")
-    if exe:
-        candidates.append(([exe], None))
-        if shutil.which("pyenv"):  # a pyenv shim runs 3.9 only when asked for
-            try:
-                out = subprocess.run(["pyenv", "versions", "--bare"], capture_output=True, text=True,
-                                     timeout=10).stdout.split()
-            except (OSError, subprocess.SubprocessError):
-                out = []
-            for v in out:
-                if v.startswith("3.9."):
-                    candidates.append(([exe], {"PYENV_VERSION": v}))
-    for cmd, extra in candidates:
-        env = dict(os.environ, **(extra or {}))
-        try:
-            p = subprocess.run(cmd + ["-c", "import sys; print(sys.version_info[:2] == (3, 9))"],
-                               capture_output=True, text=True, timeout=20, env=env)
-        except (OSError, subprocess.SubprocessError):
-            continue
-        if p.returncode == 0 and p.stdout.strip() == "True":
-            return cmd, env
-    return None
-
-
 def test_the_transport_runs_under_python39(server, tmp_path):
     found = python39()
     if found is None:
@@ -517,12 +522,14 @@ def test_the_transport_runs_under_python39(server, tmp_path):
         "import equiclass_transport as t\n"
         "t.check_server(sys.argv[2])\n"
         "mesh = open(sys.argv[3], encoding='utf-8').read()\n"
-        "p = t.solve_in_background(mesh, {'tolerance': 1.0, 'classes': 2, 'time_limit': 20}, sys.argv[2])\n"
+        "p = t.solve_in_background(mesh, {'tolerance': 1.0, 'classes': 2, 'time_limit': 20}, sys.argv[2],\n"
+        "                          units='Millimeters', layers=t.EXTRA_LAYERS)\n"
         "while not p.wait(0.05): pass\n"
         "r = p.result()\n"
         "print(json.dumps({'faces': r.n_faces, 'counts': r.counts, 'labels': r.labels,\n"
         "                  'user': t.mesh_user_strings(r, {}), 'lines': t.summary_lines('m', r, 'Meters'),\n"
-        "                  'colors': t.class_colors(r.n_classes)}))\n"
+        "                  'colors': t.class_colors(r.n_classes),\n"
+        "                  'dots': len(r.layers['labels']['objects'])}))\n"
         "try:\n"
         "    t.check_server('http://127.0.0.1:%s' % sys.argv[4])\n"
         "except t.ServerNotRunning as e:\n"
@@ -535,4 +542,5 @@ def test_the_transport_runs_under_python39(server, tmp_path):
     assert json.loads(out["user"]["equiclass.labels"]) == out["labels"]
     assert out["lines"][0].startswith("equiclass: m: 32 faces")
     assert [tuple(c) for c in out["colors"]] == transport.class_colors(len(out["counts"]))
+    assert out["dots"] == 32  # the labels layer, a dot per face, read by 3.9 too
     assert "equiclass serve" in gone["not_running"]
