@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import textwrap
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,6 +58,9 @@ PARAM_TYPES = {
     "surface": ("deaf8653-5528-4286-807c-3de8b8dad781", "Surface",
                 "Contains a collection of generic surfaces"),
 }
+
+#: Input types whose server Default is written as the Hops input's PersistentData.
+PERSISTENT_TYPES = ("number", "integer", "boolean")
 
 #: Hops' access rules (HopsComponent.AccessFromInput): item, list or tree; GH's ``Access`` values.
 ITEM, LIST, TREE = 0, 1, 2
@@ -185,6 +189,23 @@ class Chunk:
         self.chunks.append(c)
         return c
 
+    def persistent_value(self, ptype: str, value: Any) -> "Chunk":
+        """``PersistentData``: one branch ``{0}`` holding one value, as a parameter with an
+        internalised value (or a Hops input with a server Default) writes it."""
+        pd = self.chunk("PersistentData").int32("Count", 1)
+        branch = pd.chunk("Branch", 0).int32("Count", 1).string("Path", "{0}")
+        item = branch.chunk("Item", 0)
+        kind = ptype.lower()
+        if kind == "number":
+            item.double("number", float(value))
+        elif kind == "integer":
+            item.int32("number", int(value))
+        elif kind == "boolean":
+            item.boolean("boolean", bool(value))
+        else:
+            raise ValueError(f"no persistent value written for a {ptype} input")
+        return pd
+
 
 def _attr_index(index: Optional[int]) -> str:
     return "" if index is None else f' index="{index}"'
@@ -256,10 +277,17 @@ class Definition:
         return obj.chunk("Container")
 
     @staticmethod
-    def _attributes(c: Chunk, x: float, y: float, w: float, h: float, pivot: bool = True) -> None:
+    def _attributes(c: Chunk, x: float, y: float, w: float, h: float, pivot: str = "centre") -> None:
+        """Bounds and Pivot as Grasshopper writes them: the Pivot of a parameter or component is the
+        centre of its Bounds, that of a slider or panel the top-left corner (``pivot="corner"``); a
+        Boolean Toggle writes no Pivot (``pivot=None``)."""
         a = c.chunk("Attributes").rectf("Bounds", x, y, w, h)
-        if pivot:
+        if pivot == "centre":
             a.pointf("Pivot", x + w / 2, y + h / 2)
+        elif pivot == "corner":
+            a.pointf("Pivot", x, y)
+        elif pivot is not None:
+            raise ValueError(f"pivot must be 'centre', 'corner' or None, got {pivot!r}")
 
     @staticmethod
     def _sources(c: Chunk, sources: list) -> None:
@@ -286,7 +314,7 @@ class Definition:
         c.string("Description", "Numeric slider for single values").guid("InstanceGuid", iid)
         c.string("Name", "Number Slider").string("NickName", nickname).boolean("Optional", False)
         self._sources(c, [])
-        self._attributes(c, x, y, 220, 20)
+        self._attributes(c, x, y, 220, 20, pivot="corner")
         s = c.chunk("Slider")
         s.int32("Digits", 0 if integer else digits).int32("GripDisplay", 1)
         s.int32("Interval", 1 if integer else 0)  # GH_SliderAccuracy: 0 float, 1 integer
@@ -300,7 +328,7 @@ class Definition:
         c.string("Name", "Boolean Toggle").string("NickName", nickname).boolean("Optional", False)
         self._sources(c, [])
         c.boolean("ToggleValue", value)
-        self._attributes(c, x, y, 120, 22)
+        self._attributes(c, x, y, 120, 22, pivot=None)
         return iid
 
     def add_panel(self, key: str, nickname: str, x: float, y: float, w: float, h: float, *,
@@ -369,6 +397,10 @@ class Definition:
             p.boolean("Optional", inp.get("AtLeast", 1) == 0)
             self._sources(p, [sources[inp["Name"]]] if inp["Name"] in sources else [])
             self._attributes(p, x + 2, y + 2 + i * row, 60, row)
+            if inp.get("Default") is not None and inp["ParamType"].lower() in PERSISTENT_TYPES:
+                # what Hops itself stores: the server's Default as the input's persistent value, so
+                # the canvas shows the values before the server has answered
+                p.persistent_value(inp["ParamType"], inp["Default"])
         out_ids = {}
         out_h = (h - 4) / max(len(outputs), 1)
         for i, out in enumerate(outputs):
@@ -470,11 +502,33 @@ STEPS_NOTE = (
     "\n"
     "The Hops component then calls the server; the results are\n"
     "on the right. If Hops says 'Unable to connect to server',\n"
-    "step 1 is not running. Right-click Hops > Path shows the URL."
+    "step 1 is not running. When the file is opened before\n"
+    "equiclass serve runs, Hops remembers the URL as unresponsive\n"
+    "and stays empty until right-click > Path... > OK (a known\n"
+    "Hops behaviour, compute.rhino3d issue 339).\n"
+    "Right-click Hops > Path shows the URL."
 )
 
 MESH_NOTE = "Set your triangle mesh here:\nright-click > Set one Mesh"
 POINT_NOTE = "Optional: supports that must not move:\nright-click > Set Multiple Points"
+#: Optional geometry inputs get an empty parameter of their type, ready to set, and a note: these
+#: words for the inputs named here, the server's Description for any other (a new input appears by
+#: re-running this script).
+OPTIONAL_NOTES = {"Fixed": POINT_NOTE}
+OPTIONAL_GEOMETRY = ("point", "curve", "mesh", "brep", "surface")
+NOTE_WIDTH_CHARS = 36  # what fits on a line of a 200 px note in Segoe UI 8
+
+
+def optional_note(inp: dict) -> str:
+    """The note beside the empty parameter of an optional geometry input."""
+    if inp["Name"] in OPTIONAL_NOTES:
+        return OPTIONAL_NOTES[inp["Name"]]
+    _, type_name, _ = param_type(inp["ParamType"])
+    text = inp.get("Description") or inp["Name"]
+    if not text.lower().startswith("optional"):
+        text = "Optional: " + text
+    lines = textwrap.wrap(text, NOTE_WIDTH_CHARS) or [text]
+    return "\n".join(lines + [f"right-click > Set Multiple {type_name}s"])
 MESH_LIST_NOTE = ("Set your meshes here:\nright-click > Set Multiple Meshes.\n"
                   "Each mesh is solved on its own\n(up to 4 at once); results come back\n"
                   "as one branch per mesh: {0}, {1}, ...")
@@ -506,25 +560,31 @@ def build(description: dict, filename: str, *, port: int, many: bool = False) ->
     mesh_name = mesh_inputs[0]["Name"]
 
     d = Definition(filename)
-    note = d.add_panel("note/steps", "How to use", 20, 20, 360, 250, text=STEPS_NOTE, colour=COLOURS["note"])
+    note_h = 14 * (STEPS_NOTE.count("\n") + 1) + 16
+    note = d.add_panel("note/steps", "How to use", 20, 20, 360, note_h, text=STEPS_NOTE,
+                       colour=COLOURS["note"])
 
     # 1. the mesh, left empty for the user
-    y0 = 300
+    y0 = 20 + note_h + 40
     mesh_note = d.add_panel("note/mesh", "Mesh", 20, y0, 200, 70 if many else 40,
                             text=MESH_LIST_NOTE if many else MESH_NOTE, colour=COLOURS["note"])
     mesh = d.add_param("input/mesh", "mesh", "Input meshes" if many else "Input mesh", 240, y0 + 8)
     sources = {mesh_name: mesh}
-    # optional point inputs (supports that must not move): an empty Point parameter, ready to set
+    # optional geometry inputs (e.g. supports that must not move): an empty parameter, ready to set
     point_ids = []
     py0 = y0 + 80
     for inp in description["Inputs"]:
-        if inp["ParamType"].lower() == "point" and inp.get("AtLeast", 1) == 0:
-            point_ids.append(d.add_panel(f"note/{inp['Name']}", inp["Name"], 20, py0, 200, 34,
-                                         text=POINT_NOTE, colour=COLOURS["note"]))
-            pid = d.add_param(f"input/{inp['Name']}", "point", inp["Name"], 240, py0 + 5)
-            point_ids.append(pid)
-            sources[inp["Name"]] = pid
-            py0 += 40
+        kind = inp["ParamType"].lower()
+        if inp["Name"] == mesh_name or kind not in OPTIONAL_GEOMETRY or inp.get("AtLeast", 1) != 0:
+            continue
+        text = optional_note(inp)
+        h = max(34, 12 * (text.count("\n") + 1) + 10)
+        point_ids.append(d.add_panel(f"note/{inp['Name']}", inp["Name"], 20, py0, 200, h,
+                                     text=text, colour=COLOURS["note"]))
+        pid = d.add_param(f"input/{inp['Name']}", kind, inp["Name"], 240, py0 + 5)
+        point_ids.append(pid)
+        sources[inp["Name"]] = pid
+        py0 += h + 6
 
     # 2. options: sliders and toggle, ranges from the server
     y = max(y0 + 120, py0 + 10)

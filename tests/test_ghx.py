@@ -532,3 +532,226 @@ def test_the_checks_catch_a_definition_that_drifted(served):
     block.remove(first)
     block.append(first)
     assert any("order" in p for p in structure_problems(root))
+
+
+# ------------------------------------------------------------------------------------------------
+# details Grasshopper and Hops write, and the real files they are read from
+
+@pytest.mark.parametrize("path", GHX_FILES, ids=lambda p: p.name)
+def test_pivots_as_grasshopper_writes_them(path):
+    """A slider's Pivot is the top-left corner of its Bounds (Grasshopper lays the slider out from it);
+    a Boolean Toggle writes Bounds only."""
+    g = Graph(read(path))
+    for c in g.of_type(SLIDER):
+        b, p = bounds_and_pivot(c)
+        assert p == (b[0], b[1]), item(c, "NickName")
+    for c in g.of_type(TOGGLE):
+        b, p = bounds_and_pivot(c)
+        assert b is not None and p is None, item(c, "NickName")
+
+
+def bounds_and_pivot(c: ET.Element):
+    attrs = chunks_of(c, "Attributes")
+    found = {}
+    for it in items_of(attrs[0]) if attrs else []:
+        if it.get("name") in ("Bounds", "Pivot"):
+            found[it.get("name")] = tuple(float(k.text) for k in it)
+    return found.get("Bounds"), found.get("Pivot")
+
+
+@pytest.mark.parametrize("path", GHX_FILES, ids=lambda p: p.name)
+def test_hops_inputs_hold_the_server_defaults(path, served):
+    """As Hops stores them: the server's Default as each input's PersistentData (one branch {0}, one
+    item), so that the canvas shows values before the server answers; none where there is no
+    Default."""
+    pd = sub(Graph(read(path)).of_type(HOPS)[0], "ParameterData")
+    for p, spec in zip(chunks_of(pd, "InputParam"), served["Inputs"]):
+        data = chunks_of(p, "PersistentData")
+        if spec.get("Default") is None:
+            assert data == [], spec["Name"]
+            continue
+        (data,) = data
+        assert item(data, "Count") == "1"
+        (branch,) = chunks_of(data, "Branch")
+        assert branch.get("index") == "0" and item(branch, "Path") == "{0}" and item(branch, "Count") == "1"
+        (value,) = items_of(sub(branch, "Item"))
+        want = {"Number": ("number", "gh_double"), "Integer": ("number", "gh_int32"),
+                "Boolean": ("boolean", "gh_bool")}[spec["ParamType"]]
+        assert (value.get("name"), value.get("type_name")) == want, spec["Name"]
+        if spec["ParamType"] == "Boolean":
+            assert value.text == ("true" if spec["Default"] else "false")
+        else:
+            assert float(value.text) == spec["Default"], spec["Name"]
+
+
+@pytest.mark.parametrize("path", GHX_FILES, ids=lambda p: p.name)
+def test_the_note_says_what_to_do_when_hops_stays_empty(path):
+    notes = [item(c, "UserText") for c in Graph(read(path)).of_type(PANEL) if "step 1 is not running" in
+             (item(c, "UserText") or "")]
+    (note,) = notes
+    text = " ".join(note.split())
+    after = text[text.index("step 1 is not running"):]
+    assert "Hops remembers the URL as unresponsive" in after
+    assert "right-click > Path... > OK" in after and "compute.rhino3d issue 339" in after
+
+
+def test_a_new_input_on_the_server_is_just_a_rerun(served):
+    """The next input the server grows (say an optional list of closed polylines, and a number with a
+    default) lands in the definition by re-running the generator: wired, shown, valid, no overlap."""
+    gen = load_generator()
+    grown = copy.deepcopy(served)
+    grown["Inputs"].append({"Name": "Polygons", "Nickname": "P", "ParamType": "Curve",
+                            "Description": "Optional: closed polylines, one per planar panel region "
+                                           "that must stay flat", "AtLeast": 0, "AtMost": 2147483647,
+                            "TreeAccess": False})
+    grown["Inputs"].append({"Name": "Weight", "Nickname": "W", "ParamType": "Number", "AtLeast": 1,
+                            "AtMost": 1, "TreeAccess": False, "Default": 0.25, "Description": "x"})
+    for name, text in gen.render_all(grown, DEFAULT_PORT).items():
+        root = ET.fromstring(text.encode())
+        assert structure_problems(root) == [] and wire_problems(Graph(root)) == []
+        g = Graph(root)
+        ins = chunks_of(sub(g.of_type(HOPS)[0], "ParameterData"), "InputParam")
+        assert [item(p, "Name") for p in ins] == [i["Name"] for i in grown["Inputs"]]
+        poly = next(p for p in ins if item(p, "Name") == "Polygons")
+        (src,) = indexed(poly, "Source")
+        _, t, ch, _ = g.by_id[src]
+        assert t == PARAM_GUID["curve"] and chunks_of(ch, "PersistentData") == []
+        notes = [item(c, "UserText") for c in g.of_type(PANEL)]
+        assert any("closed polylines" in n and "Set Multiple Curves" in n for n in notes)
+        weight = next(p for p in ins if item(p, "Name") == "Weight")
+        assert float(item(sub(sub(sub(weight, "PersistentData"), "Branch"), "Item"), "number")) == 0.25
+        boxes = [(item(c, "NickName"), bounds_and_pivot(c)[0]) for _, c in g.objects]
+        boxes = [(n, b) for n, b in boxes if b]
+        for i, (n1, (x1, y1, w1, h1)) in enumerate(boxes):
+            for n2, (x2, y2, w2, h2) in boxes[i + 1:]:
+                assert not (x1 < x2 + w2 and x2 < x1 + w1 and y1 < y2 + h2 and y2 < y1 + h1), (name, n1, n2)
+
+
+# The real files: Grasshopper-written (simple_circle_one.ghx) and conversions of Grasshopper-written
+# .gh files (Hops 0.4 and Hops 0.16.2).  Read from the shared reference folder, never copied here.
+REFERENCE = ROOT.parent / "shared" / "reference" / "gh_examples"
+REFERENCE_FILES = ("simple_circle_one.ghx", "Hops_Example.converted.ghx", "lsystem_demo.converted.ghx")
+
+
+def object_layout(root: ET.Element) -> dict:
+    """{(object type GUID, chunk path): {"items": {(name, type_name)}, "chunks": {child names},
+    "pivots": {relation of Pivot to Bounds}}} of every object in a file.  A Hops input or output
+    parameter's path carries its parameter type (``InputParam:<InputId>``), since what it holds (its
+    PersistentData) depends on it."""
+    out = {}
+
+    def walk(chunk, kind, path):
+        entry = out.setdefault((kind, path), {"items": set(), "chunks": set(), "pivots": set()})
+        entry["items"] |= {(i.get("name"), i.get("type_name")) for i in items_of(chunk)}
+        ids = {"InputParam": indexed(chunk, "InputId"), "OutputParam": indexed(chunk, "OutputId")}
+        for c in chunks_of(chunk):
+            name = c.get("name")
+            if name in ids and c.get("index") is not None and int(c.get("index")) < len(ids[name]):
+                name = f"{name}:{ids[name][int(c.get('index'))]}"
+            entry["chunks"].add(name)
+            walk(c, kind, f"{path}/{name}")
+        if chunks_of(chunk, "Attributes"):
+            entry["pivots"].add(pivot_relation(chunk))
+
+    objs = sub(sub(root, "Definition"), "DefinitionObjects")
+    for o in chunks_of(objs, "Object"):
+        walk(sub(o, "Container"), item(o, "GUID"), "Container")
+    # Grasshopper's parameters share one writer (GH_Param) whatever their type: what a parameter of
+    # one type writes (a Source when wired, an Access when not item access), one of another type
+    # writes too.  Only what they hold (PersistentData) depends on the type.
+    for (kind, path), e in list(out.items()):
+        g = generic(kind, path)
+        if g != (kind, path):
+            m = out.setdefault(g, {"items": set(), "chunks": set(), "pivots": set()})
+            for k in m:
+                m[k] |= e[k]
+    return out
+
+
+def generic(kind: str, path: str) -> tuple:
+    """The key of a parameter's own items whatever the parameter: a floating one, a Hops input or
+    output, a component's param_input (all written by GH_Param); its PersistentData stays typed."""
+    if "PersistentData" in path:
+        return kind, path
+    parts = path.split("/")
+    for i in range(len(parts) - 1, 0, -1):
+        if re.fullmatch(r"(InputParam|OutputParam)(:[0-9a-f-]{36})?|param_input|param_output", parts[i]):
+            return "parameter", "/".join(["Container"] + parts[i + 1:])
+    return ("parameter" if kind in PARAM_GUID.values() else kind), path
+
+
+def pivot_relation(chunk: ET.Element) -> str:
+    b, p = bounds_and_pivot(chunk)
+    if b is None:
+        return "no bounds"
+    if p is None:
+        return "no pivot"
+    x, y, w, h = b
+    if abs(p[0] - x) <= 1.5 and abs(p[1] - y) <= 1.5:
+        return "top-left"
+    if abs(p[0] - (x + w / 2)) <= 2 and abs(p[1] - (y + h / 2)) <= 2:
+        return "centre"
+    return "elsewhere"
+
+
+@pytest.fixture(scope="module")
+def reference_layout():
+    missing = [n for n in REFERENCE_FILES if not (REFERENCE / n).is_file()]
+    if missing:
+        pytest.skip(f"the reference Grasshopper files are not here ({', '.join(missing)})")
+    merged = {}
+    for n in REFERENCE_FILES:
+        for key, e in object_layout(ET.parse(REFERENCE / n).getroot()).items():
+            m = merged.setdefault(key, {"items": set(), "chunks": set(), "pivots": set()})
+            for k in m:
+                m[k] |= e[k]
+    return merged
+
+
+@pytest.mark.parametrize("path", GHX_FILES, ids=lambda p: p.name)
+def test_each_object_kind_writes_what_real_files_hold(path, reference_layout):
+    """For every object kind (and chunk within it) that the real files also have, this file writes
+    only item names, types and chunks Grasshopper writes there, and places the Pivot as they do."""
+    ours = object_layout(read(path))
+    ref_kinds = {k for k, _ in reference_layout}
+    checked, problems = set(), []
+    for (kind, p), e in sorted(ours.items()):
+        if kind not in ref_kinds or kind == "parameter" or ":*" in p:
+            continue  # e.g. the Boolean Toggle: no real file here holds one
+        exact, common = reference_layout.get((kind, p)), reference_layout.get(generic(kind, p))
+        if exact is None and common is None:  # a chunk the real files never have at this place
+            parent = p.rsplit("/", 1)[0]
+            if (kind, parent) in reference_layout and ":" not in p.rsplit("/", 1)[-1]:
+                problems.append(f"{kind} {p}: no real file has this chunk")
+            continue
+        checked.add(kind)
+        ref = exact or common
+        if exact is not None and common is not None:
+            ref = {k: exact[k] | common[k] for k in ("items", "chunks")}
+            ref["pivots"] = exact["pivots"]
+        extra = e["items"] - ref["items"]
+        if extra:
+            problems.append(f"{kind} {p}: items real files do not write there: {sorted(extra)}")
+        extra_chunks = {c for c in e["chunks"] - ref["chunks"] if ":" not in c}
+        if extra_chunks:
+            problems.append(f"{kind} {p}: chunks real files do not write there: {sorted(extra_chunks)}")
+        if ref["pivots"] and "elsewhere" not in ref["pivots"] and not e["pivots"] <= ref["pivots"]:
+            problems.append(f"{kind} {p}: Pivot {sorted(e['pivots'])}, real files {sorted(ref['pivots'])}")
+    assert problems == []
+    # the kinds the real files let us check: the component, slider, panel, group and parameters
+    assert {HOPS, SLIDER, PANEL, GROUP, PARAM_GUID["mesh"], PARAM_GUID["point"],
+            PARAM_GUID["number"]} <= checked
+
+
+def test_the_reference_check_catches_what_real_files_do_not_write(reference_layout):
+    root = read(GH_DIR / "equiclass_discretize.ghx")
+    slider = next(c for t, c in Graph(root).objects if t == SLIDER)
+    pivot = next(i for i in items_of(sub(slider, "Attributes")) if i.get("name") == "Pivot")
+    pivot.find("X").text = str(float(pivot.find("X").text) + 110)  # the old centre-ish Pivot
+    ours = object_layout(root)
+    assert ours[(SLIDER, "Container")]["pivots"] - reference_layout[(SLIDER, "Container")]["pivots"]
+    hops = Graph(root).of_type(HOPS)[0]
+    hops.find("items").append(ET.fromstring('<item name="Colour" type_name="gh_string" type_code="10">x</item>'))
+    ours = object_layout(root)
+    assert ("Colour", "gh_string") in ours[(HOPS, "Container")]["items"] - \
+        reference_layout[(HOPS, "Container")]["items"]
