@@ -97,7 +97,7 @@ def test_batch_over_a_folder(folder, tmp_path, capsys):
     made = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
     assert made == sorted(["good.3dm", "good.result.json", "quads.3dm", "quads.result.json",
                            "sub/plain.3dm", "sub/plain.result.json", "sub/quad.3dm",
-                           "sub/quad.result.json", "summary.csv", "summary.json"])
+                           "sub/quad.result.json", "summary.csv", "summary.json", "report.html"])
     g = rhino3dm.File3dm.Read(str(out / "good.3dm"))
     assert {"roof::panels", "wall::panels"} <= {lay.FullPath for lay in g.Layers}
     data = json.loads((out / "summary.json").read_text())
@@ -149,7 +149,8 @@ def test_interrupted_write_leaves_no_output(folder, tmp_path):
     (out / ".good.abcd1234.tmp.3dm").write_bytes(b"half")
     rows = run_batch([str(folder / "good.3dm")], out, FAST_OPTS, workers=1, progress=False)
     assert rows[0]["status"] in ("ok", "not converged")
-    assert sorted(p.name for p in out.iterdir()) == ["good.3dm", "summary.csv", "summary.json"]
+    assert sorted(p.name for p in out.iterdir()) == ["good.3dm", "report.html", "summary.csv",
+                                                     "summary.json"]
 
 
 def test_files_and_globs_and_name_clashes(folder, tmp_path, monkeypatch):

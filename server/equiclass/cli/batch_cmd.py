@@ -14,7 +14,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "batch", help=HELP, description=HELP + ". Inputs are files, glob patterns (quote them) or "
         "folders (searched recursively). Inputs are never modified; outputs that already exist are "
         "skipped unless --force, so re-running an interrupted batch resumes it. A summary table is "
-        "printed and written to OUTDIR/summary.csv and OUTDIR/summary.json. Exit status: 0 all "
+        "printed and written to OUTDIR/summary.csv and OUTDIR/summary.json; OUTDIR/report.html "
+        "shows each file's panels coloured by class. With --scheduler the files run on a Dask "
+        "cluster. Exit status: 0 all "
         "files done, 3 some did not reach the tolerance (results written), 4 some failed, 2 bad "
         "arguments.")
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="file, glob pattern or folder")
@@ -22,6 +24,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="folder for the results (created; must not be an input folder)")
     p.add_argument("--workers", type=int, default=None, metavar="N",
                    help="worker processes (default: number of cores)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run the files on a Dask cluster: tcp://HOST:PORT (a running scheduler) "
+                        "or local:N (N local worker processes); needs pip install "
+                        "\"equiclass[dask]\" (see docs/cluster.md)")
     p.add_argument("--force", action="store_true", help="redo files whose output exists")
     p.add_argument("--time-limit", type=float, default=None, metavar="S",
                    help="seconds per file (default 600); the best result so far is written")
@@ -95,12 +101,16 @@ def run(args) -> int:
     if args.workers is not None and args.workers < 1:
         print("equiclass batch: --workers must be >= 1", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if args.workers is not None and args.scheduler is not None:
+        print("equiclass batch: --workers and --scheduler exclude each other (with local:N the "
+              "cluster has N workers)", file=sys.stderr)
+        return EXIT_BAD_INPUT
     previous = _stop_on_sigterm()
     try:
         rows = run_batch(args.inputs, args.outdir, _options(args), workers=args.workers,
                          force=args.force, fmt=args.fmt, write_json=args.json, layer=args.layer,
                          name=args.name, quads="refuse" if args.refuse_quads else "split",
-                         progress=False if args.quiet else None)
+                         progress=False if args.quiet else None, scheduler=args.scheduler)
     except (BatchError, OptionsError) as e:
         print(f"equiclass batch: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -111,7 +121,8 @@ def run(args) -> int:
         _restore(previous)
     if not args.quiet:
         print(format_table(rows))
-        print(f"\nsummary written to {args.outdir}/summary.csv and summary.json")
+        print(f"\nsummary written to {args.outdir}/summary.csv and summary.json; pictures in "
+              f"{args.outdir}/report.html")
     failed = [r for r in rows if r.get("status") == STATUS_FAILED]
     if failed:
         if args.quiet:

@@ -37,8 +37,8 @@ __all__ = ["collect_inputs", "plan_jobs", "run_batch", "BatchError", "Job", "SUM
            "INPUT_SUFFIXES", "format_table"]
 
 INPUT_SUFFIXES = (".3dm",) + MESH_SUFFIXES
-SUMMARY_FIELDS = ("file", "meshes", "faces", "classes", "max_gap", "deviation", "seconds",
-                  "status", "reason", "output")
+SUMMARY_FIELDS = ("file", "meshes", "faces", "classes", "custom", "max_gap", "deviation",
+                  "normal_change", "seconds", "status", "reason", "output")
 STATUS_OK, STATUS_NOT_CONVERGED, STATUS_SKIPPED, STATUS_FAILED = (
     "ok", "not converged", "skipped", "failed")
 _TMP_RE = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.tmp(\.[A-Za-z0-9]+)?$")
@@ -181,10 +181,19 @@ def _summarize(results: list) -> dict:
     classes = sum(int(r.n_classes) for _, r in results)
     gaps = [float(r.stats.get("max_gap", np.nan)) for _, r in results]
     devs = [float(r.stats.get("max_deviation", np.nan)) for _, r in results]
+    gap_pct = [float(r.stats.get("max_gap_percent", np.nan)) for _, r in results]
+    dev_pct = [float(r.stats.get("max_deviation_percent", np.nan)) for _, r in results]
+    normal = [float(r.stats.get("max_normal_change_deg", np.nan)) for _, r in results]
+    custom = sum(int(r.stats.get("custom_panels", 0) or 0) for _, r in results)
     conv = all(r.converged for _, r in results)
     warnings = [f"{n}: {w}" if len(results) > 1 else w for n, r in results for w in r.warnings]
-    return {"meshes": len(results), "faces": faces, "classes": classes,
-            "max_gap": max(gaps) if gaps else None, "deviation": max(devs) if devs else None,
+
+    def top(xs):
+        xs = [x for x in xs if x == x]
+        return max(xs) if xs else None
+    return {"meshes": len(results), "faces": faces, "classes": classes, "custom": custom,
+            "max_gap": top(gaps), "deviation": top(devs), "max_gap_percent": top(gap_pct),
+            "deviation_percent": top(dev_pct), "normal_change": top(normal),
             "converged": conv, "warnings": warnings,
             "objects": [{"name": n, "faces": int(len(r.faces)), "classes": int(r.n_classes),
                          "max_gap": r.stats.get("max_gap"),
@@ -214,14 +223,14 @@ def _default_signals() -> None:
 
 
 def _work(job: dict) -> dict:
-    """Process one file; never raises (errors come back as a failed row)."""
+    """Process one file in a local worker process; never raises (errors come back as a failed
+    row).  The engine stops itself at the time limit; an engine that has not returned ``grace``
+    seconds later is cancelled, then its process is stopped hard (the marker file tells the
+    parent why)."""
     _default_signals()
-    t0 = time.monotonic()
-    row = {"file": job["display"], "output": job["output_rel"], "status": STATUS_FAILED,
-           "reason": ""}
     limit = float(job["options"]["time_limit"])
     cancel = threading.Event()
-    grace = float(job["grace"]) if job.get("grace") is not None else max(15.0, 0.25 * limit)
+    grace = _grace(job)
     # the engine stops itself at the limit and returns its best result; the cancel event (which
     # gives no result) is only for an engine that overran by half the grace period
     soft = threading.Timer(limit + 0.5 * grace, cancel.set)
@@ -235,22 +244,46 @@ def _work(job: dict) -> dict:
         if job.get("marker"):
             Path(job["marker"]).unlink(missing_ok=True)
             Path(job["started"]).touch()
+        return run_one(job, cancel)
+    finally:
+        soft.cancel()
+        hard.cancel()
+
+
+def _grace(job: dict) -> float:
+    limit = float(job["options"]["time_limit"])
+    return float(job["grace"]) if job.get("grace") is not None else max(15.0, 0.25 * limit)
+
+
+def run_one(job: dict, cancel: Any) -> dict:
+    """Convert the file ``job["source"]`` into ``job["output"]`` (and ``job["extra_outputs"]``)
+    and return its summary row, with ``picture`` (the SVG of its panels, see
+    :func:`equiclass.io.report.panels_svg`) when it succeeded.  Never raises: errors come back
+    as a failed row with a reason.  Shared by the local worker processes and the cluster."""
+    t0 = time.monotonic()
+    row = {"file": job["display"], "output": job["output_rel"], "status": STATUS_FAILED,
+           "reason": ""}
+    try:
         results = _process(job, cancel)
         s = _summarize(results)
-        row.update({k: s[k] for k in ("meshes", "faces", "classes", "max_gap", "deviation")})
+        row.update({k: s[k] for k in ("meshes", "faces", "classes", "custom", "max_gap",
+                                      "deviation", "max_gap_percent", "deviation_percent",
+                                      "normal_change")})
         row["status"] = STATUS_OK if s["converged"] else STATUS_NOT_CONVERGED
         row["reason"] = "" if s["converged"] else "tolerance not reached within the limits; " \
                                                   "best result written"
         row["warnings"] = s["warnings"]
         row["objects"] = s["objects"]
+        try:
+            from .report import panels_svg
+            row["picture"] = panels_svg(results)
+        except Exception:  # noqa: BLE001 - a picture is a nicety, never a failed file
+            row["picture"] = ""
     except Exception as e:  # noqa: BLE001 - a worker reports, never dies of an error
         row["reason"] = _reason(e)
         prefix = Path(job["source"]).name + ": "
         if row["reason"].startswith(prefix):  # the summary names the file already
             row["reason"] = row["reason"][len(prefix):]
-    finally:
-        soft.cancel()
-        hard.cancel()
     row["seconds"] = round(time.monotonic() - t0, 3)
     return row
 
@@ -410,25 +443,31 @@ def run_batch(inputs: Sequence[str], outdir: Any, options: Any = None, *,
               write_json: bool = False, layer: Optional[str] = None, name: Optional[str] = None,
               quads: str = "split", progress: Optional[bool] = None,
               on_file: Optional[Callable[[dict], None]] = None,
-              grace: Optional[float] = None) -> list:
+              grace: Optional[float] = None, scheduler: Optional[str] = None,
+              cluster_options: Optional[dict] = None) -> list:
     """Run a batch and return the summary rows (one dict per input, keys ``SUMMARY_FIELDS``
-    plus ``warnings`` and ``objects``), in file order.  ``summary.csv`` / ``summary.json`` are
-    written to ``outdir``.  ``options["time_limit"]`` is the per-file limit.
+    plus ``warnings``, ``objects`` and ``outputs``), in file order.  ``summary.csv``,
+    ``summary.json`` and ``report.html`` are written to ``outdir``.  ``options["time_limit"]``
+    is the per-file limit.
 
     A worker whose engine has not returned ``grace`` seconds after the time limit (default
     max(15 s, a quarter of the limit)) is stopped and its file reported as failed.
     ``on_file(row)`` is called in this process as each file finishes.
 
-    Raises BatchError / OptionsError before anything runs when the batch cannot start.
+    ``scheduler``: run the files on a Dask cluster instead of local worker processes:
+    ``"tcp://host:8786"`` (a running scheduler) or ``"local:N"`` (a LocalCluster of N worker
+    processes started for this batch); see :mod:`equiclass.cluster` (``cluster_options`` are
+    passed to it).  The files are read here and sent as bytes, their outputs come back and are
+    written here: the workers need no access to these folders.
+
+    Raises BatchError / OptionsError before anything runs when the batch cannot start (also
+    when the cluster cannot be reached or runs another equiclass version).
     """
     opts: Options = parse_options(options)
     out = Path(outdir)
     if out.exists() and not out.is_dir():
         raise BatchError(f"the output {out} exists and is not a folder")
     jobs = plan_jobs(inputs, out, fmt=fmt, write_json=write_json)
-    out.mkdir(parents=True, exist_ok=True)
-    _clean_temp(out)
-    marks = out / _MARK_DIR
     prev = _previous_rows(out)
     rows: list = []
     todo: list = []
@@ -439,11 +478,96 @@ def run_batch(inputs: Sequence[str], outdir: Any, options: Any = None, *,
         elif not force and j.output.exists() and all(p.exists() for p in j.extra_outputs):
             r = dict(prev.get(_rel(j.output, out), {}))
             r.update({"file": j.display, "output": _rel(j.output, out), "status": STATUS_SKIPPED,
-                      "reason": "output exists (use --force to redo)"})
+                      "reason": "output exists (use --force to redo)",
+                      "outputs": _outputs_rel(j, out)})
             r.setdefault("seconds", 0.0)
             rows.append(r)
         else:
             todo.append(j)
+    session = None
+    if scheduler is not None and todo:
+        from .. import cluster  # needs the optional dask extra: imported only when asked for
+        try:
+            session = cluster.connect(scheduler, **(cluster_options or {}))
+        except cluster.ClusterError as e:
+            raise BatchError(str(e)) from None
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        _clean_temp(out)
+        return _run(jobs, todo, rows, out, opts, session=session, workers=workers,
+                    layer=layer, name=name, quads=quads, progress=progress, on_file=on_file,
+                    grace=grace)
+    finally:
+        if session is not None:
+            session.close()
+
+
+def _outputs_rel(j: Job, out: Path) -> list:
+    return [_rel(j.output, out)] + [_rel(p, out) for p in j.extra_outputs]
+
+
+def _write_returned(row: dict, job: dict) -> None:
+    """Write the output bytes a cluster worker sent back (``row["files"]``, in the order of
+    ``job["extra_outputs"] + [job["output"]]``: the primary output last, so that when it exists
+    every output of the file does).  A failed write turns the row into a failed one."""
+    files = row.pop("files", None) or []
+    if row.get("status") == STATUS_FAILED:
+        return
+    targets = [Path(p) for p in job["extra_outputs"]] + [Path(job["output"])]
+    try:
+        if len(files) != len(targets) or any(not d for d in files):
+            raise OSError("the worker sent back no output")
+        for path, data in zip(targets, files):
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_bytes(path, data, inputs=[job["source"]])
+    except (OSError, ValueError) as e:
+        row.update({"status": STATUS_FAILED, "reason": f"cannot write the output: {e}"})
+        row.pop("picture", None)
+
+
+def write_bytes(path: Any, data: bytes, *, inputs: Sequence = ()) -> Path:
+    """Write ``data`` to ``path`` atomically (the io layer's one atomic writer)."""
+    from .meshfile import atomic_write
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+    return atomic_write(path, write, inputs=inputs)
+
+
+class _Report:
+    """The pictures of the batch (this run's and those of the previous report for the files
+    skipped now) and ``report.html``, rewritten at most every few seconds during the run (so a
+    killed batch leaves a useful one) and at the end."""
+
+    def __init__(self, out: Path, options: dict, skipped: Sequence[dict]):
+        from .report import previous_pictures
+        self.out, self.options, self.last = out, options, time.monotonic()
+        old = previous_pictures(out) if skipped else {}
+        self.pictures = {r["output"]: old[r["output"]] for r in skipped
+                         if r.get("output") in old}
+
+    def keep(self, row: dict) -> None:
+        svg = row.pop("picture", None)
+        if svg and row.get("status") != STATUS_FAILED and row.get("output"):
+            self.pictures[row["output"]] = svg
+
+    def write(self, rows: list, final: bool, *, every: float = 0.0) -> None:
+        from .report import write_report
+        if every and time.monotonic() - self.last < every:
+            return
+        self.last = time.monotonic()
+        try:
+            write_report(self.out, rows, self.pictures, options=self.options, complete=final)
+        except OSError:
+            pass
+
+
+def _run(jobs, todo, rows, out, opts, *, session, workers, layer, name, quads, progress,
+         on_file, grace) -> list:
+    marks = out / _MARK_DIR
     bar = _Bar(len(jobs), enabled=progress)
     for r in rows:
         bar.step(f"{r['file']} {r['status']}")
@@ -454,20 +578,64 @@ def run_batch(inputs: Sequence[str], outdir: Any, options: Any = None, *,
                           "options": opts.to_dict(), "layer": layer, "name": name,
                           "quads": quads, "marker": str(marks / (j.key + ".stopped")),
                           "started": str(marks / (j.key + ".started")),
-                          "output_rel": _rel(j.output, out), "grace": grace}
-    if todo:
+                          "output_rel": _rel(j.output, out), "grace": grace,
+                          "outputs": _outputs_rel(j, out)}
+    if todo and session is None:
         marks.mkdir(exist_ok=True)
     n_workers = max(1, min(int(workers or os.cpu_count() or 1), len(todo) or 1))
+    by_display = {p["display"]: p for p in payload.values()}
+    report = _Report(out, opts.to_dict(), [r for r in rows if r.get("status") == STATUS_SKIPPED])
 
     def finish(row: dict) -> None:
+        job = by_display.get(row.get("file"))
+        if job is not None:
+            if "files" in row:
+                _write_returned(row, job)
+            if row.get("status") != STATUS_FAILED:
+                row["outputs"] = list(job["outputs"])
+        report.keep(row)
         rows.append(row)
         bar.step(f"{row['file']} {row['status']}")
         try:
             _write_summary(out, rows, opts.to_dict(), final=False)
         except OSError:
             pass
+        report.write(rows, False, every=5.0)
         if on_file is not None:
             on_file(row)
+
+    def fail(k: str, reason: str) -> None:
+        finish({"file": payload[k]["display"], "output": payload[k]["output_rel"],
+                "status": STATUS_FAILED, "reason": reason})
+
+    final = False
+    try:
+        if session is not None:
+            session.run_batch(payload, finish)
+        else:
+            _run_local(payload, n_workers, finish, fail)
+        final = True
+    finally:
+        bar.close()
+        _clean_temp(out)
+        try:
+            for p in list(marks.glob("*.stopped")) + list(marks.glob("*.started")):
+                p.unlink()
+            marks.rmdir()
+        except OSError:
+            pass
+        order = {j.display: i for i, j in enumerate(jobs)}
+        rows.sort(key=lambda r: order.get(r["file"], len(order)))
+        if not final:
+            report.write(rows, False)
+    _write_summary(out, rows, opts.to_dict(), final=True)
+    report.write(rows, True)
+    return rows
+
+
+def _run_local(payload: dict, n_workers: int, finish: Callable, fail: Callable) -> None:
+    """Run the files in local worker processes; a file whose worker died is redone alone, and
+    failed when it kills that worker too."""
 
     def run_pool(keys: list, n: int) -> list:
         """Run ``keys`` in a pool of ``n`` workers; return the keys lost to a broken pool."""
@@ -501,45 +669,27 @@ def run_batch(inputs: Sequence[str], outdir: Any, options: Any = None, *,
         ex.shutdown(wait=True)
         return lost
 
-    def fail(k: str, reason: str) -> None:
-        finish({"file": payload[k]["display"], "output": payload[k]["output_rel"],
-                "status": STATUS_FAILED, "reason": reason})
-
-    try:
-        parallel, isolated = [j.key for j in todo], []
-        while parallel or isolated:
-            alone = not parallel
-            keys = [isolated.pop(0)] if alone else parallel
-            if not alone:
-                parallel = []
-            lost = run_pool(keys, 1 if alone else n_workers)
-            started_any = False
-            for k in sorted(lost):
-                stopped, started = Path(payload[k]["marker"]), Path(payload[k]["started"])
-                if stopped.exists():
-                    fail(k, stopped.read_text(encoding="utf-8", errors="replace").strip())
-                elif alone:
-                    fail(k, "the worker process crashed on this file (damaged file?)")
-                elif started.exists():
-                    started_any = True
-                    isolated.append(k)  # was running when a worker died: redo it alone
-                else:
-                    parallel.append(k)  # never started: back to the pool
-            if lost and not alone and not started_any and not any(
-                    Path(payload[k]["marker"]).exists() for k in lost):
-                for k in parallel:
-                    fail(k, "worker processes could not be started")
-                parallel = []
-    finally:
-        bar.close()
-        _clean_temp(out)
-        try:
-            for p in list(marks.glob("*.stopped")) + list(marks.glob("*.started")):
-                p.unlink()
-            marks.rmdir()
-        except OSError:
-            pass
-    order = {j.display: i for i, j in enumerate(jobs)}
-    rows.sort(key=lambda r: order.get(r["file"], len(order)))
-    _write_summary(out, rows, opts.to_dict(), final=True)
-    return rows
+    parallel, isolated = list(payload), []
+    while parallel or isolated:
+        alone = not parallel
+        keys = [isolated.pop(0)] if alone else parallel
+        if not alone:
+            parallel = []
+        lost = run_pool(keys, 1 if alone else n_workers)
+        started_any = False
+        for k in sorted(lost):
+            stopped, started = Path(payload[k]["marker"]), Path(payload[k]["started"])
+            if stopped.exists():
+                fail(k, stopped.read_text(encoding="utf-8", errors="replace").strip())
+            elif alone:
+                fail(k, "the worker process crashed on this file (damaged file?)")
+            elif started.exists():
+                started_any = True
+                isolated.append(k)  # was running when a worker died: redo it alone
+            else:
+                parallel.append(k)  # never started: back to the pool
+        if lost and not alone and not started_any and not any(
+                Path(payload[k]["marker"]).exists() for k in lost):
+            for k in parallel:
+                fail(k, "worker processes could not be started")
+            parallel = []
