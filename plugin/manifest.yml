@@ -1,17 +1,23 @@
-# Yak package manifest (Rhino 8 package manager).  The package carries the script command and its
-# transport module; both need the equiclass server, installed separately with pip (docs/grasshopper.md).
-# Build on a Rhino 8 machine from a folder holding this file and the two .py files:
-#   "C:\Program Files\Rhino 8\System\yak.exe" build --platform any
+# Yak package manifest (Rhino 8 package manager).  Build the package with
+#   python plugin/build_yak.py
+# which copies this file, the two .py files, the icon and a read-me into a clean folder and runs
+# "yak build --platform any" there (or zips the folder when Rhino's Yak tool is not installed).
 name: equiclass
 version: 0.1.0
 authors:
   - equiclass developers
 description: >
-  Turn a triangle mesh into a few panel types: the EquiclassDiscretize command sends the selected
-  meshes to the local equiclass server (Singh & Schaefer 2010, "Triangle Surfaces with Discrete
-  Equivalence Classes") and bakes the optimized mesh, one layer per panel class and the flat
-  outlines with their quantities.  Requires the equiclass server (pip install equiclass;
-  equiclass serve).
+  The EquiclassDiscretize command for Rhino 8 as Python 3 script files
+  (equiclass_discretize.py and its helper equiclass_transport.py), with an icon and a
+  read-me. The package holds no compiled plug-in (.rhp), so it does not register a
+  command by itself: add the alias EquiclassDiscretize once, as misc/README.txt says.
+  The command sends the selected triangle meshes to the local equiclass server
+  (Singh & Schaefer 2010, "Triangle Surfaces with Discrete Equivalence Classes") and
+  bakes the optimized mesh, a layer per panel class, the flat outlines with their
+  quantities, the panel labels and the sheet layouts. It needs the equiclass server,
+  installed separately: pip install equiclass, then equiclass serve.
+url: https://pypi.org/project/equiclass/
+icon: icon.png
 keywords:
   - panelization
   - mesh

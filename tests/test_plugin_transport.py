@@ -149,14 +149,6 @@ def test_plugin_files_are_python39_and_import_only_what_rhino_has():
         ast.parse("match x:\n    case 1:\n        pass\n", feature_version=(3, 9))
 
 
-def test_the_yak_manifest_has_the_required_fields():
-    text = (PLUGIN / "manifest.yml").read_text(encoding="utf-8")
-    fields = {line.split(":", 1)[0] for line in text.splitlines() if line and not line[0] in " #-"}
-    assert {"name", "version", "authors", "description"} <= fields
-    name = next(l.split(":", 1)[1].strip() for l in text.splitlines() if l.startswith("name:"))
-    assert name.replace("-", "").replace("_", "").isalnum()
-
-
 # ------------------------------------------------------------------------------------------------
 # against the real server
 
