@@ -1,6 +1,16 @@
-"""Hops round trip through a real server: decode / solve / encode, for about 3k and 50k faces.
+"""Hops round trip through a real server: decode / solve / encode, for about 3k and 50k faces;
+and the throughput of concurrent Hops clients (``--throughput``).
 
     python bench/bench_hops.py [--faces 3000 50000] [--budget 30] [--tolerance 0.05]
+    python bench/bench_hops.py --throughput [--clients 1 8] [--seconds 40] [--workers 0]
+                               [--compare OTHER_PYTHON]
+
+``--throughput`` starts ``equiclass serve`` in its own process (so that the clients do not share
+its interpreter), sends Hops solves of a 676-face roof (26 x 13 cells) from 1 and from 8 client
+threads for --seconds each, every request with its own tolerance (no cache hits), and prints
+solves/s, latency and errors per client count, and the ratio to one client.  ``--compare`` runs
+the same with another interpreter (e.g. an older equiclass installed in another venv), printed
+beside, with the ratio new/old.
 
 Starts the server on waitress at a free 127.0.0.1 port, sends each mesh as Hops does (one
 ``POST /solve``), and prints one row per mesh:
@@ -29,6 +39,7 @@ import sys
 import time
 import urllib.error
 import urllib.request
+from typing import Optional
 
 import numpy as np
 
@@ -156,6 +167,156 @@ def print_table(rows: list) -> None:
         print(line)
 
 
+# --------------------------------------------------------------------------------------------
+# throughput of concurrent clients
+
+
+def roof(nx: int = 26, ny: int = 13, span: float = 12_000.0, rise: float = 1_800.0):
+    """A barrel-vault roof of nx x ny cells, 2 nx ny triangles (676 for 26 x 13), in mm."""
+    xs = np.linspace(0.0, span, nx + 1)
+    ys = np.linspace(0.0, span / 2, ny + 1)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    Z = rise * np.sin(np.pi * Y / ys[-1]) * (1.0 + 0.15 * np.cos(2 * np.pi * X / span))
+    V = np.stack([X, Y, Z], -1).reshape(-1, 3)
+    idx = np.arange((nx + 1) * (ny + 1)).reshape(nx + 1, ny + 1)
+    a, b = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel()
+    c, d = idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    F = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]).astype(np.int64)
+    return V, F
+
+
+def start_server(python: str, workers: int, threads: int = 16) -> tuple:
+    """``python -m equiclass serve --port 0`` in its own process -> (process, base url)."""
+    import re
+    import subprocess
+    cmd = [python, "-m", "equiclass", "serve", "--port", "0", "--threads", str(threads),
+           "--hops-budget", "60"]
+    if workers is not None:
+        cmd += ["--workers", str(workers)]
+    env = dict(os.environ)
+    env.pop("PYTHONPATH", None)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                            env=env)
+    deadline = time.monotonic() + 60
+    url = None
+    while time.monotonic() < deadline and url is None:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        m = re.search(r"compute server on (http://[^/ ]+)/", line)
+        if m:
+            url = m.group(1)
+    if url is None:
+        proc.kill()
+        raise RuntimeError(f"{python}: the server did not start")
+    # wait until it answers (and, for a pool, until its solver processes are up)
+    for _ in range(600):
+        try:
+            with urllib.request.urlopen(url + "/health", timeout=2) as r:
+                h = json.loads(r.read())
+            sv = h.get("solvers")
+            if sv is None or sv.get("alive", sv.get("workers")) >= sv.get("workers", 1):
+                break
+        except OSError:
+            pass
+        time.sleep(0.1)
+    return proc, url
+
+
+def throughput(python: str, clients_list, seconds: float, workers) -> list:
+    """[{clients, solves, errors, seconds, rate, p50, p90}] for one server."""
+    import threading
+    V, F = roof()
+    proc, base = start_server(python, workers)
+    rows = []
+    try:
+        def send(method, u, body, headers):
+            req = urllib.request.Request(u, data=body, headers=headers, method=method)
+            try:
+                with urllib.request.urlopen(req, timeout=300) as r:
+                    timing.t = r.headers.get("Server-Timing", "")
+                    return r.status, r.headers.get("Content-Type", ""), r.read()
+            except urllib.error.HTTPError as e:
+                timing.t = ""
+                return e.code, e.headers.get("Content-Type", ""), e.read()
+        timing = threading.local()
+        h = HopsEmulator(send, base + "/discretize")
+        h.connect()
+        mesh = rhino_mesh(V, F)
+        template = json.dumps(h.build_request({"Mesh": mesh, "Tolerance": 0.123456,
+                                               "MaxClasses": 60}), separators=(",", ":"))
+        assert "0.123456" in template
+        counter = iter(range(10**9))
+        lock = threading.Lock()
+
+        def body() -> bytes:
+            with lock:
+                i = next(counter)
+            # a distinct tolerance per request: no cache hits
+            return template.replace("0.123456", f"{0.25 + 1e-4 * i:.6f}").encode()
+
+        send("POST", h.solve_url(), body(), {"Content-Type": "application/json"})  # warm up
+        for n in clients_list:
+            lat, errors, solve_s, other_s = [], [], [], []
+            stop = time.perf_counter() + seconds
+
+            def client():
+                while time.perf_counter() < stop:
+                    t0 = time.perf_counter()
+                    status, _, raw = send("POST", h.solve_url(), body(),
+                                          {"Content-Type": "application/json"})
+                    dt = time.perf_counter() - t0
+                    tm = server_timing(getattr(timing, "t", ""))
+                    with lock:
+                        if status == 200 and not json.loads(raw).get("errors"):
+                            lat.append(dt)
+                            if "solve" in tm:
+                                solve_s.append(tm["solve"])
+                                other_s.append(tm.get("decode", 0.0) + tm.get("encode", 0.0))
+                        else:
+                            errors.append(status)
+            t0 = time.perf_counter()
+            ts = [threading.Thread(target=client) for _ in range(n)]
+            for t in ts:
+                t.start()
+            for t in ts:
+                t.join()
+            wall = time.perf_counter() - t0
+            lat.sort()
+            rows.append({"clients": n, "solves": len(lat), "errors": len(errors),
+                         "seconds": wall, "rate": len(lat) / wall,
+                         "p50": lat[len(lat) // 2] if lat else float("nan"),
+                         "p90": lat[int(0.9 * (len(lat) - 1))] if lat else float("nan"),
+                         "solve": float(np.mean(solve_s)) if solve_s else float("nan"),
+                         "server": float(np.mean(other_s)) if other_s else float("nan")})
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except Exception:
+            proc.kill()
+    return rows
+
+
+def print_throughput(rows: list, old: Optional[list] = None) -> None:
+    one = rows[0]["rate"] if rows and rows[0]["rate"] else float("nan")
+    head = f"{'clients':>7}  {'solves':>6}  {'errors':>6}  {'solves/s':>8}  {'vs 1':>5}  " \
+           f"{'p50 s':>6}  {'p90 s':>6}  {'solve s':>7}  {'dec+enc s':>9}"
+    if old:
+        head += f"  {'old solves/s':>12}  {'old vs 1':>8}  {'new/old':>7}"
+    print(head)
+    old_one = old[0]["rate"] if old and old[0]["rate"] else float("nan")
+    for i, r in enumerate(rows):
+        line = (f"{r['clients']:>7d}  {r['solves']:>6d}  {r['errors']:>6d}  {r['rate']:>8.2f}  "
+                f"{r['rate'] / one:>5.2f}  {r['p50']:>6.2f}  {r['p90']:>6.2f}  "
+                f"{r['solve']:>7.2f}  {r['server']:>9.2f}")
+        if old:
+            o = old[i]
+            line += (f"  {o['rate']:>12.2f}  {o['rate'] / old_one:>8.2f}  "
+                     f"{r['rate'] / o['rate'] if o['rate'] else float('nan'):>7.2f}")
+        print(line)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--faces", type=int, nargs="+", default=[3000, 50000],
@@ -167,7 +328,23 @@ def main(argv=None) -> int:
                    help="Hops time budget of the server, seconds (default 30)")
     p.add_argument("--tolerance", type=float, default=0.05, help="Tolerance input, %% of diagonal")
     p.add_argument("--max-classes", type=int, default=200)
+    p.add_argument("--throughput", action="store_true",
+                   help="measure solves/s of concurrent Hops clients instead")
+    p.add_argument("--clients", type=int, nargs="+", default=[1, 8])
+    p.add_argument("--seconds", type=float, default=40.0, help="per client count (--throughput)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="the server's --workers (default: its own default)")
+    p.add_argument("--compare", metavar="PYTHON", default=None,
+                   help="also measure the server of this interpreter (e.g. an older version)")
     a = p.parse_args(argv)
+    if a.throughput:
+        print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}, "
+              f"{os.cpu_count()} cores; roof of {len(roof()[1])} faces, {a.seconds:g} s per row")
+        rows = throughput(sys.executable, a.clients, a.seconds, a.workers)
+        old = throughput(a.compare, a.clients, a.seconds, None) if a.compare else None
+        print_throughput(rows, old)
+        print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+        return 0
     mesh_list = ([(f"grid {n}", *grid(n)) for n in a.faces] if a.generated
                  else meshes(a.mesh, a.faces))
     rows = run(mesh_list, a.budget, a.tolerance, a.max_classes)

@@ -148,6 +148,11 @@ class SolveExecutor:
     def shutdown(self, wait: bool = True) -> None:
         pass
 
+    def call(self, fn: Callable, *args) -> Any:
+        """``fn(*args)`` where the solves run, for the CPU-heavy parts of an answer (nesting,
+        encoding); ``fn`` is a module-level function.  This base runs it in the calling thread."""
+        return fn(*args)
+
     def start(self) -> None:
         """Start the workers now rather than at the first solve (optional)."""
 
@@ -203,7 +208,7 @@ class InlineExecutor(SolveExecutor):
 def _worker_main(conn, cancel_flag) -> None:
     """A worker process: solve what the server sends, answer on the same pipe.
 
-    Messages in:  ("solve", vertices, faces, options, initial) | ("stop",)
+    Messages in:  ("solve", vertices, faces, options, initial) | ("call", fn, args) | ("stop",)
     Messages out: ("ready", pid) | ("progress", dict) | ("done", Result)
                   | ("error", pickled exception or None, type name, message, traceback text)
     ``cancel_flag`` (a multiprocessing Event) is set by the server to stop the current solve."""
@@ -215,14 +220,17 @@ def _worker_main(conn, cancel_flag) -> None:
                 msg = conn.recv()
             except (EOFError, OSError):
                 return
-            if not msg or msg[0] != "solve":
+            if not msg or msg[0] not in ("solve", "call"):
                 return
-            _, V, F, options, initial = msg
 
             def sink(d: dict) -> None:
                 conn.send(("progress", d))
             try:
-                r = run_solve(V, F, options, initial, sink, cancel_flag.is_set)
+                if msg[0] == "call":
+                    r = msg[1](*msg[2])
+                else:
+                    _, V, F, options, initial = msg
+                    r = run_solve(V, F, options, initial, sink, cancel_flag.is_set)
             except BaseException as e:  # noqa: B902 - every failure is reported to the server
                 try:
                     blob = pickle.dumps(e)
@@ -243,10 +251,15 @@ _SPAWN_LOCK = threading.Lock()
 
 
 class _Task:
-    __slots__ = ("handle", "args", "progress", "time_limit")
+    __slots__ = ("handle", "message", "progress", "time_limit")
 
-    def __init__(self, handle, args, progress, time_limit):
-        self.handle, self.args, self.progress, self.time_limit = handle, args, progress, time_limit
+    def __init__(self, handle, message, progress, time_limit):
+        self.handle, self.message, self.progress = handle, message, progress
+        self.time_limit = time_limit
+
+    @property
+    def is_solve(self) -> bool:
+        return self.message[0] == "solve"
 
 
 class _Slot:
@@ -332,10 +345,12 @@ class _Slot:
         except WorkerLost:
             log.exception("could not start solver process %d", self.index)
         while True:
-            task = pool._tasks.get()
+            _, _, task = pool._tasks.get()
             if task is None:
                 self.stop()
                 return
+            if task.is_solve:
+                pool._dequeued()
             if not task.handle._start():
                 continue
             try:
@@ -358,7 +373,7 @@ class _Slot:
         self.solves += 1
         pid = self.proc.pid
         try:
-            self.conn.send(("solve",) + task.args)
+            self.conn.send(task.message)
         except (OSError, ValueError, pickle.PicklingError) as e:
             if isinstance(e, pickle.PicklingError):
                 raise
@@ -454,7 +469,10 @@ class ProcessExecutor(SolveExecutor):
         self.ctx = mp.get_context(start_method)
         # the slots take tasks as they free up, so the queue holds only waiting solves; the
         # bound is enforced in submit (a Queue of maxsize 0 would be unbounded)
-        self._tasks: queue.Queue = queue.Queue()
+        # (priority, sequence, task): calls (short, they finish an answer) before waiting solves
+        self._tasks: queue.PriorityQueue = queue.PriorityQueue()
+        self._seq = 0
+        self._waiting = 0
         self._lock = threading.Lock()
         self._started = False
         self._closed = False
@@ -469,7 +487,16 @@ class ProcessExecutor(SolveExecutor):
         for s in self._slots:
             s.thread.start()
     def waiting(self) -> int:
-        return self._tasks.qsize()
+        """Solves waiting for a free worker."""
+        return self._waiting
+
+    def _dequeued(self) -> None:
+        with self._lock:
+            self._waiting -= 1
+
+    def _put(self, priority: int, task: Optional[_Task]) -> None:
+        self._seq += 1
+        self._tasks.put((priority, self._seq, task))
 
     def busy(self) -> int:
         return sum(1 for s in self._slots if s.busy_since is not None)
@@ -486,17 +513,31 @@ class ProcessExecutor(SolveExecutor):
             self.start()
         with self._lock:
             idle = self.workers - self.busy()
-            if self._tasks.qsize() >= self.queue_size + max(0, idle):
+            if self._waiting >= self.queue_size + max(0, idle):
                 self.refused += 1
                 h._set_exception(Busy(
-                    f"all {self.workers} solver processes are busy and {self._tasks.qsize()} "
+                    f"all {self.workers} solver processes are busy and {self._waiting} "
                     f"solves are waiting (limit {self.queue_size}); try again in a few seconds",
                     retry_after=self._retry_after()))
                 return h
             tl = float(options.get("time_limit") or 600.0)
-            self._tasks.put(_Task(h, (vertices, faces, options, initial),
-                                  _safe_progress(progress), tl))
+            self._waiting += 1
+            self._put(1, _Task(h, ("solve", vertices, faces, options, initial),
+                               _safe_progress(progress), tl))
         return h
+
+    def call(self, fn: Callable, *args) -> Any:
+        """``fn(*args)`` in a worker process, ahead of the waiting solves."""
+        h = SolveHandle()
+        with self._lock:
+            closed, started = self._closed, self._started
+        if closed:
+            return fn(*args)
+        if not started:
+            self.start()
+        with self._lock:
+            self._put(0, _Task(h, ("call", fn, args), None, 120.0))
+        return h.result()
 
     def _retry_after(self) -> float:
         now = time.monotonic()
@@ -522,7 +563,7 @@ class ProcessExecutor(SolveExecutor):
         # fail what is still waiting, stop what runs
         while True:
             try:
-                t = self._tasks.get_nowait()
+                _, _, t = self._tasks.get_nowait()
             except queue.Empty:
                 break
             if t is not None:
@@ -532,8 +573,9 @@ class ProcessExecutor(SolveExecutor):
                 s.flag.set()
         if not started:
             return
-        for _ in self._slots:
-            self._tasks.put(None)
+        with self._lock:
+            for _ in self._slots:
+                self._put(2, None)
         if wait:
             for s in self._slots:
                 s.thread.join(10)

@@ -157,53 +157,67 @@ class MeshAnswer:
     warnings: list = field(default_factory=list)
 
 
-def _geometry_outputs(out: Outcome) -> dict:
-    """Encoded geometry of a result, built once per cached result."""
+def build_geometry(r) -> dict:
+    """The encoded geometry outputs of a Result (module level: it runs in a solver process):
+    {"Mesh", "Panels": rhino3dm JSON strings, "Outlines": [str], "outline_points": [[x, y, z]]}."""
     from ..io import rhino as rh
-    r = out.result
-
-    def build():
-        from ..io.outlines import layout_outlines
-        mesh = rh.arrays_to_mesh(r.vertices, r.faces)
-        P = np.asarray(r.panels, float).reshape(-1, 3)
-        m = len(r.faces)
-        k = len(r.classes)
-        panels = rh.colored_mesh(P, np.arange(3 * m, dtype=np.int64).reshape(m, 3),
-                                 np.asarray(r.labels, np.int64), rh.class_colors(k))
-        V = np.asarray(r.vertices, float)
-        bbox = (V.min(0), V.max(0)) if len(V) else None
-        flat = [np.asarray(o, float) for o in layout_outlines(r.classes, bbox=bbox)]
-        outlines = [rh.polyline_curve(o, closed=True) for o in flat]
-        return {"Mesh": rh.encode_json(mesh), "Panels": rh.encode_json(panels),
-                "Outlines": [rh.encode_json(c) for c in outlines],
-                "outline_points": [o.tolist() for o in flat]}
-    return out.entry.extra("hops_geometry", build)
+    from ..io.outlines import layout_outlines
+    mesh = rh.arrays_to_mesh(r.vertices, r.faces)
+    P = np.asarray(r.panels, float).reshape(-1, 3)
+    m = len(r.faces)
+    k = len(r.classes)
+    panels = rh.colored_mesh(P, np.arange(3 * m, dtype=np.int64).reshape(m, 3),
+                             np.asarray(r.labels, np.int64), rh.class_colors(k))
+    V = np.asarray(r.vertices, float)
+    bbox = (V.min(0), V.max(0)) if len(V) else None
+    flat = [np.asarray(o, float) for o in layout_outlines(r.classes, bbox=bbox)]
+    outlines = [rh.polyline_curve(o, closed=True) for o in flat]
+    return {"Mesh": rh.encode_json(mesh), "Panels": rh.encode_json(panels),
+            "Outlines": [rh.encode_json(c) for c in outlines],
+            "outline_points": [o.tolist() for o in flat]}
 
 
-def _sheet_outputs(out: Outcome, req: Optional[SolveRequest]) -> dict:
-    """The Sheets output of a result in the document's units, built once per result and units:
+def build_sheets(r, units: str, outlines: list, max_panels: int = HOPS_MAX_NESTED_PANELS) -> dict:
+    """The Sheets output of a Result in ``units``, nesting at most ``max_panels`` panels (module
+    level: it runs in a solver process):
     {"Sheets": [encoded curves], "summary": nesting summary or None, "warnings": [str]}."""
     from ..io import rhino as rh
     from ..io.sheets import default_sheet, mm_per_unit, nest_for_model, placed_sheets, sheet_gap
-    r = out.result
+    warnings = []
+    if mm_per_unit(units) is None:
+        warnings.append(f"the document units {units!r} are not known here: the Sheets output "
+                        f"uses a {default_sheet('mm')[0]:g} x {default_sheet('mm')[1]:g} sheet")
+    layout, more = nest_for_model(r, None, units, max_panels=max_panels)
+    warnings += more
+    if layout is None or not layout.n_sheets:
+        return {"Sheets": [], "summary": None, "warnings": warnings}
+    V = np.asarray(r.vertices, float)
+    right = [float(V[:, 0].max())] + [max(p[0] for p in o) for o in outlines]
+    polys, _ = placed_sheets(layout, max(right) + sheet_gap(layout), float(V[:, 1].min()))
+    return {"Sheets": [rh.encode_json(rh.polyline_curve(p, closed=True)) for p in polys],
+            "summary": layout.summary(), "warnings": warnings}
+
+
+def _where_solves_run(out: Outcome, fn, *args):
+    """fn(*args) on the solver's executor (a worker process), or here without one."""
+    ex = getattr(out, "executor", None)
+    return ex.call(fn, *args) if ex is not None else fn(*args)
+
+
+def _geometry_outputs(out: Outcome) -> dict:
+    """Encoded geometry of a result, built once per cached result."""
+    return out.entry.extra("hops_geometry",
+                           lambda: _where_solves_run(out, build_geometry, out.result))
+
+
+def _sheet_outputs(out: Outcome, req: Optional[SolveRequest]) -> dict:
+    """The Sheets output of a result in the document's units, built once per result and units
+    (cached with the result: a re-solve that hits the cache gets them at once)."""
     units = req.model_units if req is not None and req.model_units else "Millimeters"
     outlines = _geometry_outputs(out)["outline_points"]   # not inside build: the entry's lock is held
-
-    def build():
-        warnings = []
-        if mm_per_unit(units) is None:
-            warnings.append(f"the document units {units!r} are not known here: the Sheets output "
-                            f"uses a {default_sheet('mm')[0]:g} x {default_sheet('mm')[1]:g} sheet")
-        layout, more = nest_for_model(r, None, units, max_panels=HOPS_MAX_NESTED_PANELS)
-        warnings += more
-        if layout is None or not layout.n_sheets:
-            return {"Sheets": [], "summary": None, "warnings": warnings}
-        V = np.asarray(r.vertices, float)
-        right = [float(V[:, 0].max())] + [max(p[0] for p in o) for o in outlines]
-        polys, _ = placed_sheets(layout, max(right) + sheet_gap(layout), float(V[:, 1].min()))
-        return {"Sheets": [rh.encode_json(rh.polyline_curve(p, closed=True)) for p in polys],
-                "summary": layout.summary(), "warnings": warnings}
-    return out.entry.extra(f"hops_sheets:{str(units).strip().lower()}", build)
+    return out.entry.extra(f"hops_sheets:{str(units).strip().lower()}",
+                           lambda: _where_solves_run(out, build_sheets, out.result, units, outlines,
+                                                     HOPS_MAX_NESTED_PANELS))
 
 
 def _sheets_line(summary: Optional[dict], req: Optional[SolveRequest]) -> Optional[str]:

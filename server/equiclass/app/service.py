@@ -131,6 +131,8 @@ class Outcome:
     seconds: float
     warnings: list
     time_limit: float
+    #: where the CPU-heavy parts of the answer (encoding, nesting) run: the solver's executor
+    executor: Any = None
 
     @property
     def result(self):
@@ -209,7 +211,8 @@ class Solver:
         entry = self.cache.get(key, nominal)
         if entry is not None:
             return Outcome(entry, True, time.perf_counter() - t0,
-                           _merge_warnings(vm.warnings, entry.result.warnings), opts.time_limit)
+                           _merge_warnings(vm.warnings, entry.result.warnings), opts.time_limit,
+                           self.executor)
         # the same mesh solved with other options: a warm start (vertices, labels, classes)
         initial = None
         if engine_accepts_initial():
@@ -228,7 +231,8 @@ class Solver:
             raise Cancelled("cancelled")
         entry = self.cache.put(key, result, nominal, mesh=mkey)
         return Outcome(entry, False, time.perf_counter() - t0,
-                       _merge_warnings(vm.warnings, result.warnings), opts.time_limit)
+                       _merge_warnings(vm.warnings, result.warnings), opts.time_limit,
+                       self.executor)
 
     def shutdown(self, wait: bool = True) -> None:
         self.executor.shutdown(wait=wait)

@@ -197,6 +197,14 @@ def run(args: argparse.Namespace) -> int:
         if ex.name == "process" else f"solves: {ex.name}"
     print(banner(args.host, port, args.threads, args.hops_budget, solvers, api_key is not None),
           flush=True)
+    import signal
+
+    def _terminate(signum, frame):  # a service manager's stop: the same clean exit as Ctrl+C
+        raise KeyboardInterrupt
+    try:
+        signal.signal(signal.SIGTERM, _terminate)
+    except (ValueError, OSError, AttributeError):  # not the main thread, or no SIGTERM here
+        pass
     try:
         server.run()
     except KeyboardInterrupt:
