@@ -347,3 +347,280 @@ def validate_mesh(vertices: Any, faces: Any, *, quads: str = "split",
                         f"(vertices {_listed(unref)})")
     return ValidatedMesh(vertices=V, faces=F.astype(np.int64), warnings=warnings, face_source=src,
                          flipped=flip, n_parts=int(n_parts))
+
+
+# ------------------------------------------------------------------ polygon meshes (polygons=True)
+
+MAX_POLYGON_SIDES = 8
+
+
+@dataclass
+class ValidatedPolygons:
+    """A polygon mesh that passed ``validate_polygons``.
+
+    faces       : (m, 8) int64, vertex indices padded with -1
+    sides       : (m,) int64, 3..8
+    face_source : (m,) int64, the input face each face came from (duplicates removed)
+    flipped     : (m,) bool, faces whose winding was reversed to agree with their neighbours
+    """
+    vertices: np.ndarray
+    faces: np.ndarray
+    sides: np.ndarray
+    warnings: list = field(default_factory=list)
+    face_source: Optional[np.ndarray] = None
+    flipped: Optional[np.ndarray] = None
+    n_parts: int = 1
+
+    def polygons(self) -> list:
+        """The faces as lists of vertex indices (variable length)."""
+        return [f[:s].tolist() for f, s in zip(self.faces, self.sides)]
+
+
+def polygon_half_edges(faces: np.ndarray, sides: np.ndarray):
+    """Directed half-edges (h, 2) of a padded polygon array and the face of each (h,)."""
+    m = len(faces)
+    k = faces.shape[1]
+    nxt = (np.arange(k)[None, :] + 1) % sides[:, None]
+    valid = np.arange(k)[None, :] < sides[:, None]
+    a = faces[valid]
+    b = np.take_along_axis(faces, nxt, axis=1)[valid]
+    hf = np.repeat(np.arange(m), sides)
+    return np.stack([a, b], axis=1), hf
+
+
+def _segments_cross(p1, p2, p3, p4):
+    """Closed 2D segments p1p2 and p3p4 (arrays (..., 2)) intersect: (proper, touching/collinear)."""
+    def orient(a, b, c):
+        return (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])
+    scale = np.maximum(np.abs(np.stack([p1, p2, p3, p4])).max(axis=(0, -1)), 1e-300)
+    tol = 1e-12 * scale ** 2
+    d1, d2 = orient(p3, p4, p1), orient(p3, p4, p2)
+    d3, d4 = orient(p1, p2, p3), orient(p1, p2, p4)
+    proper = (((d1 > tol) & (d2 < -tol)) | ((d1 < -tol) & (d2 > tol))) & \
+             (((d3 > tol) & (d4 < -tol)) | ((d3 < -tol) & (d4 > tol)))
+
+    def on_seg(a, b, c, d):  # c on segment ab given collinear (|d| small)
+        return (np.abs(d) <= tol) & (np.minimum(a[..., 0], b[..., 0]) - 1e-12 * scale <= c[..., 0]) & \
+            (c[..., 0] <= np.maximum(a[..., 0], b[..., 0]) + 1e-12 * scale) & \
+            (np.minimum(a[..., 1], b[..., 1]) - 1e-12 * scale <= c[..., 1]) & \
+            (c[..., 1] <= np.maximum(a[..., 1], b[..., 1]) + 1e-12 * scale)
+    touch = on_seg(p3, p4, p1, d1) | on_seg(p3, p4, p2, d2) | on_seg(p1, p2, p3, d3) | on_seg(p1, p2, p4, d4)
+    return proper, touch & ~proper
+
+
+def validate_polygons(vertices: Any, faces: Any, *, max_faces: Optional[int] = None) -> ValidatedPolygons:
+    """Check a mesh of planar-panel polygons (3..8 vertices each) and keep every face as it is.
+
+    faces : a list of polygons (lists of vertex indices), or an (m, k) array padded with -1 at the
+            end; rhino3dm's (a, b, c, c) triangles are accepted.
+    Refused (MeshError, naming the faces): wrong shapes, NaN coordinates, out-of-range indices,
+    polygons with fewer than 3 or more than 8 vertices ("polygon_size"), a vertex used twice or
+    zero area or a zero-length edge ("degenerate"), edges that cross ("non_simple") or touch or
+    overlap ("self_overlapping") in the face's best-fit plane, non-manifold edges, non-orientable
+    surfaces.  Repaired with a warning: duplicate faces, inconsistent winding, several parts,
+    unreferenced vertices -- as ``validate_mesh`` does for triangles.
+    """
+    warnings: list = []
+    try:
+        V = np.asarray(vertices, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise MeshError("shape", "vertices must be an (n, 3) array of numbers") from None
+    if V.ndim != 2 or V.shape[1] != 3:
+        raise MeshError("shape", f"vertices must have shape (n, 3), got {V.shape}")
+    bad = np.nonzero(~np.all(np.isfinite(V), axis=1))[0]
+    if len(bad):
+        raise MeshError("nan", f"{len(bad)} vertices have NaN or infinite coordinates "
+                               f"(vertices {_listed(bad)})", bad, "vertex")
+    if isinstance(faces, np.ndarray) and faces.ndim == 2 and faces.shape[1] >= 3:
+        arr, _ = _as_polygons(faces)
+        polys = arr.tolist()
+    else:
+        try:
+            polys = [list(f) for f in faces]
+        except TypeError:
+            raise MeshError("shape", "faces must be a list of polygons (lists of 3 to "
+                                     f"{MAX_POLYGON_SIDES} vertex indices)") from None
+    if len(polys) == 0:
+        raise MeshError("empty", "the mesh has no faces")
+    n = len(V)
+    if n == 0:
+        raise MeshError("empty", "the mesh has no vertices")
+    clean, small, large, oob = [], [], [], []
+    for fi, poly in enumerate(polys):
+        try:
+            p = [int(i) for i in poly]
+            if any(float(i) != int(i) for i in poly):
+                raise ValueError
+        except (TypeError, ValueError, OverflowError):
+            raise MeshError("index", f"face {fi} has indices that are not whole numbers: {poly!r}",
+                            [fi], "face") from None
+        while len(p) > 3 and (p[-1] < 0 or p[-1] == p[-2]):  # -1 padding, rhino3dm (a, b, c, c)
+            p.pop()
+        if len(p) < 3:
+            small.append(fi)
+        elif len(p) > MAX_POLYGON_SIDES:
+            large.append(fi)
+        elif any(i < 0 or i >= n for i in p):
+            oob.append(fi)
+        clean.append(p)
+    if small or large:
+        s = small + large
+        raise MeshError("polygon_size", f"{len(s)} faces have fewer than 3 or more than "
+                                        f"{MAX_POLYGON_SIDES} vertices (faces {_listed(sorted(s))})",
+                        sorted(s), "face")
+    if oob:
+        raise MeshError("index", f"{len(oob)} faces index vertices outside 0..{n - 1} "
+                                 f"(faces {_listed(oob)})", oob, "face")
+    m = len(clean)
+    if max_faces is not None and m > max_faces:
+        raise MeshError("too_large", f"the mesh has {m} faces; the limit is {max_faces}")
+    sides = np.asarray([len(p) for p in clean], np.int64)
+    F = -np.ones((m, MAX_POLYGON_SIDES), np.int64)
+    for fi, p in enumerate(clean):
+        F[fi, :len(p)] = p
+    src = np.arange(m, dtype=np.int64)
+    # degenerate: a repeated vertex, a zero-length edge or zero area
+    rep = [fi for fi, p in enumerate(clean) if len(set(p)) < len(p)]
+    if rep:
+        raise MeshError("degenerate", f"{len(rep)} faces use the same vertex twice "
+                                      f"(faces {_listed(rep)})", rep, "face")
+    diag = bbox_diagonal(V[np.unique(F[F >= 0])])
+    if diag == 0:
+        raise MeshError("degenerate", "all vertices of the faces coincide", np.arange(m), "face")
+    degen, crossing, touching = [], [], []
+    for k in np.unique(sides):
+        idx = np.nonzero(sides == k)[0]
+        Pk = V[F[idx, :k]]
+        c = Pk - Pk.mean(axis=1, keepdims=True)
+        area_vec = 0.5 * np.cross(c, np.roll(c, -1, axis=1)).sum(axis=1)
+        area = np.linalg.norm(area_vec, axis=1)
+        edge = np.linalg.norm(np.roll(Pk, -1, axis=1) - Pk, axis=2).min(axis=1)
+        zero_edge = edge <= 1e-12 * diag
+        zero_area = area <= 1e-14 * diag ** 2
+        degen += idx[zero_edge | (zero_area & (k == 3))].tolist()
+        ok = ~zero_edge
+        if k == 3 or not ok.any():
+            continue
+        # edges in the least-squares plane (oriented by the area vector): non-adjacent pairs must
+        # not meet (a bow-tie has zero vector area but a well-defined plane)
+        _, vec = np.linalg.eigh(np.einsum("fni,fnj->fij", c[ok], c[ok]))
+        nrm = vec[:, :, 0]
+        nrm = np.where(((nrm * area_vec[ok]).sum(1) < 0)[:, None], -nrm, nrm)
+        u = c[ok, 1] - c[ok, 0]
+        u -= (u * nrm).sum(1, keepdims=True) * nrm
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        w = np.cross(nrm, u)
+        q = np.stack([np.einsum("fni,fi->fn", c[ok], u), np.einsum("fni,fi->fn", c[ok], w)], -1)
+        pairs = [(i, j) for i in range(k) for j in range(i + 2, k) if not (i == 0 and j == k - 1)]
+        pi = np.asarray([p_[0] for p_ in pairs])
+        pj = np.asarray([p_[1] for p_ in pairs])
+        proper, touch = _segments_cross(q[:, pi], q[:, (pi + 1) % k], q[:, pj], q[:, (pj + 1) % k])
+        # adjacent edges folding back onto each other overlap too
+        e0 = np.roll(q, -1, axis=1) - q
+        e1 = np.roll(e0, -1, axis=1)
+        cross_ = e0[..., 0] * e1[..., 1] - e0[..., 1] * e1[..., 0]
+        dot_ = (e0 * e1).sum(-1)
+        fold = (np.abs(cross_) <= 1e-12 * (np.linalg.norm(e0, axis=-1) * np.linalg.norm(e1, axis=-1))) & (dot_ < 0)
+        okidx = idx[ok]
+        bad_cross = proper.any(axis=1)
+        bad_touch = (touch.any(axis=1) | fold.any(axis=1)) & ~bad_cross
+        crossing += okidx[bad_cross].tolist()
+        touching += okidx[bad_touch].tolist()
+        degen += okidx[zero_area[ok] & ~bad_cross & ~bad_touch].tolist()
+    if degen:
+        degen = sorted(degen)
+        raise MeshError("degenerate", f"{len(degen)} faces have zero area or a zero-length edge "
+                                      f"(faces {_listed(degen)})", degen, "face")
+    if crossing:
+        crossing = sorted(crossing)
+        raise MeshError("non_simple", f"{len(crossing)} polygons are not simple: their edges cross "
+                                      f"(faces {_listed(crossing)})", crossing, "face")
+    if touching:
+        touching = sorted(touching)
+        raise MeshError("self_overlapping", f"{len(touching)} polygons overlap themselves: edges touch "
+                                            f"or fold back (faces {_listed(touching)})", touching, "face")
+    # duplicate faces (same vertex set): keep the first
+    key = [tuple(sorted(p)) for p in clean]
+    seen: dict = {}
+    keep = []
+    for fi, kk in enumerate(key):
+        if kk in seen:
+            continue
+        seen[kk] = fi
+        keep.append(fi)
+    if len(keep) < m:
+        dup = sorted(set(range(m)) - set(keep))
+        warnings.append(f"removed {len(dup)} duplicate faces (input faces {_listed(dup)})")
+        keep = np.asarray(keep, np.int64)
+        F, sides, src = F[keep], sides[keep], src[keep]
+        m = len(F)
+    # non-manifold edges
+    he, hf = polygon_half_edges(F, sides)
+    ekey = np.sort(he, axis=1)
+    code = ekey[:, 0] * np.int64(n) + ekey[:, 1]
+    uniq, inv, counts = np.unique(code, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    nm = np.nonzero(counts > 2)[0]
+    if len(nm):
+        edges = np.stack([uniq[nm] // n, uniq[nm] % n], axis=1)
+        nmf = np.unique(src[hf[np.isin(inv, nm)]])
+        raise MeshError("non_manifold",
+                        f"{len(nm)} edges are shared by more than two faces (edges "
+                        f"{_listed(edges.tolist())}; faces {_listed(nmf)})", edges.tolist(), "edge")
+    # winding: make neighbours agree, per connected part
+    order = np.argsort(code, kind="stable")
+    cs = code[order]
+    same = np.nonzero(cs[1:] == cs[:-1])[0]
+    i, j = order[same], order[same + 1]
+    fi_, fj_ = hf[i], hf[j]
+    agree = he[i, 0] != he[j, 0]
+    adj = sp.coo_matrix((np.ones(len(fi_)), (fi_, fj_)), shape=(m, m)).tocsr()
+    adj = adj + adj.T
+    n_parts, comp = connected_components(adj, directed=False)
+    flip = np.zeros(m, bool)
+    if not np.all(agree):
+        wt = sp.coo_matrix((np.where(agree, 1, 2), (fi_, fj_)), shape=(m, m)).tocsr()
+        wt = wt.maximum(wt.T)
+        for c_ in range(n_parts):
+            root = int(np.nonzero(comp == c_)[0][0])
+            bfs, pred = breadth_first_order(adj, root, directed=False, return_predecessors=True)
+            for f in bfs[1:]:
+                flip[f] = flip[pred[f]] ^ (wt[f, pred[f]] == 2)
+        ok = agree ^ (flip[fi_] != flip[fj_])
+        if not np.all(ok):
+            badf = np.unique(src[np.concatenate([fi_[~ok], fj_[~ok]])])
+            raise MeshError("non_orientable",
+                            f"the surface is not orientable (like a Moebius strip); winding cannot "
+                            f"be made consistent around faces {_listed(badf)}", badf, "face")
+        for c_ in range(n_parts):
+            sel = comp == c_
+            if flip[sel].sum() * 2 > sel.sum():
+                flip[sel] = ~flip[sel]
+        F = F.copy()
+        for f in np.nonzero(flip)[0]:
+            F[f, :sides[f]] = F[f, :sides[f]][::-1]
+        warnings.append(f"reversed the winding of {int(flip.sum())} faces to agree with their "
+                        f"neighbours (input faces {_listed(src[flip])})")
+    if n_parts > 1:
+        warnings.append(f"the mesh has {n_parts} connected parts; they are processed together and "
+                        "share panel classes")
+    unref = np.setdiff1d(np.arange(n), F[F >= 0])
+    if len(unref):
+        warnings.append(f"{len(unref)} vertices are used by no face; they are kept and never moved "
+                        f"(vertices {_listed(unref)})")
+    return ValidatedPolygons(vertices=V, faces=F, sides=sides, warnings=warnings, face_source=src,
+                             flipped=flip, n_parts=int(n_parts))
+
+
+def fan_triangles(faces: np.ndarray, sides: np.ndarray):
+    """Fan triangulation of a padded polygon array: triangles (t, 3) and their polygon (t,)."""
+    tris, src = [], []
+    for k in np.unique(sides):
+        idx = np.nonzero(sides == k)[0]
+        for j in range(1, k - 1):
+            tris.append(faces[idx][:, [0, j, j + 1]])
+            src.append(idx)
+    t = np.concatenate(tris).astype(np.int64)
+    s = np.concatenate(src).astype(np.int64)
+    o = np.argsort(s, kind="stable")
+    return t[o], s[o]

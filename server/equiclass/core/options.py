@@ -89,6 +89,9 @@ OPTION_SPECS: tuple[OptionSpec, ...] = (
                "vertices closer to the surface (0 = off)", minimum=0.0, maximum=180.0, advanced=True),
     OptionSpec("pin_corners", "bool", True,
                "pin boundary corners (turning angle above 30 degrees)", advanced=True),
+    OptionSpec("polygons", "bool", False,
+               "keep quads and n-gons (3 to 8 sides) as planar polygon panels instead of "
+               "splitting them into triangles"),
 )
 
 SPEC_BY_NAME = {s.name: s for s in OPTION_SPECS}
@@ -116,6 +119,7 @@ class Options:
     adaptive_pull: bool = True
     max_tilt: float = 10.0
     pin_corners: bool = True
+    polygons: bool = False
 
     def to_dict(self) -> dict:
         """Plain-JSON form (lists, floats, ints, bools, None)."""

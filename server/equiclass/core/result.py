@@ -29,13 +29,22 @@ class CanonicalClass:
     custom: bool = False
 
     @property
+    def sides(self) -> int:
+        return int(np.asarray(self.outline).shape[0])
+
+    @property
     def edge_lengths(self) -> np.ndarray:
+        """Edge i runs from outline point i to point i + 1 (n edges for an n-gon)."""
         o = np.asarray(self.outline, float)
+        if len(o) != 3:
+            return np.linalg.norm(np.roll(o, -1, axis=0) - o, axis=1)
         return np.linalg.norm(o[[1, 2, 0]] - o, axis=1)
 
     @property
     def area(self) -> float:
         o = np.asarray(self.outline, float)
+        if len(o) != 3:
+            return 0.5 * abs(float((o[:, 0] * np.roll(o[:, 1], -1) - np.roll(o[:, 0], -1) * o[:, 1]).sum()))
         return 0.5 * abs((o[1, 0] - o[0, 0]) * (o[2, 1] - o[0, 1]) - (o[2, 0] - o[0, 0]) * (o[1, 1] - o[0, 1]))
 
 
@@ -54,6 +63,9 @@ class Result:
     deviation: (n,) float64, distance of each vertex from the original surface (model units)
     stats    : dict, see DESIGN.md
     warnings : list of str, repairs and notices (validation, caps reached, ...)
+    sides    : polygon results only (``polygons=True``): (m,) int64 number of sides of each face;
+               ``faces`` is then (m, 8) padded with -1, ``panels`` (m, 8, 3) padded with NaN
+    planarity: polygon results only: (m,) max distance of each face's vertices to its best-fit plane
     """
     vertices: np.ndarray
     faces: np.ndarray
@@ -66,6 +78,24 @@ class Result:
     stats: dict
     warnings: list = field(default_factory=list)
     original_vertices: Optional[np.ndarray] = None
+    sides: Optional[np.ndarray] = None
+    planarity: Optional[np.ndarray] = None
+
+    @property
+    def is_polygonal(self) -> bool:
+        return self.sides is not None
+
+    def polygons(self) -> list:
+        """Faces as lists of vertex indices (variable length for polygon results)."""
+        if self.sides is None:
+            return np.asarray(self.faces).tolist()
+        return [f[:s].tolist() for f, s in zip(np.asarray(self.faces), self.sides)]
+
+    def panel_polygons(self) -> list:
+        """Placed panels as a list of (n_i, 3) arrays."""
+        if self.sides is None:
+            return list(np.asarray(self.panels))
+        return [p[:s] for p, s in zip(np.asarray(self.panels), self.sides)]
 
     @property
     def converged(self) -> bool:
@@ -97,17 +127,34 @@ def _plain(x: Any) -> Any:
     return x
 
 
-def class_to_json(c: CanonicalClass) -> dict:
+def class_to_json(c: CanonicalClass, polygons: bool = False) -> dict:
     o = np.asarray(c.outline, float)
     d = {"id": int(c.id), "edge_lengths": c.edge_lengths.tolist(), "outline": o.tolist(),
          "count": int(c.count), "mirrored": int(c.mirrored)}
+    if polygons:
+        d["sides"] = int(len(o))
     if c.custom:
         d["custom"] = True
     return d
 
 
 def result_to_json(result: Result) -> dict:
-    """The result JSON of DESIGN.md (plus ``warnings``, ``mirrored`` and per-face ``gaps``)."""
+    """The result JSON of DESIGN.md (plus ``warnings``, ``mirrored`` and per-face ``gaps``).
+    Polygon results (DESIGN.md, "Polygon panels") carry variable-length ``faces`` and ``panels``,
+    classes with ``sides`` and a per-face ``planarity``."""
+    if result.sides is not None:
+        return _plain({
+            "vertices": np.asarray(result.vertices, float),
+            "faces": result.polygons(),
+            "labels": np.asarray(result.labels, np.int64),
+            "classes": [class_to_json(c, polygons=True) for c in result.classes],
+            "panels": [p.tolist() for p in result.panel_polygons()],
+            "mirrored": np.asarray(result.mirrored, bool),
+            "gaps": np.asarray(result.gaps, float),
+            "planarity": np.asarray(result.planarity, float),
+            "stats": result.stats,
+            "warnings": list(result.warnings),
+        })
     return _plain({
         "vertices": np.asarray(result.vertices, float),
         "faces": np.asarray(result.faces, np.int64),
@@ -123,6 +170,8 @@ def result_to_json(result: Result) -> dict:
 
 def result_from_json(data: dict) -> Result:
     """Read back what :func:`result_to_json` wrote (e.g. ``equiclass nest RESULT.json``)."""
+    if _is_polygonal(data):
+        return _polygon_result_from_json(data)
     try:
         classes = [CanonicalClass(id=int(c["id"]), outline=np.asarray(c["outline"], float),
                                   count=int(c.get("count", 0)), mirrored=int(c.get("mirrored", 0)),
@@ -143,6 +192,44 @@ def result_from_json(data: dict) -> Result:
             stats=dict(data.get("stats", {})),
             warnings=list(data.get("warnings", [])),
         )
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"not an equiclass result JSON: {e}") from None
+
+
+def _is_polygonal(data) -> bool:
+    try:
+        return any("sides" in c for c in data["classes"]) or \
+            any(len(f) != 3 for f in data["faces"])
+    except (KeyError, TypeError):
+        return False
+
+
+def _polygon_result_from_json(data: dict) -> Result:
+    try:
+        classes = [CanonicalClass(id=int(c["id"]), outline=np.asarray(c["outline"], float).reshape(-1, 2),
+                                  count=int(c.get("count", 0)), mirrored=int(c.get("mirrored", 0)),
+                                  custom=bool(c.get("custom", False)))
+                   for c in data["classes"]]
+        polys = [[int(i) for i in f] for f in data["faces"]]
+        m = len(polys)
+        sides = np.asarray([len(f) for f in polys], np.int64)
+        if m and (sides.min() < 3 or sides.max() > 8):
+            raise ValueError("faces must have 3 to 8 vertices")
+        F = -np.ones((m, 8), np.int64)
+        Pn = np.full((m, 8, 3), np.nan)
+        for i, (f, p) in enumerate(zip(polys, data["panels"])):
+            F[i, :len(f)] = f
+            Pn[i, :len(f)] = np.asarray(p, float).reshape(len(f), 3)
+        return Result(
+            vertices=np.asarray(data["vertices"], float).reshape(-1, 3), faces=F,
+            labels=np.asarray(data["labels"], np.int64).reshape(m), classes=classes, panels=Pn,
+            mirrored=np.asarray(data.get("mirrored", [False] * m), bool).reshape(m),
+            gaps=np.asarray([np.nan if g is None else g for g in data.get("gaps", [np.nan] * m)],
+                            float).reshape(m),
+            deviation=np.zeros(0), stats=dict(data.get("stats", {})),
+            warnings=list(data.get("warnings", [])), sides=sides,
+            planarity=np.asarray([np.nan if g is None else g
+                                  for g in data.get("planarity", [np.nan] * m)], float).reshape(m))
     except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"not an equiclass result JSON: {e}") from None
 

@@ -1,0 +1,657 @@
+"""Planar polygon panels (quads and n-gons, 3..8 sides): the method of the triangle pipeline with
+polygon faces (the paper's future work, section 5).
+
+    discretize_polygons(vertices (n,3), faces (list of 3..8 indices each), **options) -> Result
+
+Faces keep their number of sides; a face is only ever in a class with the same number of sides
+(triangles, quads, ... are clustered separately and share the one global solve).  One outer
+iteration:
+  1. one Lloyd pass: refit the canonical polygons (polygons.fit_canonical), reassign
+     (polygons.nearest_class, exact pruned search);
+  2. place every canonical polygon on its face by the best rigid motion, rotate it toward the
+     original normal (section 3.2, with the adaptive pull of the triangle engine);
+  3. one global solve (polysolve.PolygonSolver): edge vectors of every face to its placed planar
+     polygon, closeness, boundary;
+  4. measure the max panel gap (which contains each face's non-planarity) and the deviation; stop at
+     the tolerance, add classes at the worst faces when progress stalls.
+After convergence: a merge pass removes classes while the tolerance holds; then every face is
+certified from the final geometry (gap over all allowed correspondences, planarity defect).
+Beyond the triangle engine's options, ``max_custom`` and ``restarts`` are not used here.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import polygons as P
+from .mesh import bbox_diagonal, fan_triangles, polygon_half_edges, validate_polygons
+from .options import Options, OptionsError, parse_options
+from .polysolve import PolygonSolver, SolveTerms
+from .result import CanonicalClass, Result
+from .solve import SurfaceProjector, adaptive_pull, corner_vertices, rotate_toward
+
+
+class Cancelled(Exception):
+    """Raised when the caller's cancel event is set during a run."""
+
+
+# ---------------------------------------------------------------- faces grouped by sides
+
+@dataclass
+class _Mesh:
+    F: np.ndarray       # (m, 8) padded
+    sides: np.ndarray   # (m,)
+    groups: dict        # n -> (m_n,) face indices
+
+    @classmethod
+    def of(cls, F, sides):
+        return cls(F, sides, {int(k): np.nonzero(sides == k)[0] for k in np.unique(sides)})
+
+    def frames(self, X):
+        """n -> (centroid (m_n,3), centred A (m_n,n,3), normal (m_n,3))."""
+        return {k: P.face_frames(X[self.F[idx, :k]]) for k, idx in self.groups.items()}
+
+
+def _n_classes(B: dict) -> int:
+    return int(sum(len(b) for b in B.values()))
+
+
+def _assign(mesh: _Mesh, fr: dict, B: dict, oriented: bool):
+    m = len(mesh.F)
+    lab, D, code = np.zeros(m, np.int64), np.zeros(m), np.zeros(m, np.int64)
+    for k, idx in mesh.groups.items():
+        _, A, nrm = fr[k]
+        l_, d_, c_ = P.nearest_class(A, nrm, B[k], oriented)
+        lab[idx], D[idx], code[idx] = l_, d_, c_
+    return lab, D, code
+
+
+def _drop_empty(mesh: _Mesh, B: dict, lab: np.ndarray) -> dict:
+    """Remove classes without members (relabels ``lab`` in place)."""
+    out = {}
+    for k, idx in mesh.groups.items():
+        used = np.unique(lab[idx])
+        if len(used) < len(B[k]):
+            remap = -np.ones(len(B[k]), np.int64)
+            remap[used] = np.arange(len(used))
+            lab[idx] = remap[lab[idx]]
+            out[k] = B[k][used]
+        else:
+            out[k] = B[k]
+    return out
+
+
+def _fit(mesh: _Mesh, fr: dict, lab: np.ndarray, B: dict, oriented: bool, steps: int = 1) -> dict:
+    return {k: P.fit_canonical(fr[k][1], fr[k][2], lab[idx], B[k], oriented, steps=steps)
+            for k, idx in mesh.groups.items()}
+
+
+def _gaps(mesh: _Mesh, fr: dict, B: dict, lab: np.ndarray, oriented: bool):
+    """(m,) max vertex gap of the best placement (over the allowed correspondences) of each face's
+    class, and the placed polygons (m, 8, 3) (absolute, NaN padding), mirrored (m,)."""
+    m = len(mesh.F)
+    gap = np.zeros(m)
+    T = np.full((m, P.MAX_SIDES, 3), np.nan)
+    mir = np.zeros(m, bool)
+    for k, idx in mesh.groups.items():
+        c, A, nrm = fr[k]
+        Q, _, g, _, mi = P.best_placement(A, nrm, B[k][lab[idx]], oriented, minmax=True)
+        gap[idx] = g
+        T[idx, :k] = Q + c[:, None, :]
+        mir[idx] = mi
+    return gap, T, mir
+
+
+def _targets(mesh: _Mesh, fr: dict, B: dict, lab: np.ndarray, code: np.ndarray, oriented: bool):
+    """Least-squares placements (m, 8, 3) (padding copies corner 0) for the solve."""
+    m = len(mesh.F)
+    T = np.zeros((m, P.MAX_SIDES, 3))
+    for k, idx in mesh.groups.items():
+        c, A, nrm = fr[k]
+        Q, _ = P.place(A, nrm, B[k][lab[idx]], code[idx], oriented)
+        T[idx, :k] = Q + c[:, None, :]
+        T[idx, k:] = T[idx, :1]
+    return T
+
+
+def _normals(mesh: _Mesh, X: np.ndarray) -> np.ndarray:
+    out = np.zeros((len(mesh.F), 3))
+    for k, idx in mesh.groups.items():
+        out[idx] = P.polygon_normals(X[mesh.F[idx, :k]])
+    return out
+
+
+def _centroids(mesh: _Mesh, X: np.ndarray) -> np.ndarray:
+    out = np.zeros((len(mesh.F), 3))
+    for k, idx in mesh.groups.items():
+        out[idx] = X[mesh.F[idx, :k]].mean(axis=1)
+    return out
+
+
+def _planarity(mesh: _Mesh, X: np.ndarray) -> np.ndarray:
+    out = np.zeros(len(mesh.F))
+    for k, idx in mesh.groups.items():
+        if k > 3:
+            out[idx] = P.planarity(X[mesh.F[idx, :k]])
+    return out
+
+
+# ---------------------------------------------------------------- clustering
+
+def _seed(mesh: _Mesh, fr: dict, oriented: bool, counts: dict):
+    """Deterministic seeding per number of sides: one class fitted to all faces, k-means, a class
+    added at the worst face, ... up to ``counts[n]`` classes."""
+    B = {}
+    for k, idx in mesh.groups.items():
+        _, A, nrm = fr[k]
+        scale = (A ** 2).sum((1, 2))
+        start = int(np.argmin(np.abs(scale - np.median(scale))))
+        b = P.face_outline(A[start:start + 1] + 0.0, oriented)
+        b = P.fit_canonical(A, nrm, np.zeros(len(A), np.int64), b, oriented, steps=3)
+        b, _, D = _kmeans_group(A, nrm, b, oriented)
+        while len(b) < min(counts.get(k, 1), len(idx)):
+            w = int(np.argmax(D))
+            b = np.concatenate([b, P.face_outline(A[w:w + 1], oriented)])
+            b, _, D = _kmeans_group(A, nrm, b, oriented)
+        B[k] = b
+    return B
+
+
+def _kmeans_group(A, nrm, b, oriented, max_iter: int = 30):
+    """Lloyd iterations of eq. (2) in one group; empty classes dropped.  Returns b, labels, D."""
+    prev = None
+    for _ in range(max_iter):
+        lab, D, _ = P.nearest_class(A, nrm, b, oriented)
+        used = np.unique(lab)
+        if len(used) < len(b):
+            remap = -np.ones(len(b), np.int64)
+            remap[used] = np.arange(len(used))
+            b, lab = b[used], remap[lab]
+            prev = None
+        b = P.fit_canonical(A, nrm, lab, b, oriented, steps=1)
+        if prev is not None and np.array_equal(lab, prev):
+            break
+        prev = lab
+    lab, D, _ = P.nearest_class(A, nrm, b, oriented)
+    used = np.unique(lab)
+    if len(used) < len(b):
+        b = b[used]
+        lab, D, _ = P.nearest_class(A, nrm, b, oriented)
+    return b, lab, D
+
+
+def _add_classes(mesh: _Mesh, fr: dict, B: dict, gap: np.ndarray, n_add: int, eps: float,
+                 oriented: bool) -> dict:
+    """Add up to n_add classes shaped like the worst faces (each in its own group), skipping faces
+    congruent within the tolerance to a class just added."""
+    B = {k: b.copy() for k, b in B.items()}
+    pos = {}
+    for k, idx in mesh.groups.items():
+        pos.update({int(f): (k, i) for i, f in enumerate(idx)})
+    added = 0
+    new: dict = {}
+    order = np.argsort(-gap, kind="stable")
+    for f in order[: max(50, 20 * n_add)]:
+        if gap[f] <= eps or added >= n_add:
+            break
+        k, i = pos[int(f)]
+        _, A, nrm = fr[k]
+        cand = P.face_outline(A[i:i + 1], oriented)
+        if k in new:
+            nb = np.concatenate(new[k])
+            Dm, _ = P.distance_matrix(_lift(cand), np.array([[0, 0, 1.0]]), nb, oriented)
+            if Dm.min() < (2 * eps) ** 2:
+                continue
+        new.setdefault(k, []).append(cand)
+        added += 1
+    if not added:
+        f = int(order[0])
+        k, i = pos[f]
+        new[k] = [P.face_outline(fr[k][1][i:i + 1], oriented)]
+    for k, lst in new.items():
+        B[k] = np.concatenate([B[k]] + lst)
+    return B
+
+
+def _lift(B2: np.ndarray) -> np.ndarray:
+    """(k, n, 2) -> (k, n, 3) in the z = 0 plane."""
+    return np.concatenate([B2, np.zeros(B2.shape[:2] + (1,))], axis=2)
+
+
+def _n_to_add(gap, eps, k, max_classes):
+    over = int((gap > eps).sum())
+    n = max(1, min(over // 20, max(1, k // 3)))
+    return int(min(n, max_classes - k))
+
+
+def clustering_only(V: np.ndarray, mesh: _Mesh, eps: float, oriented: bool = False,
+                    max_classes: int = 10**6, deadline: Optional[float] = None,
+                    max_work: Optional[float] = None, check: Optional[Callable] = None):
+    """Classes needed at tolerance ``eps`` without moving any vertex (polygon faces).  A face whose
+    own planar projection is already more than ``eps`` away (non-planar) can never be matched:
+    returns None at once then, and when max_classes, the deadline or max_work come first.
+    Returns (B dict, labels (m,), gap (m,))."""
+    fr = mesh.frames(V)
+    own = {k: P.face_outline(fr[k][1], oriented) for k in mesh.groups}
+    lab_own = np.zeros(len(mesh.F), np.int64)
+    for k, idx in mesh.groups.items():
+        lab_own[idx] = np.arange(len(idx))
+    gap_own, _, _ = _gaps(mesh, fr, own, lab_own, oriented)
+    if gap_own.max() > eps:
+        return None
+    B = _seed(mesh, fr, oriented, {})
+    while True:
+        lab, _, _ = _assign(mesh, fr, B, oriented)
+        gap, _, _ = _gaps(mesh, fr, B, lab, oriented)
+        if gap.max() <= eps:
+            return B, lab, gap
+        if check is not None:
+            check()
+        k = _n_classes(B)
+        if k >= max_classes or (deadline is not None and time.perf_counter() > deadline) \
+                or (max_work is not None and k * len(mesh.F) > max_work):
+            return None
+        over = int((gap > eps).sum())
+        n_add = int(min(max(1, min(over // 10, k // 2 + 1)), max_classes - k))
+        B = _add_classes(mesh, fr, B, gap, n_add, eps, oriented)
+        for g, idx in mesh.groups.items():
+            _, A, nrm = fr[g]
+            B[g], _, _ = _kmeans_group(A, nrm, B[g], oriented, max_iter=10)
+
+
+# ---------------------------------------------------------------- the outer loop
+
+@dataclass
+class _State:
+    X: np.ndarray
+    B: dict
+    labels: np.ndarray
+    max_gap: float
+    max_dev: float
+
+
+@dataclass
+class _Run:
+    V0: np.ndarray
+    mesh: _Mesh
+    opts: Options
+    eps: float
+    dev_limit: Optional[float]
+    dev_target: np.ndarray
+    proj: SurfaceProjector
+    solver: PolygonSolver
+    free: np.ndarray
+    boundary: np.ndarray
+    t0: float
+    deadline: float
+    progress: Optional[Callable]
+    cancel: Optional[object]
+    vertex_weight: np.ndarray
+    anchor_weight: np.ndarray
+    n0: np.ndarray
+    history: list = field(default_factory=list)
+    iterations: int = 0
+
+    def check_cancel(self):
+        c = self.cancel
+        if c is None:
+            return
+        if (c() if callable(c) and not hasattr(c, "is_set") else c.is_set()):
+            raise Cancelled("cancelled")
+
+    def out_of_time(self) -> bool:
+        return time.perf_counter() > self.deadline or self.iterations >= self.opts.max_iterations
+
+
+def _better(cur: _State, best: _State, run: _Run) -> bool:
+    def key(s):
+        ok_dev = run.dev_limit is None or s.max_dev <= run.dev_limit
+        reached = s.max_gap <= run.eps
+        return (not ok_dev, not reached, _n_classes(s.B) if reached else 0, s.max_gap)
+    return key(cur) < key(best)
+
+
+def _iterate(run: _Run, st: _State, n_iter: int, stop_at_tol: bool = True, allow_add: bool = True,
+             max_classes: Optional[int] = None, abort_above: Optional[float] = None,
+             patience: int = 4):
+    """Up to n_iter outer iterations from st.  Returns (best state, reached)."""
+    opts, mesh = run.opts, run.mesh
+    oriented = opts.oriented
+    max_classes = opts.max_classes if max_classes is None else max_classes
+    X, B = st.X.copy(), {k: b.copy() for k, b in st.B.items()}
+    best = st
+    since_add = 0
+    recent: list = []
+    fr = mesh.frames(X)
+    lab, _, code = _assign(mesh, fr, B, oriented)
+    B = _drop_empty(mesh, B, lab)
+    d2v, pv, _ = run.proj.closest(X)
+    for it in range(n_iter):
+        run.check_cancel()
+        if run.out_of_time():
+            break
+        run.iterations += 1
+        # 1. one Lloyd pass: refit, reassign
+        B = _fit(mesh, fr, lab, B, oriented)
+        lab, _, code = _assign(mesh, fr, B, oriented)
+        B = _drop_empty(mesh, B, lab)
+        # 2. placement + rotation toward the original normal
+        T = _targets(mesh, fr, B, lab, code, oriented)
+        cen = _centroids(mesh, X)
+        _, pc, nc = run.proj.closest(cen)
+        m_i = _normals(mesh, X)
+        for k, idx in mesh.groups.items():
+            Tk = T[idx, :k]
+            if opts.adaptive_pull:
+                own = (m_i[idx] * run.n0[idx]).sum(1) < (m_i[idx] * nc[idx]).sum(1)
+                nt = np.where(own[:, None], run.n0[idx], nc[idx])
+                Tk = rotate_toward(Tk, m_i[idx], nt, adaptive_pull(m_i[idx], nt, opts.normal_pull))
+            else:
+                Tk = rotate_toward(Tk, m_i[idx], nc[idx], opts.normal_pull)
+            T[idx, :k] = Tk
+        # 3. global solve
+        tb = run.proj.closest_on_boundary(X[run.boundary]) if len(run.boundary) else None
+        terms = SolveTerms(free=run.free, boundary=run.boundary, alpha=opts.closeness,
+                           beta=opts.boundary, vertex_weight=run.vertex_weight,
+                           face_weight=np.ones(len(mesh.F)), anchor_weight=run.anchor_weight,
+                           anchor=run.V0)
+        X = run.solver.solve(X, T, terms, pv, pc, tb)
+        # 4. measure
+        fr = mesh.frames(X)
+        lab, _, code = _assign(mesh, fr, B, oriented)
+        gap, _, _ = _gaps(mesh, fr, B, lab, oriented)
+        d2v, pv, _ = run.proj.closest(X)
+        dev = np.sqrt(np.maximum(d2v, 0))
+        max_gap, max_dev = float(gap.max()), float(dev.max())
+        over = dev / (0.5 * run.dev_target)
+        w = np.where(over > 1, over ** 2, 0)
+        if opts.max_tilt > 0:
+            nrm = _normals(mesh, X)
+            tilt = np.degrees(np.arccos(np.clip((nrm * run.n0).sum(1), -1, 1)))
+            bad = tilt > opts.max_tilt
+            if bad.any():
+                wt = np.zeros(len(X))
+                Fb, sb = mesh.F[bad], mesh.sides[bad]
+                vv = Fb[Fb >= 0]
+                np.maximum.at(wt, vv, np.repeat(2.0 * tilt[bad] / opts.max_tilt, sb))
+                w = np.maximum(w, wt * run.vertex_weight)
+                run.anchor_weight = np.minimum(np.maximum(
+                    run.anchor_weight, np.where(wt > 0, np.maximum(2 * run.anchor_weight, 0.5), 0)), 1e3)
+        run.vertex_weight = np.minimum(np.maximum(run.vertex_weight, w), 1e4)
+        n_cls = _n_classes(B)
+        run.history.append([run.iterations, n_cls, max_gap])
+        if run.progress is not None:
+            try:
+                run.progress({"iteration": run.iterations, "classes": n_cls, "max_gap": max_gap,
+                              "max_deviation": max_dev, "tolerance": run.eps,
+                              "seconds": time.perf_counter() - run.t0})
+            except Exception:  # a broken progress callback must not kill the run
+                run.progress = None
+        ok_dev = run.dev_limit is None or max_dev <= run.dev_limit
+        cur = _State(X.copy(), {k: b.copy() for k, b in B.items()}, lab.copy(), max_gap, max_dev)
+        if _better(cur, best, run):
+            best = cur
+        if stop_at_tol and max_gap <= run.eps and ok_dev:
+            return cur, True
+        if abort_above is not None and it >= 3 and max_gap > abort_above:
+            break
+        recent.append(max_gap)
+        since_add += 1
+        if allow_add and since_add >= patience:
+            stalled = recent[-1] > 0.97 * min(recent[:-patience + 1])
+            if stalled or since_add > 30:
+                if n_cls >= max_classes:
+                    if since_add > 20:
+                        break
+                    continue
+                B = _add_classes(mesh, fr, B, gap, _n_to_add(gap, run.eps, n_cls, max_classes),
+                                 run.eps, oriented)
+                lab, _, code = _assign(mesh, fr, B, oriented)
+                B = _drop_empty(mesh, B, lab)
+                since_add = 0
+                recent = []
+    reached = best.max_gap <= run.eps and (run.dev_limit is None or best.max_dev <= run.dev_limit)
+    return best, reached
+
+
+def _merge_pass(run: _Run, st: _State) -> _State:
+    """Try to remove classes (most promising first: the worst member's RMS distance to its
+    second-best class), re-optimize briefly, keep each removal while the tolerance holds."""
+    mesh, oriented = run.mesh, run.opts.oriented
+    failed: list = []
+    while _n_classes(st.B) > len(mesh.groups) and not run.out_of_time() \
+            and len(failed) < run.opts.merge_trials:
+        fr = mesh.frames(st.X)
+        cands = []
+        for k, idx in mesh.groups.items():
+            b = st.B[k]
+            if len(b) < 2:
+                continue
+            _, A, nrm = fr[k]
+            Dm, _ = P.distance_matrix(A, nrm, b, oriented)
+            lab = st.labels[idx]
+            Dm[np.arange(len(idx)), lab] = np.inf
+            second = np.sqrt(Dm.min(1) / k)
+            score = np.zeros(len(b))
+            np.maximum.at(score, lab, second)
+            cands += [(float(score[j]), k, int(j)) for j in range(len(b)) if score[j] < 4 * run.eps]
+        cands = [c for c in sorted(cands)
+                 if not any(c[1] == fk and np.allclose(st.B[c[1]][c[2]], fb, atol=1e-3 * run.eps)
+                            for fk, fb in failed)]
+        if not cands:
+            break
+        _, k, j = cands[0]
+        B2 = {g: b for g, b in st.B.items()}
+        B2[k] = np.delete(st.B[k], j, axis=0)
+        trial = _State(st.X, B2, np.zeros_like(st.labels), np.inf, st.max_dev)
+        new, reached = _iterate(run, trial, 15, stop_at_tol=True, allow_add=False,
+                                max_classes=_n_classes(B2), abort_above=2.0 * run.eps)
+        if reached and _n_classes(new.B) <= _n_classes(B2):
+            st = new
+        else:
+            failed.append((k, st.B[k][j].copy()))
+    return st
+
+
+def certify(X: np.ndarray, mesh: _Mesh, B: dict, oriented: bool, candidates: int = 4):
+    """Every face's gap from the final geometry: among its ``candidates`` nearest classes by D
+    (same number of sides), the one whose best placement over all allowed correspondences has the
+    smallest max vertex distance.  Returns labels (m,) local to the face's group, panels (m, 8, 3)
+    (NaN padding), gap (m,), mirrored (m,)."""
+    m = len(mesh.F)
+    fr = mesh.frames(X)
+    lab = np.zeros(m, np.int64)
+    gap = np.full(m, np.inf)
+    T = np.full((m, P.MAX_SIDES, 3), np.nan)
+    mir = np.zeros(m, bool)
+    for k, idx in mesh.groups.items():
+        c, A, nrm = fr[k]
+        Dm, _ = P.distance_matrix(A, nrm, B[k], oriented)
+        kc = min(candidates, len(B[k]))
+        cand = np.argsort(Dm, axis=1, kind="stable")[:, :kc]
+        bg = np.full(len(idx), np.inf)
+        for r in range(kc):
+            lr = cand[:, r]
+            Q, _, g, _, mi = P.best_placement(A, nrm, B[k][lr], oriented, minmax=True)
+            better = g < bg - 1e-15 * (1 + bg) if r else np.ones(len(idx), bool)
+            bg[better] = g[better]
+            sel = idx[better]
+            lab[sel] = lr[better]
+            T[sel, :k] = Q[better] + c[better, None, :]
+            mir[sel] = mi[better]
+        gap[idx] = bg
+    return lab, T, gap, mir
+
+
+def _local_edge_length(V, F, sides) -> np.ndarray:
+    he, _ = polygon_half_edges(F, sides)
+    ln = np.linalg.norm(V[he[:, 0]] - V[he[:, 1]], axis=1)
+    s = np.bincount(he.reshape(-1), weights=np.repeat(ln, 2), minlength=len(V))
+    c = np.bincount(he.reshape(-1), minlength=len(V))
+    return np.where(c > 0, s / np.maximum(c, 1), np.inf)
+
+
+def _snap_fixed(fixed, V, warnings) -> np.ndarray:
+    if not fixed:
+        return np.zeros(0, np.int64)
+    if isinstance(fixed[0], tuple):
+        pts = np.asarray(fixed, float)
+        d, idx = cKDTree(V).query(pts)
+        far = d > 1e-6 * max(bbox_diagonal(V), 1e-300)
+        if far.any():
+            warnings.append(f"snapped {int(far.sum())} fixed points to their nearest vertices "
+                            f"(max distance {d.max():.6g})")
+        return np.unique(idx).astype(np.int64)
+    idx = np.asarray(fixed, np.int64)
+    if idx.size and idx.max() >= len(V):
+        bad = idx[idx >= len(V)]
+        raise OptionsError([f"fixed vertex indices must be < {len(V)} (the vertex count), got "
+                            f"{bad[:10].tolist()}"])
+    return np.unique(idx)
+
+
+def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None, cancel=None,
+                        max_faces: Optional[int] = None, options=None, **kwargs) -> Result:
+    """Move the vertices so every face (3..8 sides) is congruent to one of a few planar canonical
+    polygons with the same number of sides.
+
+    vertices : (n, 3) float; faces : list of polygons (lists of 3..8 vertex indices) or an (m, k)
+    array padded with -1.  Options as for ``discretize`` (``polygons`` is implied).
+    Returns a Result with ``faces`` (m, 8) padded with -1 and ``sides`` (m,), ``panels`` (m, 8, 3)
+    padded with NaN, ``planarity`` (m,); ``stats["converged"]`` only when every certified gap is
+    within the tolerance (and the deviation within max_deviation when given).
+    """
+    kwargs.pop("quads", None)
+    opts = parse_options(options, **kwargs)
+    t0 = time.perf_counter()
+    vp = validate_polygons(vertices, faces, max_faces=max_faces)
+    warnings = list(vp.warnings)
+    if opts.max_custom > 0:
+        warnings.append("max_custom is not used for polygon panels")
+    V0, F, sides = vp.vertices, vp.faces, vp.sides
+    mesh = _Mesh.of(F, sides)
+    n, m = len(V0), len(F)
+    used = np.zeros(n, bool)
+    used[F[F >= 0]] = True
+    diag = bbox_diagonal(V0[used])
+    eps = opts.tolerance_length(diag)
+    dev_limit = opts.deviation_length(diag)
+    dev_target = dev_limit if dev_limit is not None else 2.0 * eps
+    dev_target = np.minimum(dev_target, 0.1 * _local_edge_length(V0, F, sides))
+
+    tris, _ = fan_triangles(F, sides)
+    proj = SurfaceProjector(V0, tris)
+    pinned = np.zeros(n, bool)
+    pinned[~used] = True
+    pinned[_snap_fixed(list(opts.fixed), V0, warnings)] = True
+    bverts = np.unique(np.concatenate([np.asarray(lp, np.int64) for lp in proj.loops])) \
+        if proj.loops else np.zeros(0, np.int64)
+    if opts.pin_corners and len(bverts):
+        pinned[corner_vertices(V0, proj.loops)] = True
+    boundary = bverts[~pinned[bverts]]
+    areas = np.zeros(m)
+    for k, idx in mesh.groups.items():
+        areas[idx] = P.polygon_areas(V0[F[idx, :k]])
+    run = _Run(V0=V0, mesh=mesh, opts=opts, eps=eps, dev_limit=dev_limit, dev_target=dev_target,
+               proj=proj, solver=PolygonSolver(n, F, sides, areas), free=~pinned, boundary=boundary,
+               t0=t0, deadline=t0 + opts.time_limit, progress=progress, cancel=cancel,
+               vertex_weight=np.ones(n), anchor_weight=np.zeros(n), n0=_normals(mesh, V0))
+
+    baseline = clustering_only(V0, mesh, eps, opts.oriented, max_classes=opts.max_classes,
+                               deadline=t0 + min(0.25 * opts.time_limit, 30.0), max_work=2e6,
+                               check=run.check_cancel)
+    max_classes = opts.max_classes if baseline is None else max(len(mesh.groups),
+                                                                _n_classes(baseline[0]) - 1)
+    fr = mesh.frames(V0)
+    counts = {k: max(1, int(round(opts.classes * len(idx) / m))) for k, idx in mesh.groups.items()}
+    B = _seed(mesh, fr, opts.oriented, counts)
+    lab0, _, _ = _assign(mesh, fr, B, opts.oriented)
+    gap0, _, _ = _gaps(mesh, fr, B, lab0, opts.oriented)
+    st = _State(V0.copy(), B, lab0, float(gap0.max()), 0.0)
+    run.history.append([0, _n_classes(B), st.max_gap])
+    if progress is not None:
+        progress({"iteration": 0, "classes": _n_classes(B), "max_gap": st.max_gap,
+                  "max_deviation": 0.0, "tolerance": eps, "seconds": time.perf_counter() - t0})
+    reached = st.max_gap <= eps
+    if not reached and (baseline is None or _n_classes(baseline[0]) > len(mesh.groups)):
+        st, reached = _iterate(run, st, opts.max_iterations, max_classes=max_classes)
+    fell_back = False
+    if not reached and baseline is not None:
+        st = _State(V0.copy(), baseline[0], baseline[1], float(baseline[2].max()), 0.0)
+        reached = fell_back = True
+    if reached and opts.merge:
+        st = _merge_pass(run, st)
+    if fell_back:
+        nb = _n_classes(baseline[0])
+        if _n_classes(st.B) < nb:
+            warnings.append(f"clustering alone needs {nb} classes and the optimizer found no fewer; "
+                            f"merging from there reached {_n_classes(st.B)}")
+        else:
+            warnings.append(f"clustering alone needs {nb} classes; the optimizer did not find "
+                            "fewer, so no vertex was moved")
+
+    # certification from the final geometry
+    X = st.X
+    lab, panels, gaps, mirrored = certify(X, mesh, st.B, opts.oriented)
+    d2, _, _ = proj.closest(X)
+    dev = np.sqrt(np.maximum(d2, 0))
+    dev[~used] = 0.0
+    planar = _planarity(mesh, X)
+    max_gap, max_dev = float(gaps.max()), float(dev.max())
+    converged = max_gap <= eps * (1 + 1e-9) and (dev_limit is None or max_dev <= dev_limit * (1 + 1e-9))
+
+    # classes: sorted by count (C00 the most used); ties by sides then position
+    entries = []
+    for k, idx in sorted(mesh.groups.items()):
+        cnt = np.bincount(lab[idx], minlength=len(st.B[k]))
+        for j in range(len(st.B[k])):
+            if cnt[j] > 0:
+                entries.append((-int(cnt[j]), k, j))
+    entries.sort()
+    gid = {}
+    classes = []
+    outlines = {k: P.normal_form(b, opts.oriented) for k, b in st.B.items()}
+    for i, (negc, k, j) in enumerate(entries):
+        gid[(k, j)] = i
+        sel = (sides == k) & (lab == j)
+        classes.append(CanonicalClass(id=i, outline=outlines[k][j], count=-negc,
+                                      mirrored=int((mirrored & sel).sum())))
+    final = np.asarray([gid[(int(sides[f]), int(lab[f]))] for f in range(m)], np.int64)
+    n1 = _normals(mesh, X)
+    normal_change = np.degrees(np.arccos(np.clip((run.n0 * n1).sum(1), -1, 1)))
+    if not converged:
+        if time.perf_counter() > run.deadline:
+            warnings.append(f"time limit of {opts.time_limit:g} s reached before the tolerance; "
+                            "returning the best result so far")
+        elif _n_classes(st.B) >= opts.max_classes:
+            warnings.append(f"max_classes ({opts.max_classes}) reached before the tolerance")
+        if max_gap > eps:
+            warnings.append(f"tolerance not reached: certified max gap {max_gap:.6g} > {eps:.6g}")
+        if dev_limit is not None and max_dev > dev_limit:
+            warnings.append(f"max_deviation not met: {max_dev:.6g} > {dev_limit:.6g}")
+    pct = 100.0 / diag
+    stats = {
+        "tolerance": eps, "tolerance_percent": eps * pct,
+        "max_gap": max_gap, "mean_gap": float(gaps.mean()),
+        "max_gap_percent": max_gap * pct, "mean_gap_percent": float(gaps.mean()) * pct,
+        "max_deviation": max_dev, "mean_deviation": float(dev[used].mean()),
+        "max_deviation_percent": max_dev * pct, "mean_deviation_percent": float(dev[used].mean()) * pct,
+        "max_deviation_limit": dev_limit,
+        "max_normal_change_deg": float(normal_change.max()),
+        "mean_normal_change_deg": float(normal_change.mean()),
+        "max_planarity": float(planar.max()), "max_planarity_percent": float(planar.max()) * pct,
+        "mean_planarity": float(planar.mean()),
+        "bbox_diagonal": diag, "classes": len(classes), "custom_panels": 0, "faces": m,
+        "vertices": n, "iterations": run.iterations, "converged": bool(converged),
+        "seconds": time.perf_counter() - t0, "history": run.history, "oriented": opts.oriented,
+        "polygons": True,
+        "faces_by_sides": {str(k): int(len(idx)) for k, idx in sorted(mesh.groups.items())},
+        "baseline_classes": None if baseline is None else _n_classes(baseline[0]),
+    }
+    return Result(vertices=X, faces=F, labels=final, classes=classes, panels=panels,
+                  mirrored=mirrored, gaps=gaps, deviation=dev, stats=stats, warnings=warnings,
+                  original_vertices=V0, sides=sides, planarity=planar)
