@@ -13,7 +13,6 @@ pictures of the files it skips from the previous report (:func:`previous_picture
 from __future__ import annotations
 
 import base64
-import colorsys
 import html
 import re
 import time
@@ -32,13 +31,10 @@ _TILT = np.radians(30.0)
 
 
 def class_colors(n: int) -> np.ndarray:
-    """(n, 3) float RGB in [0, 1]: well separated hues (golden angle), alternating lightness."""
-    out = np.empty((max(n, 0), 3))
-    for i in range(n):
-        h = (i * 0.381966) % 1.0
-        lum = 0.50 if i % 2 == 0 else 0.62
-        out[i] = colorsys.hls_to_rgb(h, lum, 0.70)
-    return out
+    """(n, 3) float RGB in [0, 1]: the class colours of the .3dm output's layers
+    (:func:`equiclass.io.rhino.class_colors`), so the picture matches the model."""
+    from .rhino import class_colors as rgba
+    return np.array([c[:3] for c in rgba(n)], float).reshape(-1, 3) / 255.0
 
 
 def _view(V: np.ndarray, F: np.ndarray) -> tuple:
@@ -61,12 +57,13 @@ def panels_svg(results: Sequence, size: int = 240) -> str:
     """SVG picture of the panels of one file.
 
     results : list of (name, Result); every result is drawn in one view, its faces coloured by
-              class (classes of later results continue the palette), one-off panels grey
+              class as in the .3dm output (each object's classes from the first colour on),
+              one-off panels grey
     size    : the longer side of the picture in px
     Returns the SVG document as a string ("" when there is nothing to draw).
     """
     Vs, Fs, cols = [], [], []
-    offset, base = 0, 0
+    offset = 0
     for _, r in results:
         V = np.asarray(r.vertices, float)
         F = np.asarray(r.faces, np.int64)
@@ -76,14 +73,13 @@ def panels_svg(results: Sequence, size: int = 240) -> str:
         k = max(len(r.classes), int(lab.max()) + 1 if len(lab) else 0)
         custom = np.array([bool(getattr(c, "custom", False)) for c in r.classes] +
                           [False] * (k - len(r.classes)), bool)
-        pal = class_colors(base + k)[base:]
+        pal = class_colors(k)
         col = pal[lab]
         col[custom[lab]] = CUSTOM_COLOR
         Vs.append(V)
         Fs.append(F + offset)
         cols.append(col)
         offset += len(V)
-        base += k
     if not Fs:
         return ""
     V, F, col = np.concatenate(Vs), np.concatenate(Fs), np.concatenate(cols)
@@ -145,7 +141,7 @@ p.meta{color:#555;margin:0 0 16px}
 table{border-collapse:collapse}
 th,td{border-bottom:1px solid #ddd;padding:6px 10px;text-align:left;vertical-align:middle}
 th{background:#f4f4f4;position:sticky;top:0}
-td.num{text-align:right;font-variant-numeric:tabular-nums}
+td.num{text-align:right;font-variant-numeric:tabular-nums;white-space:nowrap}
 td.pic img{display:block;max-width:240px;max-height:240px}
 td.pic .none{color:#999;font-size:12px}
 .ok{color:#17702d}.not-converged{color:#a35d00}.failed{color:#b3261e}.skipped{color:#555}
