@@ -205,6 +205,21 @@ class InlineExecutor(SolveExecutor):
 # worker processes
 
 
+def exception_state(e: BaseException) -> tuple:
+    """(class, args, attributes) of an exception: pickles faithfully even when ``__init__`` takes
+    other arguments than ``args`` (``OptionsError(problems)``, ``MeshError(problem, message)``)."""
+    return type(e), tuple(e.args), dict(getattr(e, "__dict__", {}))
+
+
+def rebuild_exception(state: tuple) -> BaseException:
+    """The exception of :func:`exception_state`, without calling its ``__init__``."""
+    cls, args, attrs = state
+    exc = cls.__new__(cls, *args)
+    exc.args = args
+    exc.__dict__.update(attrs)
+    return exc
+
+
 def _worker_main(conn, cancel_flag) -> None:
     """A worker process: solve what the server sends, answer on the same pipe.
 
@@ -233,8 +248,7 @@ def _worker_main(conn, cancel_flag) -> None:
                     r = run_solve(V, F, options, initial, sink, cancel_flag.is_set)
             except BaseException as e:  # noqa: B902 - every failure is reported to the server
                 try:
-                    blob = pickle.dumps(e)
-                    pickle.loads(blob)  # some exceptions pickle but do not unpickle
+                    blob = pickle.dumps(exception_state(e))
                 except Exception:
                     blob = None
                 conn.send(("error", blob, type(e).__name__, str(e),
@@ -272,6 +286,7 @@ class _Slot:
         self.conn = None
         self.flag = None
         self.busy_since: Optional[float] = None
+        self.ready = False
         self.solves = 0
         self.thread = threading.Thread(target=self._loop, name=f"equiclass-solver-{index}",
                                        daemon=True)
@@ -305,6 +320,7 @@ class _Slot:
                 except (EOFError, OSError):
                     break
                 if msg and msg[0] == "ready":
+                    self.ready = True
                     return
             if not proc.is_alive():
                 break
@@ -318,6 +334,7 @@ class _Slot:
     def kill(self) -> None:
         p, c = self.proc, self.conn
         self.proc = self.conn = None
+        self.ready = False
         if c is not None:
             try:
                 c.close()
@@ -343,7 +360,8 @@ class _Slot:
         try:
             self.spawn()
         except WorkerLost:
-            log.exception("could not start solver process %d", self.index)
+            if not pool._closed:
+                log.exception("could not start solver process %d", self.index)
         while True:
             _, _, task = pool._tasks.get()
             if task is None:
@@ -365,6 +383,13 @@ class _Slot:
                 task.handle._set_exception(e)
             finally:
                 self.busy_since = None
+            if not self.alive() and not pool._closed:  # replace a lost process now, while idle
+                try:
+                    self.kill()
+                    self.spawn()
+                except WorkerLost:
+                    if not pool._closed:
+                        log.exception("could not start a replacement solver process")
 
     def _run(self, task: _Task) -> None:
         h = task.handle
@@ -431,7 +456,7 @@ class _Slot:
                 exc = None
                 if blob is not None:
                     try:
-                        exc = pickle.loads(blob)
+                        exc = rebuild_exception(pickle.loads(blob))
                     except Exception:
                         exc = None
                 if exc is None:
@@ -448,10 +473,6 @@ class _Slot:
         h._set_exception(WorkerLost(
             f"the solver process {pid} died {when} (exit code {code}); a new process replaces "
             "it, send the request again"))
-        try:
-            self.spawn()
-        except WorkerLost:
-            log.exception("could not start a replacement solver process")
 
 
 class ProcessExecutor(SolveExecutor):
@@ -547,7 +568,7 @@ class ProcessExecutor(SolveExecutor):
 
     def pids(self) -> list:
         """Process ids of the live workers (for tests and /health)."""
-        return [s.proc.pid for s in self._slots if s.alive()]
+        return [s.proc.pid for s in self._slots if s.ready and s.alive()]
 
     def stats(self) -> dict:
         return {"name": self.name, "workers": self.workers, "busy": self.busy(),
