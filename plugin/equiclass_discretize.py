@@ -268,23 +268,23 @@ def result_owners(doc):
     """``transport.owners_by_base`` of the document: which meshes' results each parent layer holds
     ("" for results of unknown origin: earlier versions, .3dm files written by equiclass)."""
     owner, paths = {}, {}
-    for obj in _find(doc, transport.SOURCE_KEY):
-        owner[obj.Id] = (obj.Attributes.LayerIndex, transport.owner_of(
+    for obj in _find(doc, transport.SOURCE_KEY):  # keyed by str(Id): plain Python set/dict keys
+        owner[str(obj.Id)] = (obj.Attributes.LayerIndex, transport.owner_of(
             {transport.SOURCE_KEY: obj.Attributes.GetUserString(transport.SOURCE_KEY)}))
     for obj in _find(doc, "equiclass.*", geometry=True, attributes=True):
-        if obj.Id not in owner:
-            owner[obj.Id] = (obj.Attributes.LayerIndex, "")
+        if str(obj.Id) not in owner:
+            owner[str(obj.Id)] = (obj.Attributes.LayerIndex, "")
     return transport.owners_by_base([(_layer_path(doc, i, paths), o) for i, o in owner.values()])
 
 
 def clear_previous(doc, source_id, keep=()):
     """Delete every object an earlier run baked for the mesh ``source_id`` (wherever it is, hidden
-    or locked too), never the objects in ``keep`` (the meshes being processed).  Returns (number
-    deleted, number that could not be deleted, the parent layers they were under)."""
+    or locked too), never the objects in ``keep`` (str Ids of the meshes being processed).
+    Returns (number deleted, number that could not be deleted, the parent layers they were under)."""
     deleted = failed = 0
     bases, paths = set(), {}
     for obj in _find(doc, transport.SOURCE_KEY, str(source_id)):
-        if obj.Id in keep:
+        if str(obj.Id) in keep:
             continue
         bases.add(_layer_path(doc, obj.Attributes.LayerIndex, paths).split("::", 1)[0])
         if doc.Objects.Delete(obj, True, True):  # quiet, and ignoring hidden / locked modes
@@ -530,7 +530,7 @@ def RunCommand():
 
     units = doc.ModelUnitSystem.ToString()
     layers = tuple(n for n in transport.EXTRA_LAYERS if extra[n])
-    selected = set(obj.Id for obj in objects)
+    selected = set(str(obj.Id) for obj in objects)
     bases = transport.choose_bases([(str(obj.Id), obj.Attributes.Name) for obj in objects],
                                    result_owners(doc))
     failures = 0

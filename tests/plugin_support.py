@@ -42,3 +42,40 @@ def python39():
         if p.returncode == 0 and p.stdout.strip() == "True":
             return cmd, env
     return None
+
+
+def free_port() -> int:
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class running_server:
+    """``with running_server() as url:`` the equiclass server on waitress (what ``equiclass serve``
+    runs) on a free 127.0.0.1 port, answering before the block starts."""
+
+    def __enter__(self):
+        import threading
+        import time
+        from waitress.server import create_server
+        from equiclass.app import create_app
+        import equiclass_transport as transport
+        self.app = create_app()
+        self.srv = create_server(self.app, host="127.0.0.1", port=0, threads=4)
+        self.thread = threading.Thread(target=self.srv.run, daemon=True)
+        self.thread.start()
+        url = f"http://127.0.0.1:{self.srv.effective_port}"
+        for _ in range(50):  # bounded wait until it answers
+            try:
+                transport.check_server(url, timeout=1)
+                break
+            except transport.TransportError:
+                time.sleep(0.1)
+        return url
+
+    def __exit__(self, *exc):
+        self.srv.close()
+        self.thread.join(10)
+        self.app.extensions["equiclass"].shutdown(wait=False)
+        return False

@@ -1,0 +1,596 @@
+"""A small model of the RhinoCommon the EquiclassDiscretize command calls, to run the command itself
+outside Rhino.
+
+It is written from RhinoCommon's documentation, not from Rhino, and models only what the command
+relies on: ``ObjectTable.Delete(obj, quiet, ignoreModes)`` refuses hidden or locked objects (or
+objects on hidden or locked layers) unless ``ignoreModes``; ``FindByUserString`` (``*``/``?``
+wildcards) and the object enumerator skip hidden objects unless ``HiddenObjects``; ``AddMesh`` and
+friends return ``Guid.Empty`` for what they refuse; a layer holding objects, or the current layer,
+cannot be deleted; layer paths compare without regard to case.  Geometry crosses the wire through
+rhino3dm, as RhinoCommon's ``ToJSON``/``FromJSON`` would.  Passing here shows the command's own logic
+works against this model; it does not show that Rhino behaves like the model.
+
+``install(answers)`` puts fake ``Rhino`` and ``System`` modules in ``sys.modules``; ``answers`` is the
+list of what the user types, in order: ``("objects", [obj, ...])`` for a selection, ``("number", x)``,
+``("string", s)``, ``("option", "Name")``, ``("enter",)`` or ``("escape",)``.
+"""
+from __future__ import annotations
+
+import fnmatch
+import json
+import sys
+import types
+import uuid
+
+import rhino3dm
+
+
+# ------------------------------------------------------------------------------------------------
+# System
+
+class Guid:
+    def __init__(self, value=None):
+        self._u = value if isinstance(value, uuid.UUID) else uuid.UUID(int=0)
+
+    @classmethod
+    def NewGuid(cls):
+        return cls(uuid.uuid4())
+
+    def __str__(self):
+        return str(self._u)
+
+    def __eq__(self, other):
+        return isinstance(other, Guid) and other._u == self._u
+
+    def __hash__(self):
+        return hash(self._u)
+
+
+Guid.Empty = Guid()
+
+
+class Color:
+    def __init__(self, a, r, g, b):
+        self.A, self.R, self.G, self.B = a, r, g, b
+
+    @staticmethod
+    def FromArgb(a, r, g, b):
+        return Color(a, r, g, b)
+
+    def __eq__(self, other):
+        return isinstance(other, Color) and (self.A, self.R, self.G, self.B) == (other.A, other.R, other.G, other.B)
+
+    def __ne__(self, other):
+        return not self == other
+
+    def rgba(self):
+        return (self.R, self.G, self.B, self.A)
+
+
+class _ArrayType:
+    def __getitem__(self, item_type):
+        return lambda values: [item_type(v) for v in values]
+
+
+class Event:
+    def __init__(self):
+        self.handlers = []
+
+    def __iadd__(self, h):
+        self.handlers.append(h)
+        return self
+
+    def __isub__(self, h):
+        self.handlers.remove(h)
+        return self
+
+
+class NameValues(dict):
+    @property
+    def AllKeys(self):
+        return list(self.keys())
+
+
+class UserStrings:
+    def __init__(self):
+        self._user = {}
+
+    def SetUserString(self, key, value):
+        self._user[str(key)] = str(value)
+        return True
+
+    def GetUserString(self, key):
+        return self._user.get(str(key))
+
+    def GetUserStrings(self):
+        return NameValues(self._user)
+
+
+# ------------------------------------------------------------------------------------------------
+# geometry
+
+class Point3d:
+    def __init__(self, x=0.0, y=0.0, z=0.0):
+        self.X, self.Y, self.Z = float(x), float(y), float(z)
+
+    def DistanceTo(self, other):
+        return ((self.X - other.X) ** 2 + (self.Y - other.Y) ** 2 + (self.Z - other.Z) ** 2) ** 0.5
+
+
+class _Faces:
+    def __init__(self, mesh):
+        self.m = mesh
+
+    @property
+    def Count(self):
+        return len(self.m.faces)
+
+    @property
+    def QuadCount(self):
+        return sum(1 for f in self.m.faces if len(f) == 4)
+
+    def ConvertQuadsToTriangles(self):
+        out = []
+        for f in self.m.faces:
+            out += [f] if len(f) == 3 else [(f[0], f[1], f[2]), (f[0], f[2], f[3])]
+        self.m.faces = out
+        return True
+
+    def DeleteFaces(self, indices, compact=True):
+        drop = set(int(i) for i in indices)
+        self.m.calls.append(("DeleteFaces", len(drop)))
+        self.m.faces = [f for i, f in enumerate(self.m.faces) if i not in drop]
+        if compact:
+            used = sorted({v for f in self.m.faces for v in f})
+            new = {v: k for k, v in enumerate(used)}
+            self.m.vertices = [self.m.vertices[v] for v in used]
+            self.m.faces = [tuple(new[v] for v in f) for f in self.m.faces]
+        return len(drop)
+
+
+class _Normals:
+    def ComputeNormals(self):
+        return True
+
+
+class GeometryBase(UserStrings):
+    pass
+
+
+class Mesh(GeometryBase):
+    def __init__(self, vertices=(), faces=()):
+        super().__init__()
+        self.vertices = [tuple(map(float, v)) for v in vertices]
+        self.faces = [tuple(f) for f in faces]
+        self.Faces = _Faces(self)
+        self.Normals = _Normals()
+        self.calls = []
+
+    def DuplicateMesh(self):
+        m = Mesh(self.vertices, self.faces)
+        m._user = dict(self._user)
+        return m
+
+    def to_rhino3dm(self):
+        m = rhino3dm.Mesh()
+        for v in self.vertices:
+            m.Vertices.AddPoint3d(*v)
+        for f in self.faces:
+            m.Faces.AddFace(*f)
+        return m
+
+    def ToJSON(self, options=None):
+        return json.dumps(self.to_rhino3dm().Encode())
+
+    def GetBoundingBox(self, accurate):
+        xs = list(zip(*self.vertices))
+        d = sum((max(c) - min(c)) ** 2 for c in xs) ** 0.5
+        return types.SimpleNamespace(Diagonal=types.SimpleNamespace(Length=d))
+
+    def ClosestPoint(self, p):  # nearest vertex: enough for the support points
+        return min((Point3d(*v) for v in self.vertices), key=lambda q: q.DistanceTo(p))
+
+
+class Curve(GeometryBase):
+    pass
+
+
+class Polyline(list):
+    def Add(self, x, y, z):
+        self.append(Point3d(x, y, z))
+
+
+class PolylineCurve(Curve):
+    def __init__(self, points):
+        super().__init__()
+        self.points = [p if isinstance(p, Point3d) else Point3d(*p) for p in points]
+
+
+class TextDot(GeometryBase):
+    def __init__(self, text, point):
+        super().__init__()
+        self.Text, self.Point = text, point
+
+
+def from_json(text):
+    g = rhino3dm.CommonObject.Decode(json.loads(text))
+    if isinstance(g, rhino3dm.Mesh):
+        m = Mesh([(p.X, p.Y, p.Z) for p in g.Vertices.ToPoint3dArray()],
+                 [tuple(g.Faces[i])[:3] for i in range(len(g.Faces))])
+    elif isinstance(g, rhino3dm.PolylineCurve):
+        m = PolylineCurve([Point3d(g.Point(k).X, g.Point(k).Y, g.Point(k).Z) for k in range(g.PointCount)])
+    else:
+        raise TypeError(type(g).__name__)
+    for k, v in g.GetUserStrings():
+        m.SetUserString(k, v)
+    return m
+
+
+# ------------------------------------------------------------------------------------------------
+# the document
+
+class Attributes(UserStrings):
+    def __init__(self):
+        super().__init__()
+        self.LayerIndex = 0
+        self.Name = ""
+
+
+class RhinoObject:
+    def __init__(self, geometry, attributes, hidden=False, locked=False):
+        self.Id = Guid.NewGuid()
+        self.Geometry = geometry
+        self.Attributes = attributes
+        self.hidden, self.locked = hidden, locked
+
+
+class Layer:
+    def __init__(self):
+        self.Name = ""
+        self.ParentLayerId = Guid.Empty
+        self.Color = Color(255, 0, 0, 0)
+        self.Id = Guid.NewGuid()
+        self.Index = -1
+        self.IsDeleted = False
+        self.IsVisible = True
+        self.IsLocked = False
+        self.table = None
+
+    @property
+    def FullPath(self):
+        parent = self.table.by_id(self.ParentLayerId) if self.table else None
+        return (parent.FullPath + "::" if parent else "") + self.Name
+
+
+class ObjectEnumeratorSettings:
+    def __init__(self):
+        self.NormalObjects = True
+        self.LockedObjects = True
+        self.HiddenObjects = False   # RhinoCommon's default: hidden objects are not returned
+        self.DeletedObjects = False
+        self.ReferenceObjects = False
+        self.IncludeLights = False
+        self.IncludeGrips = False
+        self.LayerIndexFilter = -1
+
+
+class LayerTable:
+    def __init__(self, doc):
+        self.doc = doc
+        self.layers = []
+        self.current = None
+        default = Layer()
+        default.Name = "Default"
+        self.Add(default)
+        self.current = 0
+
+    def by_id(self, gid):
+        return next((l for l in self.layers if l.Id == gid and not l.IsDeleted), None)
+
+    def Add(self, layer):
+        if not layer.Name or layer.Name.strip("([{}])") != layer.Name:
+            return -1
+        layer.table = self
+        path = layer.FullPath.lower()
+        if any(l.FullPath.lower() == path for l in self.layers if not l.IsDeleted):
+            return -1
+        layer.Index = len(self.layers)
+        self.layers.append(layer)
+        return layer.Index
+
+    def FindByFullPath(self, path, not_found):
+        for l in self.layers:
+            if not l.IsDeleted and l.FullPath.lower() == str(path).lower():
+                return l.Index
+        return not_found
+
+    def FindIndex(self, i):
+        return self.layers[i] if 0 <= i < len(self.layers) else None
+
+    def Delete(self, index, quiet):
+        layer = self.layers[index]
+        if index == self.current or any(o.Attributes.LayerIndex == index for o in self.doc.Objects.objects):
+            return False
+        if any(l.ParentLayerId == layer.Id and not l.IsDeleted for l in self.layers):
+            return False
+        layer.IsDeleted = True
+        return True
+
+    def __getitem__(self, i):
+        return self.layers[i]
+
+    def __iter__(self):
+        return iter(list(self.layers))
+
+
+class ObjectTable:
+    def __init__(self, doc):
+        self.doc = doc
+        self.objects = []
+        self.refuse = lambda geometry, attributes: False  # tests make Rhino refuse some objects
+
+    def _add(self, geometry, attributes):
+        if self.refuse(geometry, attributes):
+            return Guid.Empty
+        att = Attributes()
+        att.LayerIndex, att.Name = attributes.LayerIndex, attributes.Name
+        att._user = dict(attributes._user)
+        obj = RhinoObject(geometry, att)
+        self.objects.append(obj)
+        return obj.Id
+
+    def AddMesh(self, mesh, attributes):
+        if not mesh.faces:
+            return Guid.Empty  # an invalid mesh
+        return self._add(mesh, attributes)
+
+    def AddCurve(self, curve, attributes):
+        return self._add(curve, attributes)
+
+    def AddTextDot(self, dot, attributes):
+        return self._add(dot, attributes)
+
+    def _modes(self, obj):
+        layer = self.doc.Layers[obj.Attributes.LayerIndex]
+        return obj.hidden or not layer.IsVisible, obj.locked or layer.IsLocked
+
+    def Delete(self, obj, quiet, ignore_modes=False):
+        hidden, locked = self._modes(obj)
+        if (hidden or locked) and not ignore_modes:
+            return False
+        self.objects.remove(obj)
+        return True
+
+    def _passes(self, obj, s):
+        hidden, locked = self._modes(obj)
+        if hidden and not s.HiddenObjects:
+            return False
+        if locked and not s.LockedObjects:
+            return False
+        return s.LayerIndexFilter < 0 or obj.Attributes.LayerIndex == s.LayerIndexFilter
+
+    def FindByUserString(self, key, value, case_sensitive, geometry, attributes, settings):
+        match = fnmatch.fnmatchcase if case_sensitive else fnmatch.fnmatch
+        found = []
+        for obj in self.objects:
+            if not self._passes(obj, settings):
+                continue
+            holders = ([obj.Geometry] if geometry else []) + ([obj.Attributes] if attributes else [])
+            if any(match(k, key) and match(v, value) for h in holders for k, v in h._user.items()):
+                found.append(obj)
+        return found or None
+
+    def ObjectCount(self, settings):
+        return sum(1 for o in self.objects if self._passes(o, settings))
+
+    def add_mesh_object(self, mesh, name="", layer_index=0):
+        """Put a user's mesh into the document (not through the command)."""
+        att = Attributes()
+        att.Name, att.LayerIndex = name, layer_index
+        obj = RhinoObject(mesh, att)
+        self.objects.append(obj)
+        return obj
+
+
+class Strings:
+    def __init__(self):
+        self.values = {}
+
+    def GetValue(self, section, key):
+        return self.values.get((section, key))
+
+    def SetString(self, section, key, value):
+        self.values[(section, key)] = value
+
+
+class Doc:
+    def __init__(self):
+        self.Objects = ObjectTable(self)
+        self.Layers = LayerTable(self)
+        self.Strings = Strings()
+        self.ModelUnitSystem = types.SimpleNamespace(ToString=lambda: "Millimeters")
+        self.ModelAbsoluteTolerance = 0.01
+        self.Views = types.SimpleNamespace(Redraw=lambda: None)
+
+    def CreateDefaultAttributes(self):
+        return Attributes()
+
+    # what a test reads back
+    def on(self, path):
+        i = self.Layers.FindByFullPath(path, -1)
+        return [o for o in self.Objects.objects if o.Attributes.LayerIndex == i] if i >= 0 else []
+
+    def layer_paths(self):
+        return sorted(l.FullPath for l in self.Layers.layers if not l.IsDeleted)
+
+
+# ------------------------------------------------------------------------------------------------
+# the user
+
+class GetResult:
+    Nothing, Number, String, Option, Object, Cancel = "nothing", "number", "string", "option", "object", "cancel"
+
+
+class CommandResult:
+    Success, Cancel, Failure = "success", "cancel", "failure"
+
+
+class _Option:
+    def __init__(self, value, *rest):
+        self.CurrentValue = value
+
+
+class _Get:
+    def __init__(self):
+        self.options = []
+        self.prompt = ""
+        self._number = self._string = self._option = None
+
+    def SetCommandPrompt(self, p):
+        self.prompt = p
+
+    def AcceptNothing(self, on):
+        pass
+
+    def SetLowerLimit(self, *a):
+        pass
+
+    def SetDefaultNumber(self, x):
+        pass
+
+    def SetDefaultInteger(self, x):
+        pass
+
+    def SetDefaultString(self, s):
+        pass
+
+    def _add(self, name, option=None):
+        self.options.append((name, option))
+        return len(self.options)  # Rhino's option indices start at 1
+
+    def AddOption(self, name):
+        return self._add(name)
+
+    def AddOptionToggle(self, name, opt):
+        return self._add(name, opt)
+
+    def AddOptionDouble(self, name, opt):
+        return self._add(name, opt)
+
+    def AddOptionInteger(self, name, opt):
+        return self._add(name, opt)
+
+    def OptionIndex(self):
+        return self._option
+
+    def Get(self):
+        answer = USER.next(self.prompt)
+        kind = answer[0]
+        if kind == "number":
+            self._number = answer[1]
+            return GetResult.Number
+        if kind == "string":
+            self._string = answer[1]
+            return GetResult.String
+        if kind == "option":
+            names = [n for n, _ in self.options]
+            self._option = names.index(answer[1]) + 1
+            opt = self.options[self._option - 1][1]
+            if opt is not None and len(answer) > 2:
+                opt.CurrentValue = answer[2]
+            return GetResult.Option
+        if kind == "enter":
+            return GetResult.Nothing
+        return GetResult.Cancel
+
+    def Number(self):
+        return self._number
+
+    def StringResult(self):
+        return self._string
+
+
+class GetObject(_Get):
+    def __init__(self):
+        super().__init__()
+        self.GeometryFilter = None
+        self.SubObjectSelect = True
+        self.GroupSelect = False
+        self._objects = []
+        self._result = CommandResult.Cancel
+
+    def EnablePreSelect(self, *a):
+        pass
+
+    def GetMultiple(self, lo, hi):
+        answer = USER.next(self.prompt)
+        if answer[0] == "objects":
+            self._objects, self._result = list(answer[1]), CommandResult.Success
+            return GetResult.Object
+        self._result = CommandResult.Cancel
+        return GetResult.Nothing if answer[0] == "enter" else GetResult.Cancel
+
+    def CommandResult(self):
+        return self._result
+
+    @property
+    def ObjectCount(self):
+        return len(self._objects)
+
+    def Object(self, i):
+        obj = self._objects[i]
+        return types.SimpleNamespace(Object=lambda: obj,
+                                     Point=lambda: types.SimpleNamespace(Location=obj.Geometry))
+
+
+class User:
+    """The scripted answers, and everything the command printed."""
+
+    def __init__(self, answers):
+        self.answers = list(answers)
+        self.prompts = []
+        self.lines = []
+
+    def next(self, prompt):
+        self.prompts.append(prompt)
+        if not self.answers:
+            raise AssertionError(f"the command asked {prompt!r} and the test has no answer left")
+        return self.answers.pop(0)
+
+
+USER = User([])
+
+
+def install(doc, answers):
+    """Fake ``Rhino`` and ``System`` modules for ``doc``; returns the User (answers, printed lines)."""
+    global USER
+    USER = User(answers)
+    app = types.SimpleNamespace(WriteLine=USER.lines.append, Wait=lambda: None,
+                                SetCommandPrompt=lambda p: None, EscapeKeyPressed=Event())
+    mods = {n: types.ModuleType(n) for n in (
+        "Rhino", "Rhino.Geometry", "Rhino.DocObjects", "Rhino.Input", "Rhino.Input.Custom",
+        "Rhino.Commands", "Rhino.FileIO", "Rhino.Runtime", "System", "System.Drawing")}
+    R = mods["Rhino"]
+    R.RhinoApp, R.RhinoDoc = app, types.SimpleNamespace(ActiveDoc=doc)
+    for sub in ("Geometry", "DocObjects", "Input", "Commands", "FileIO", "Runtime"):
+        setattr(R, sub, mods["Rhino." + sub])
+    mods["Rhino.Input"].Custom = mods["Rhino.Input.Custom"]
+    G = mods["Rhino.Geometry"]
+    G.Mesh, G.Point3d, G.Curve, G.Polyline, G.PolylineCurve, G.TextDot = (
+        Mesh, Point3d, Curve, Polyline, PolylineCurve, TextDot)
+    D = mods["Rhino.DocObjects"]
+    D.ObjectEnumeratorSettings, D.Layer = ObjectEnumeratorSettings, Layer
+    D.ObjectType = types.SimpleNamespace(Mesh="mesh", Point="point")
+    mods["Rhino.Input"].GetResult = GetResult
+    C = mods["Rhino.Input.Custom"]
+    C.GetObject = GetObject
+    C.GetNumber = C.GetInteger = C.GetString = _Get
+    C.OptionDouble = C.OptionInteger = C.OptionToggle = _Option
+    mods["Rhino.Commands"].Result = CommandResult
+    mods["Rhino.FileIO"].SerializationOptions = lambda: types.SimpleNamespace(RhinoVersion=8)
+    mods["Rhino.Runtime"].CommonObject = types.SimpleNamespace(FromJSON=from_json)
+    S = mods["System"]
+    S.Guid, S.Int32, S.Array, S.Drawing = Guid, int, _ArrayType(), mods["System.Drawing"]
+    mods["System.Drawing"].Color = Color
+    sys.modules.update(mods)
+    return USER

@@ -1,0 +1,190 @@
+"""The EquiclassDiscretize command itself, run end to end outside Rhino: against the real server, with
+RhinoCommon replaced by the model in ``rhino_model.py`` (written from RhinoCommon's documentation).
+
+What this shows: the command's own logic -- the questions, the server address and its errors, the
+bake, the bookkeeping of earlier results, the refused objects -- does what the issue asks, given a
+RhinoCommon that behaves as documented (hidden and locked objects survive ``Delete(obj, quiet)``, are
+skipped by default searches, and so on).  What it cannot show: that Rhino behaves like the model.
+"""
+from __future__ import annotations
+
+import importlib.util
+import json
+import re
+import uuid
+
+import pytest
+
+import rhino_model as rm
+from plugin_support import PLUGIN, free_port, running_server
+
+
+@pytest.fixture(scope="module")
+def server():
+    with running_server() as url:
+        yield url
+
+
+def grid(n=4, size=1000.0):
+    vertices = [(size * i / n, size * j / n, 0.15 * size * (1 - (2 * i / n - 1) ** 2) * (1 - (2 * j / n - 1) ** 2))
+                for j in range(n + 1) for i in range(n + 1)]
+    faces = []
+    for j in range(n):
+        for i in range(n):
+            a = j * (n + 1) + i
+            faces += [(a, a + 1, a + n + 2), (a, a + n + 2, a + n + 1)]
+    return rm.Mesh(vertices, faces)
+
+
+def run(doc, answers):
+    """Run the command with these answers; (its result, the User with what it printed)."""
+    user = rm.install(doc, answers)
+    spec = importlib.util.spec_from_file_location(f"equiclass_command_{uuid.uuid4().hex}",
+                                                  PLUGIN / "equiclass_discretize.py")
+    command = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(command)
+    return command.RunCommand(), user
+
+
+def solve_answers(obj, tolerance=1.0, classes=2, extra=()):
+    return [("objects", [obj]), ("number", tolerance), *extra, ("number", classes), ("enter",)]
+
+
+def of_source(doc, obj):
+    return [o for o in doc.Objects.objects if o.Attributes.GetUserString("equiclass.source") == str(obj.Id)]
+
+
+def layer_of(doc, o):
+    return doc.Layers[o.Attributes.LayerIndex].FullPath
+
+
+def test_a_run_bakes_every_layer_of_the_3dm_writer(server, monkeypatch):
+    monkeypatch.setenv("EQUICLASS_URL", server)
+    doc = rm.Doc()
+    obj = doc.Objects.add_mesh_object(grid(), "membrane")
+    result, user = run(doc, solve_answers(obj, tolerance=0.2, classes=3))
+    assert result == "success", user.lines
+    paths = doc.layer_paths()
+    for sub in ("panels", "classes", "outlines", "labels", "nesting"):
+        assert f"membrane::{sub}" in paths
+    (panels,) = doc.on("membrane::panels")
+    labels = json.loads(panels.Geometry.GetUserString("equiclass.labels"))
+    k = max(labels) + 1
+    assert k >= 2
+    classes = [p for p in paths if p.startswith("membrane::classes::")]
+    assert classes == [f"membrane::classes::C{i:02d}" for i in range(k)]
+    # each class mesh: the optimized mesh less the other faces, dropped in one DeleteFaces call
+    for i, path in enumerate(classes):
+        (m,) = doc.on(path)
+        assert len(m.Geometry.faces) == labels.count(i)
+        assert json.loads(m.Geometry.GetUserString("equiclass.faces")) == \
+            [f for f, lab in enumerate(labels) if lab == i]
+        assert [c for c in m.Geometry.calls if c[0] == "DeleteFaces"] == [("DeleteFaces", 32 - labels.count(i))]
+        assert m.Geometry.vertices  # and the vertices no face uses went with them (compact)
+        assert {v for f in m.Geometry.faces for v in f} == set(range(len(m.Geometry.vertices)))
+    assert len(doc.on("membrane::labels")) == 32  # a dot per face
+    sheets = [o for o in doc.on("membrane::nesting") if re.fullmatch(r"sheet_\d+", o.Attributes.Name)]
+    assert sheets and all(isinstance(o.Geometry, rm.PolylineCurve) for o in sheets)
+    # every object added is tied to the mesh it came from; the mesh itself is untouched
+    ours = [o for o in doc.Objects.objects if o is not obj]
+    assert ours and all(o.Attributes.GetUserString("equiclass.source") == str(obj.Id) for o in ours)
+    assert obj in doc.Objects.objects and obj.Attributes.GetUserString("equiclass.source") is None
+    assert any(line.startswith("equiclass: membrane: 32 faces ->") for line in user.lines)
+
+
+def test_a_rerun_replaces_hidden_and_locked_results_and_drops_stale_class_layers(server, monkeypatch):
+    monkeypatch.setenv("EQUICLASS_URL", server)
+    doc = rm.Doc()
+    obj = doc.Objects.add_mesh_object(grid(), "membrane")
+    assert run(doc, solve_answers(obj, tolerance=0.2, classes=3))[0] == "success"
+    first = len(of_source(doc, obj))
+    classes_before = [p for p in doc.layer_paths() if "::classes::" in p]
+    assert len(classes_before) >= 2
+    # what the docs suggest: hide and lock the class layers; hide an outline, lock a label
+    for path in classes_before + ["membrane::outlines"]:
+        layer = doc.Layers[doc.Layers.FindByFullPath(path, -1)]
+        layer.IsVisible, layer.IsLocked = False, True
+    doc.on("membrane::labels")[0].locked = True
+    hidden = doc.on(classes_before[0])[0]
+    assert doc.Objects.Delete(hidden, True) is False  # what the old call did: nothing
+    # the second run: one class only
+    result, user = run(doc, solve_answers(obj, tolerance=0.2, classes=1,
+                                          extra=[("option", "MaxClasses", 1)]))
+    assert result == "success", user.lines
+    mine = of_source(doc, obj)
+    assert len(mine) < first and hidden not in doc.Objects.objects
+    by_layer = {}
+    for o in mine:
+        by_layer.setdefault(layer_of(doc, o), []).append(o)
+    assert len(by_layer["membrane::panels"]) == 1 and len(by_layer["membrane::classes::C00"]) == 1
+    assert len(by_layer["membrane::labels"]) == 32  # not 64: nothing doubled
+    assert [p for p in doc.layer_paths() if "::classes::" in p] == ["membrane::classes::C00"]
+    c00 = doc.Layers[doc.Layers.FindByFullPath("membrane::classes::C00", -1)]
+    assert c00.IsVisible is False  # the layer the designer hid stays hidden
+    assert any("replaced the" in line for line in user.lines)
+
+
+def test_another_unnamed_mesh_does_not_clear_the_first_ones_results(server, monkeypatch):
+    monkeypatch.setenv("EQUICLASS_URL", server)
+    doc = rm.Doc()
+    a = doc.Objects.add_mesh_object(grid(4))
+    b = doc.Objects.add_mesh_object(grid(3))
+    assert run(doc, solve_answers(a))[0] == "success"
+    a_objects = of_source(doc, a)
+    assert {layer_of(doc, o).split("::")[0] for o in a_objects} == {"mesh01"}
+    assert run(doc, solve_answers(b))[0] == "success"
+    assert of_source(doc, a) == a_objects  # all still there
+    assert {layer_of(doc, o).split("::")[0] for o in of_source(doc, b)} == {"mesh02"}
+    # and A again: back on mesh01, B's results untouched
+    b_objects = of_source(doc, b)
+    assert run(doc, solve_answers(a))[0] == "success"
+    assert of_source(doc, b) == b_objects
+    assert {layer_of(doc, o).split("::")[0] for o in of_source(doc, a)} == {"mesh01"}
+
+
+def test_a_malformed_address_is_reported_and_asked_for_not_a_traceback(server, monkeypatch):
+    monkeypatch.setenv("EQUICLASS_URL", "htp:/127.0.0.1:8750")
+    doc = rm.Doc()
+    obj = doc.Objects.add_mesh_object(grid(), "roof")
+    result, user = run(doc, [("string", server)] + solve_answers(obj))
+    assert result == "success", user.lines
+    assert any("EQUICLASS_URL" in line and "not a server address" in line for line in user.lines)
+    assert doc.Strings.GetValue("equiclass", "server") == server  # remembered: the Server option
+
+
+def test_a_server_that_is_not_running_then_the_server_option(server, monkeypatch):
+    dead = f"http://127.0.0.1:{free_port()}"
+    monkeypatch.setenv("EQUICLASS_URL", dead)
+    doc = rm.Doc()
+    obj = doc.Objects.add_mesh_object(grid(), "roof")
+    # not running: Enter tries again (still not), then the right address; then the Server option on
+    # the tolerance prompt, given the same address again
+    answers = [("enter",), ("string", server), ("objects", [obj]), ("option", "Server"),
+               ("string", server), ("number", 1.0), ("number", 2), ("enter",)]
+    result, user = run(doc, answers)
+    assert result == "success", user.lines
+    assert sum("not running" in line for line in user.lines) == 2
+    assert any("Start the server" in p for p in user.prompts)
+    assert any(server in p for p in user.prompts if p.startswith("Tolerance"))
+
+
+def test_objects_rhino_refuses_are_reported_and_not_counted_as_success(server, monkeypatch):
+    monkeypatch.setenv("EQUICLASS_URL", server)
+    doc = rm.Doc()
+    obj = doc.Objects.add_mesh_object(grid(), "membrane")
+    doc.Objects.refuse = lambda g, a: a.GetUserString("equiclass.class") == "0"
+    result, user = run(doc, solve_answers(obj))
+    assert result == "failure"
+    assert any("Rhino refused 1 of the result's objects (the mesh of C00)" in line for line in user.lines)
+    assert not any("faces ->" in line for line in user.lines)  # no success summary
+
+
+def test_labels_and_nesting_can_be_left_out(server, monkeypatch):
+    monkeypatch.setenv("EQUICLASS_URL", server)
+    doc = rm.Doc()
+    obj = doc.Objects.add_mesh_object(grid(), "membrane")
+    result, user = run(doc, solve_answers(obj, extra=[("option", "Labels", False),
+                                                      ("option", "Nesting", False)]))
+    assert result == "success", user.lines
+    assert "membrane::labels" not in doc.layer_paths() and "membrane::nesting" not in doc.layer_paths()
+    assert doc.Strings.GetValue("equiclass", "labels") == "False"
