@@ -36,7 +36,7 @@ INSTALL_HINT = 'pip install "equiclass[dask]"'
 _ADDRESS_RE = re.compile(r"^(tcp|tls)://\[?[A-Za-z0-9_.:-]+\]?:\d{1,5}$")
 
 
-class ClusterError(RuntimeError):
+class ClusterError(ValueError):
     """The cluster cannot be used: Dask missing, scheduler unreachable, no workers, or workers
     with another equiclass version.  The message says what to do."""
 
@@ -121,7 +121,8 @@ def connect(address: str, *, timeout: float = 30.0, worker_timeout: float = 60.0
             with dask.config.set(cfg):
                 cluster = distributed.LocalCluster(
                     n_workers=arg, threads_per_worker=1, processes=True, host="127.0.0.1",
-                    scheduler_port=0, dashboard_address=None, silence_logs=logging.ERROR)
+                    scheduler_port=0, dashboard_address=None, worker_dashboard_address=None,
+                    silence_logs=logging.ERROR)
             client = distributed.Client(cluster, timeout=timeout)
         else:
             client = distributed.Client(arg, timeout=timeout)

@@ -630,6 +630,6 @@ def make_executor(workers: int = 0, scheduler: Optional[str] = None, *,
         except ImportError as e:
             raise ValueError(f"the scheduler {s!r} needs Dask: pip install \"equiclass[dask]\" "
                              f"({e})") from None
-        return DaskExecutor(s)
+        return DaskExecutor(s, queue_size=queue_size)
     raise ValueError(f"unknown scheduler {s!r}: use 'process' (worker processes, the default), "
                      "'inline', 'local:N' or 'tcp://host:port' (Dask)")
