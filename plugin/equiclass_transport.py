@@ -624,7 +624,7 @@ def faces_to_drop(labels, cls):
     """The faces not in class ``cls``, ascending: what to delete from a copy of the mesh so that it
     holds that class's faces (one ``MeshFaceList.DeleteFaces`` call instead of one per face)."""
     c = int(cls)
-    return [f for f, lab in enumerate(labels) if int(lab) != c]
+    return [f for f, lab in enumerate(labels) if lab != c]  # labels: ints (SolveResult.labels)
 
 
 def failure_lines(base, failed):
