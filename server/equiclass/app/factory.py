@@ -147,7 +147,7 @@ def _mesh_from_rest(body: Any, solver: Solver):
     solver.check_face_count(len(body["faces"]))  # cheap refusal before validating a huge list
     opts = solver.options(body.get("options"))
     V, F = mesh_arrays_from_json(body["vertices"], body["faces"])
-    vm = solver.validate(V, F)
+    vm = solver.validate(V, F, polygons=opts.polygons)
     return vm, opts
 
 
@@ -203,6 +203,11 @@ def create_app(config: Optional[Mapping[str, Any]] = None) -> Flask:
         if request.path in HOPS_PATHS:
             resp = hops_error(status, message)
             resp.headers["X-Equiclass-Error"] = code
+        elif request.method == "GET" and not request.path.startswith("/api/"):
+            # a component description: shaped so that Hops shows the message
+            resp = json_response({"error": {"code": code, "message": message}, "Description": "",
+                                  "Inputs": [], "Outputs": [], "Errors": [message],
+                                  "Warnings": []}, status)
         else:
             resp = rest_error(status, code, message)
         if status == 401:
@@ -336,8 +341,8 @@ def create_app(config: Optional[Mapping[str, Any]] = None) -> Flask:
             mesh_data, options = args
             item = hops.Item(path=(0,), index=0, type=None, data=mesh_data)
             mesh = runner._decode_mesh_item(item, state.solver, 0)
-            vm = runner._mesh_arrays(mesh, state.solver)
             opts = state.solver.options(options)
+            vm = runner._mesh_arrays(mesh, state.solver, polygons=opts.polygons)
             # ?layers=labels,nesting&units=Millimeters: also the .3dm writer's labels / nesting layers
             layers = runner.parse_fetch_layers(request.args.get("layers"))
             out = state.solver.solve(vm, opts)
