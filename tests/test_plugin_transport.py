@@ -536,3 +536,30 @@ def test_the_transport_runs_under_python39(server, tmp_path):
     assert [tuple(c) for c in out["colors"]] == transport.class_colors(len(out["counts"]))
     assert out["dots"] == 32  # the labels layer, a dot per face, read by 3.9 too
     assert "equiclass serve" in gone["not_running"]
+
+
+def test_the_extra_layers_are_asked_for_by_name(server):
+    """``?layers=`` names layers of the .3dm writer; another name is refused with a sentence, and
+    without the query the answer is what ComputeFetch callers always got."""
+    import urllib.error
+    import urllib.request
+    body = json.dumps(transport.build_request(to_json(grid_mesh(2, size=1.0)), {"time_limit": 10})).encode()
+
+    def post(query):
+        req = urllib.request.Request(server + transport.FETCH_PATH + query, data=body, method="POST",
+                                     headers={"Content-Type": "application/json"})
+        try:
+            with urllib.request.urlopen(req, timeout=60) as resp:
+                return resp.status, json.loads(resp.read())
+        except urllib.error.HTTPError as e:
+            return e.code, json.loads(e.read())
+    status, answer = post("?layers=labels,sheets")
+    assert status == 400 and "unknown layers sheets" in answer["error"]["message"]
+    status, answer = post("")
+    assert status == 200 and "layers" not in answer
+    status, answer = post("?layers=nesting&units=Meters")
+    assert status == 200 and set(answer["layers"]) == {"nesting", "warnings"}
+    (border,) = [o for o in answer["layers"]["nesting"]["objects"] if o["name"] == "sheet_001"]
+    xs = [p[0] for p in border["points"]]
+    assert max(xs) - min(xs) == pytest.approx(3.21)  # the 3210 mm sheet, in the document's metres
+    assert border["user"]["units"] == "m"
