@@ -30,13 +30,10 @@ from scipy.spatial import cKDTree
 from . import polygons as P
 from .mesh import bbox_diagonal, fan_triangles, polygon_half_edges, validate_polygons
 from .options import Options, OptionsError, parse_options
+from .pipeline import Cancelled
 from .polysolve import PolygonSolver, SolveTerms
 from .result import CanonicalClass, Result
 from .solve import SurfaceProjector, adaptive_pull, corner_vertices, rotate_toward
-
-
-class Cancelled(Exception):
-    """Raised when the caller's cancel event is set during a run."""
 
 
 # ---------------------------------------------------------------- faces grouped by sides
@@ -201,6 +198,8 @@ def _add_classes(mesh: _Mesh, fr: dict, B: dict, gap: np.ndarray, n_add: int, ep
         k, i = pos[int(f)]
         _, A, nrm = fr[k]
         cand = P.face_outline(A[i:i + 1], oriented)
+        if k > 3 and P.best_placement(A[i:i + 1], nrm[i:i + 1], cand, oriented)[2][0] > eps:
+            continue  # not planar enough yet: a class of its own shape would not fit it either
         if k in new:
             nb = np.concatenate(new[k])
             Dm, _ = P.distance_matrix(_lift(cand), np.array([[0, 0, 1.0]]), nb, oriented)
@@ -208,10 +207,6 @@ def _add_classes(mesh: _Mesh, fr: dict, B: dict, gap: np.ndarray, n_add: int, ep
                 continue
         new.setdefault(k, []).append(cand)
         added += 1
-    if not added:
-        f = int(order[0])
-        k, i = pos[f]
-        new[k] = [P.face_outline(fr[k][1][i:i + 1], oriented)]
     for k, lst in new.items():
         B[k] = np.concatenate([B[k]] + lst)
     return B
@@ -258,6 +253,8 @@ def clustering_only(V: np.ndarray, mesh: _Mesh, eps: float, oriented: bool = Fal
         over = int((gap > eps).sum())
         n_add = int(min(max(1, min(over // 10, k // 2 + 1)), max_classes - k))
         B = _add_classes(mesh, fr, B, gap, n_add, eps, oriented)
+        if _n_classes(B) == k:
+            return None
         for g, idx in mesh.groups.items():
             _, A, nrm = fr[g]
             B[g], _, _ = _kmeans_group(A, nrm, B[g], oriented, max_iter=10)
@@ -410,6 +407,10 @@ def _iterate(run: _Run, st: _State, n_iter: int, stop_at_tol: bool = True, allow
                     continue
                 B = _add_classes(mesh, fr, B, gap, _n_to_add(gap, run.eps, n_cls, max_classes),
                                  run.eps, oriented)
+                if _n_classes(B) == n_cls:  # every face over the tolerance is still too far from planar
+                    if since_add > 20:
+                        break
+                    continue
                 lab, _, code = _assign(mesh, fr, B, oriented)
                 B = _drop_empty(mesh, B, lab)
                 since_add = 0
@@ -541,6 +542,14 @@ def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None,
     eps = opts.tolerance_length(diag)
     dev_limit = opts.deviation_length(diag)
     dev_target = dev_limit if dev_limit is not None else 2.0 * eps
+    if dev_limit is None:
+        # a non-planar face cannot become planar without its vertices leaving the surface by
+        # about its planarity defect: the deviation target of a vertex is at least twice the
+        # largest original defect of its faces (else the closeness term fights planarity)
+        pl0 = _planarity(_Mesh.of(F, sides), V0)
+        pv = np.zeros(n)
+        np.maximum.at(pv, F[F >= 0], np.repeat(pl0, sides))
+        dev_target = np.maximum(dev_target, 2.0 * pv)
     dev_target = np.minimum(dev_target, 0.1 * _local_edge_length(V0, F, sides))
 
     tris, _ = fan_triangles(F, sides)

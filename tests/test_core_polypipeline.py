@@ -1,0 +1,128 @@
+"""Planar polygon panels end to end through the core (discretize_polygons) and the polygon validator."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from equiclass.core import polygon_examples as E
+from equiclass.core import polygons as P
+from equiclass.core.mesh import MeshError, validate_polygons
+from equiclass.core.polypipeline import discretize_polygons
+from equiclass.core.result import result_from_json, result_to_json
+
+
+def _check_certified(r, faces):
+    s = r.stats
+    assert r.polygons() == [list(f) for f in faces]            # topology and face order unchanged
+    assert len(r.labels) == len(faces)
+    sides = np.asarray([len(f) for f in faces])
+    assert np.array_equal(r.sides, sides)
+    for f, lab in enumerate(r.labels):                         # a face's class has its sides
+        assert r.classes[lab].sides == sides[f]
+    # the certificate: recompute every gap from the returned geometry and panels
+    for f, (poly, panel) in enumerate(zip(r.polygons(), r.panel_polygons())):
+        g = np.linalg.norm(np.asarray(r.vertices)[poly] - panel, axis=1).max()
+        assert g <= r.gaps[f] * (1 + 1e-9) + 1e-12
+    if s["converged"]:
+        assert s["max_gap"] <= s["tolerance"] * (1 + 1e-9)
+        assert s["max_planarity"] <= s["tolerance"]            # every face planar within it
+    assert sum(c.count for c in r.classes) == len(faces)
+
+
+def test_quad_grid_converges_planar_with_few_classes():
+    V, F = E.quad_grid(12, 12, "dome", angle=25)
+    r = discretize_polygons(V, F, tolerance=0.05)
+    _check_certified(r, F)
+    s = r.stats
+    assert s["converged"]
+    assert s["faces_by_sides"] == {"4": 144}
+    assert s["classes"] <= 0.5 * s["baseline_classes"]      # beats clustering alone
+    assert s["max_planarity"] <= s["tolerance"]
+    assert s["max_deviation"] <= 3 * s["tolerance"]
+    assert s["max_normal_change_deg"] <= 10
+    for c in r.classes:                                        # outlines: CCW, first edge on x
+        o = np.asarray(c.outline)
+        assert np.allclose(o[0], 0) and abs(o[1, 1]) < 1e-12 and o[1, 0] > 0
+        assert P.signed_area_2d(o[None])[0] > 0
+        assert np.allclose(c.edge_lengths, np.linalg.norm(np.roll(o, -1, 0) - o, axis=1))
+
+
+def test_too_far_from_planar_says_so():
+    """The wavy roof's quads on a coarse grid are further from planar than the tolerance, and the
+    grid does not follow the surface's conjugate directions: no planar quad mesh is near it.
+    Clustering alone cannot answer, and the result says plainly that it did not converge."""
+    V, F = E.quad_grid(12, 12, "wavy")
+    r = discretize_polygons(V, F, tolerance=0.05, time_limit=20)
+    s = r.stats
+    assert P.planarity(V[np.asarray(F)]).max() > s["tolerance"]
+    assert s["baseline_classes"] is None
+    assert not s["converged"]
+    assert any("tolerance not reached" in w for w in r.warnings)
+    assert s["max_gap"] > s["tolerance"]
+    _check_certified(r, F)
+
+
+def test_planar_classes_need_no_motion():
+    """A mesh made of k planar polygon classes returns <= k classes, ~zero gap, no vertex moved."""
+    V, F = E.planar_classes_mesh(k=2)
+    r = discretize_polygons(V, F, tolerance=0.05, time_limit=60)
+    assert r.stats["converged"]
+    assert r.stats["classes"] <= 2
+    assert r.stats["max_gap"] <= 1e-9 * r.stats["bbox_diagonal"]
+    assert np.abs(r.vertices - V).max() <= 1e-12
+    _check_certified(r, F)
+
+
+def test_mixed_and_hex_meshes_keep_their_sides():
+    V, F = E.mixed_grid(6, 6, "wavy", angle=20)
+    r = discretize_polygons(V, F, tolerance=0.05)
+    _check_certified(r, F)
+    assert {c.sides for c in r.classes} == {3, 4}
+    V, F = E.hex_mesh(3, "saddle")
+    r = discretize_polygons(V, F, tolerance=0.05, oriented=True)
+    _check_certified(r, F)
+    assert all(c.sides == 6 for c in r.classes)
+    assert not r.mirrored.any() and all(c.mirrored == 0 for c in r.classes)
+
+
+def test_result_json_round_trip():
+    V, F = E.mixed_grid(4, 4, "wavy")
+    r = discretize_polygons(V, F, tolerance=0.1)
+    d = json.loads(json.dumps(result_to_json(r)))
+    assert d["faces"] == [list(f) for f in F]
+    assert [len(p) for p in d["panels"]] == [len(f) for f in F]
+    assert all(c["sides"] == len(c["outline"]) == len(c["edge_lengths"]) for c in d["classes"])
+    assert "max_planarity" in d["stats"] and "max_planarity_percent" in d["stats"]
+    back = result_from_json(d)
+    assert back.polygons() == [list(f) for f in F]
+    assert np.allclose(back.vertices, r.vertices)
+    assert all(np.allclose(a, b) for a, b in zip(back.panel_polygons(), r.panel_polygons()))
+
+
+@pytest.mark.parametrize("faces,problem,index", [
+    ([[0, 1, 4, 3], [1, 2, 4, 5]], "non_simple", 1),           # a bow-tie
+    ([[0, 1, 4, 3], [1, 2, 5, 4, 1]], "degenerate", 1),        # a vertex twice
+    ([[0, 1, 4, 3], [0, 2, 5, 3, 6, 1]], "self_overlapping", 1),  # an edge through a vertex
+    ([[0, 1, 4, 3], [0, 1]], "polygon_size", 1),
+    ([[0, 1, 4, 3], list(range(7)) + [0, 1, 2]], "polygon_size", 1),
+    ([[0, 1, 2], [0, 1, 4, 3]], "degenerate", 0),              # collinear triangle
+    ([[0, 1, 4, 3], [1, 2, 5, 9]], "index", 1),
+])
+def test_validation_names_bad_polygons(faces, problem, index):
+    V = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [1, 1, 0], [2, 1, 0], [0.5, 0.5, 0]], float)
+    with pytest.raises(MeshError) as e:
+        validate_polygons(V, faces)
+    assert e.value.problem == problem
+    assert index in e.value.indices
+    assert f"{index}" in str(e.value)
+
+
+def test_validation_repairs_winding_and_keeps_quads():
+    V = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [1, 1, 0], [2, 1, 0]], float)
+    vp = validate_polygons(V, [[0, 1, 4, 3], [4, 5, 2, 1]])
+    assert vp.polygons() == [[0, 1, 4, 3], [1, 2, 5, 4]]
+    assert any("reversed the winding" in w for w in vp.warnings)
+    vp = validate_polygons(V, np.array([[0, 1, 4, 3, -1], [1, 2, 5, -1, -1]]))
+    assert vp.sides.tolist() == [4, 3]
