@@ -191,6 +191,10 @@ def _discretize_component() -> Component:
                    "Optional: max distance from the original surface, in % of the diagonal "
                    "(always reported; enforced when given; 0 = unused)",
                    default=None, minimum=0.0, required=False),
+        _from_spec("polygons", "Polygons", "Pg", "Boolean",
+                   "Optional: keep quads as planar quad panels (instead of splitting them into "
+                   "triangles); Outlines are then closed n-point polylines",
+                   minimum=None, maximum=None, required=False),
     )
     outputs = (
         OutputParam("Mesh", "M", "Mesh", "Optimized mesh (same faces, moved vertices)"),
@@ -395,12 +399,24 @@ def _opt_float(x: Any) -> Optional[float]:
     return f if math.isfinite(f) and f > 0 else None
 
 
+#: JSON held in a string inside the body (an item's data) may nest at most this deep
+INNER_MAX_DEPTH = 32
+
+
+def loads_inner(text: str) -> Any:
+    """json.loads for JSON inside a JSON string (Hops item data), with a nesting limit:
+    ValueError when it is not JSON or nests deeper than :data:`INNER_MAX_DEPTH`."""
+    if json_depth(text.encode("utf-8", "surrogatepass")) > INNER_MAX_DEPTH:
+        raise ValueError(f"nested deeper than {INNER_MAX_DEPTH} levels")
+    return json.loads(text)
+
+
 def _unquote(data: Any) -> Any:
     """A Hops string payload holding a JSON scalar ("5", "0.5", "true", "\\"text\\"") -> value."""
     if isinstance(data, str):
         s = data.strip()
         try:
-            return json.loads(s)
+            return loads_inner(s)
         except ValueError:
             return s.strip('"')
     return data
@@ -409,20 +425,20 @@ def _unquote(data: Any) -> Any:
 def decode_number(data: Any, what: str) -> float:
     v = _unquote(data)
     if isinstance(v, bool) or not isinstance(v, (int, float, str)):
-        raise HopsError(f"{what}: expected a number, got {data!r}")
+        raise HopsError(f"{what}: expected a number, got {_short(data)}")
     try:
         x = float(v)
-    except ValueError:
-        raise HopsError(f"{what}: expected a number, got {data!r}") from None
+    except (ValueError, OverflowError):
+        raise HopsError(f"{what}: expected a finite number, got {_short(data)}") from None
     if not math.isfinite(x):
-        raise HopsError(f"{what}: expected a finite number, got {data!r}")
+        raise HopsError(f"{what}: expected a finite number, got {_short(data)}")
     return x
 
 
 def decode_integer(data: Any, what: str) -> int:
     x = decode_number(data, what)
     if x != int(x):
-        raise HopsError(f"{what}: expected a whole number, got {data!r}")
+        raise HopsError(f"{what}: expected a whole number, got {_short(data)}")
     return int(x)
 
 
@@ -434,7 +450,7 @@ def decode_boolean(data: Any, what: str) -> bool:
         return bool(v)
     if isinstance(v, str) and v.strip().lower() in ("true", "false"):
         return v.strip().lower() == "true"
-    raise HopsError(f"{what}: expected true or false, got {data!r}")
+    raise HopsError(f"{what}: expected true or false, got {_short(data)}")
 
 
 def decode_point(data: Any, what: str) -> Any:
@@ -444,19 +460,19 @@ def decode_point(data: Any, what: str) -> Any:
         low = {str(k).lower(): val for k, val in v.items()}
         try:
             p = tuple(float(low[c]) for c in "xyz")
-        except (KeyError, TypeError, ValueError):
-            raise HopsError(f"{what}: expected a point {{X, Y, Z}}, got {data!r}") from None
+        except (KeyError, TypeError, ValueError, OverflowError):
+            raise HopsError(f"{what}: expected a point {{X, Y, Z}}, got {_short(data)}") from None
     elif isinstance(v, (list, tuple)) and len(v) == 3 and not any(isinstance(c, bool) for c in v):
         try:
             p = tuple(float(c) for c in v)
-        except (TypeError, ValueError):
-            raise HopsError(f"{what}: expected a point [x, y, z], got {data!r}") from None
+        except (TypeError, ValueError, OverflowError):
+            raise HopsError(f"{what}: expected a point [x, y, z], got {_short(data)}") from None
     elif isinstance(v, int) and not isinstance(v, bool) and v >= 0:
         return int(v)
     else:
-        raise HopsError(f"{what}: expected a point, got {data!r}")
+        raise HopsError(f"{what}: expected a point, got {_short(data)}")
     if not all(math.isfinite(c) for c in p):
-        raise HopsError(f"{what}: point coordinates must be finite, got {data!r}")
+        raise HopsError(f"{what}: point coordinates must be finite, got {_short(data)}")
     return p
 
 
@@ -465,13 +481,13 @@ def decode_geometry_dict(data: Any, what: str) -> dict:
     v = data
     if isinstance(v, str):
         try:
-            v = json.loads(v)
+            v = loads_inner(v)
         except ValueError:
             raise HopsError(f"{what}: the geometry data is not JSON (expected the output of "
                             "rhino3dm Encode() / RhinoCommon ToJSON)") from None
         if isinstance(v, str):  # doubly serialized
             try:
-                v = json.loads(v)
+                v = loads_inner(v)
             except ValueError:
                 pass
     if not isinstance(v, dict) or not any(str(k).lower() == "data" for k in v):

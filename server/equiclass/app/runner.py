@@ -89,10 +89,13 @@ def _decode_mesh_item(item: Item, solver: Solver, index: int):
     return obj
 
 
-def _mesh_arrays(mesh, solver: Solver):
-    """rhino3dm.Mesh -> ValidatedMesh through the one validator, with the server's limits."""
+def _mesh_arrays(mesh, solver: Solver, polygons: bool = False):
+    """rhino3dm.Mesh -> ValidatedMesh through the one validator, with the server's limits
+    (``polygons``: ValidatedPolygons, quads kept)."""
     from ..io import rhino as rh
     solver.check_face_count(len(mesh.Faces))  # before reading: quads only add triangles
+    if polygons:
+        return rh.mesh_to_polygons(mesh, max_faces=solver.max_faces)
     try:
         vm = rh.mesh_to_validated(mesh, quads=solver.quads)
     except MeshError as e:
@@ -143,6 +146,8 @@ def options_for(values: dict, j: int, component: hops.Component, time_limit: flo
     d = _pick(values["MaxDeviation"], j, None)
     opts["max_deviation"] = None if d in (None, 0, 0.0) else d
     opts["fixed"] = list(values["Fixed"])
+    if "Polygons" in values:
+        opts["polygons"] = bool(_pick(values["Polygons"], j, False))
     return opts
 
 
@@ -162,6 +167,8 @@ def build_geometry(r) -> dict:
     {"Mesh", "Panels": rhino3dm JSON strings, "Outlines": [str], "outline_points": [[x, y, z]]}."""
     from ..io import rhino as rh
     from ..io.outlines import layout_outlines
+    if getattr(r, "sides", None) is not None:
+        return _polygon_geometry(r)
     mesh = rh.arrays_to_mesh(r.vertices, r.faces)
     P = np.asarray(r.panels, float).reshape(-1, 3)
     m = len(r.faces)
@@ -174,6 +181,23 @@ def build_geometry(r) -> dict:
     outlines = [rh.polyline_curve(o, closed=True) for o in flat]
     return {"Mesh": rh.encode_json(mesh), "Panels": rh.encode_json(panels),
             "Outlines": [rh.encode_json(c) for c in outlines],
+            "outline_points": [o.tolist() for o in flat]}
+
+
+def _polygon_geometry(r) -> dict:
+    """build_geometry for polygon results: the mesh keeps its quads (n-gons as triangle fans with
+    the polygons recorded), Panels are the placed planar polygons, Outlines closed n-point
+    polylines."""
+    from ..io import rhino as rh
+    from ..io.outlines import layout_outlines
+    mesh = rh.polygons_to_mesh(r.vertices, r.polygons())
+    panels = rh.colored_polygons(r.panel_polygons(), np.asarray(r.labels, np.int64),
+                                 rh.class_colors(len(r.classes)))
+    V = np.asarray(r.vertices, float)
+    bbox = (V.min(0), V.max(0)) if len(V) else None
+    flat = [np.asarray(o, float) for o in layout_outlines(r.classes, bbox=bbox)]
+    return {"Mesh": rh.encode_json(mesh), "Panels": rh.encode_json(panels),
+            "Outlines": [rh.encode_json(rh.polyline_curve(o, closed=True)) for o in flat],
             "outline_points": [o.tolist() for o in flat]}
 
 
@@ -394,7 +418,8 @@ def run_discretize(req: SolveRequest, solver: Solver, budget: float,
         label = f"mesh {j} ({hops.format_path(paths[j])}): " if many else ""
         try:
             t = time.perf_counter()
-            vm = _mesh_arrays(mesh, solver)
+            poly = bool(_pick(values.get("Polygons", []), j, False))
+            vm = _mesh_arrays(mesh, solver, polygons=poly)
             timings["decode"] += time.perf_counter() - t
             elapsed = time.perf_counter() - t_start
             reserve = 1.0 + 2e-5 * (len(vm.vertices) + 3 * len(vm.faces))

@@ -3,10 +3,10 @@
 Used by the .3dm writer (layer ``<name>::outlines``) and by the Hops server (Outlines output).
 
 classes  : list of CanonicalClass (or dicts with an "outline"), outline (3, 2) float in the normal
-           form (0, 0), (x2, 0), (x3, y3)
+           form (0, 0), (x2, 0), (x3, y3); polygon classes (n, 2), 3 <= n <= 8
 bbox     : ((xmin, ymin, zmin), (xmax, ymax, zmax)) of the model, or None
-returns  : list of (4, 3) float64 closed polylines in the plane z = 0, one per class in class order;
-           rows 0..2 are the triangle's corners (counter-clockwise, in outline order), row 3 == row 0
+returns  : list of (n + 1, 3) float64 closed polylines in the plane z = 0, one per class in class
+           order; rows 0..n-1 are the corners (counter-clockwise, in outline order), row n == row 0
 """
 from __future__ import annotations
 
@@ -19,7 +19,8 @@ __all__ = ["layout_outlines", "outline_of", "label_point", "default_spacing"]
 
 
 def outline_of(c: Any) -> np.ndarray:
-    """(3, 2) float64 outline of a CanonicalClass, a class dict, or a (3, 2) array."""
+    """(3, 2) float64 outline of a CanonicalClass, a class dict, or a (3, 2) array; polygon
+    classes (``polygons=True``) give (n, 2), 3 <= n <= 8."""
     if isinstance(c, dict):
         o = c.get("outline")
     else:
@@ -28,8 +29,9 @@ def outline_of(c: Any) -> np.ndarray:
         o = np.asarray(o, dtype=np.float64)
     except (TypeError, ValueError):
         raise ValueError("a class outline must be three (x, y) points") from None
-    if o.shape != (3, 2):
-        raise ValueError(f"a class outline must have shape (3, 2), got {o.shape}")
+    if o.ndim != 2 or o.shape[1] != 2 or not 3 <= o.shape[0] <= 8:
+        raise ValueError(f"a class outline must have shape (3, 2) (or (n, 2), 3 <= n <= 8, for "
+                         f"polygon panels), got {o.shape}")
     if not np.all(np.isfinite(o)):
         raise ValueError("a class outline must be finite")
     return o
@@ -39,7 +41,7 @@ def default_spacing(outlines: Sequence[np.ndarray]) -> float:
     """A quarter of the longest edge of all outlines (1.0 when there is no edge)."""
     longest = 0.0
     for o in outlines:
-        longest = max(longest, float(np.max(np.linalg.norm(o[[1, 2, 0]] - o, axis=1))))
+        longest = max(longest, float(np.max(np.linalg.norm(np.roll(o, -1, axis=0) - o, axis=1))))
     return 0.25 * longest if longest > 0 else 1.0
 
 
@@ -76,16 +78,18 @@ def layout_outlines(classes: Sequence[Any], bbox: Optional[Any] = None,
     for i, o in enumerate(outs):
         r, c = divmod(i, ncol)
         p = o - o.min(0) + (x0 + c * cw, y0 + r * ch)
-        poly = np.zeros((4, 3))
-        poly[:3, :2] = p
-        poly[3] = poly[0]
+        poly = np.zeros((len(o) + 1, 3))
+        poly[:-1, :2] = p
+        poly[-1] = poly[0]
         result.append(poly)
     return result
 
 
 def label_point(polyline: Any) -> np.ndarray:
-    """(3,) float64 centroid of the triangle of a laid-out outline (where its label goes)."""
+    """(3,) float64 centroid of the corners of a laid-out outline (where its label goes)."""
     p = np.asarray(polyline, dtype=np.float64)
     if p.ndim != 2 or len(p) < 3 or p.shape[1] != 3:
         raise ValueError(f"polyline must have shape (k >= 3, 3), got {p.shape}")
+    if len(p) > 4 and np.array_equal(p[0], p[-1]):
+        return p[:-1].mean(axis=0)  # a closed polygon outline
     return p[:3].mean(axis=0)

@@ -23,7 +23,7 @@ from ..core.mesh import MeshError, validate_mesh
 
 __all__ = ["mesh_to_arrays", "mesh_to_validated", "arrays_to_mesh", "colored_mesh", "class_colors",
            "polyline_curve", "encode", "encode_json", "decode", "decode_mesh", "mesh_face_tuples",
-           "mesh_vertices"]
+           "mesh_vertices", "mesh_to_polygons", "polygons_to_mesh", "colored_polygons"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -79,6 +79,88 @@ def mesh_to_arrays(mesh: "rhino3dm.Mesh", quads: str = "split") -> tuple:
     """
     vm = mesh_to_validated(mesh, quads=quads)
     return vm.vertices, vm.faces, list(vm.warnings)
+
+
+#: user string on meshes written by equiclass with n-gons (5..8 sides): the polygon faces as JSON
+#: (rhino3dm has no n-gon API, so such faces are stored as fans of triangles plus this record)
+POLYGONS_KEY = "equiclass.polygons"
+
+
+def mesh_to_polygons(mesh: "rhino3dm.Mesh", max_faces: Optional[int] = None):
+    """Read a rhino3dm mesh as planar-panel polygons (``polygons=True``) through
+    :func:`equiclass.core.mesh.validate_polygons`: triangles and quads are kept as they are.
+    n-gons (5..8 sides) come back from meshes equiclass wrote (the ``equiclass.polygons`` user
+    string); other n-gons arrive as the triangles or quads rhino3dm stores them as.
+    Returns a :class:`~equiclass.core.mesh.ValidatedPolygons`."""
+    from ..core.mesh import validate_polygons
+    V = mesh_vertices(mesh)
+    F4 = mesh_face_tuples(mesh)
+    if len(F4) == 0:
+        raise MeshError("empty", "the mesh has no faces")
+    polys = [f[:3] if f[2] == f[3] else f for f in F4.tolist()]
+    rec = mesh.GetUserString(POLYGONS_KEY) if hasattr(mesh, "GetUserString") else None
+    if rec:
+        try:
+            stored = json.loads(rec)
+            flat = [i for p in stored for i in p]
+            if isinstance(stored, list) and all(isinstance(i, int) for i in flat) \
+                    and _fan_faces(stored) == polys:
+                polys = stored
+        except (ValueError, TypeError):
+            pass
+    return validate_polygons(V, polys, max_faces=max_faces)
+
+
+def _fan_faces(polys: list) -> list:
+    """The rhino3dm faces a polygon list is written as: triangles and quads as they are, n-gons
+    as fans of triangles."""
+    out = []
+    for p in polys:
+        if len(p) <= 4:
+            out.append(list(p))
+        else:
+            out += [[p[0], p[k], p[k + 1]] for k in range(1, len(p) - 1)]
+    return out
+
+
+def polygons_to_mesh(vertices: Any, polys: Sequence, normals: bool = True) -> "rhino3dm.Mesh":
+    """Vertices and polygon faces (3..8 indices each) -> rhino3dm.Mesh: triangles and quads as
+    mesh faces, n-gons as fans of triangles with the polygons kept in the ``equiclass.polygons``
+    user string (read back by :func:`mesh_to_polygons`)."""
+    V = np.asarray(vertices, dtype=np.float64)
+    polys = [[int(i) for i in p] for p in polys]
+    m = rhino3dm.Mesh()
+    add = m.Vertices.AddPoint3d
+    for x, y, z in V.tolist():
+        add(x, y, z)
+    af = m.Faces.AddFace
+    for f in _fan_faces(polys):
+        af(*f)
+    if any(len(p) > 4 for p in polys):
+        m.SetUserString(POLYGONS_KEY, json.dumps(polys))
+    if normals and len(polys):
+        m.Normals.ComputeNormals()
+    return m
+
+
+def colored_polygons(panels: Sequence, labels: Any, colors: Optional[Sequence] = None,
+                     normals: bool = True) -> "rhino3dm.Mesh":
+    """An unwelded mesh of placed polygon panels ((n_i, 3) point arrays), each coloured by its
+    class: the polygon analogue of :func:`colored_mesh`."""
+    L = np.asarray(labels, np.int64)
+    k = int(L.max()) + 1 if L.size else 0
+    cols = class_colors(k) if colors is None else [_as_color(c) for c in colors]
+    pts, polys, col = [], [], []
+    for p, lab in zip(panels, L.tolist()):
+        p = np.asarray(p, float)
+        polys.append(list(range(len(pts), len(pts) + len(p))))
+        pts += p.tolist()
+        col += [cols[lab]] * len(p)
+    m = polygons_to_mesh(np.asarray(pts).reshape(-1, 3), polys, normals=normals)
+    vc = m.VertexColors
+    for r, g, b, a in col:
+        vc.Add(r, g, b)
+    return m
 
 
 # ---------------------------------------------------------------------------------------------
