@@ -172,6 +172,8 @@ def _coerce(spec: OptionSpec, value: Any) -> tuple[Any, Optional[str]]:
             x = float(value)
         except (TypeError, ValueError):
             return None, f"{spec.name} must be a number, got {value!r}"
+        except OverflowError:
+            return None, f"{spec.name} must be finite, got a number too large for a float"
         if not math.isfinite(x):
             return None, f"{spec.name} must be finite, got {value!r}"
         if spec.type == "int":
@@ -189,6 +191,12 @@ def _coerce(spec: OptionSpec, value: Any) -> tuple[Any, Optional[str]]:
     if spec.type == "fixed":
         return _coerce_fixed(value)
     raise AssertionError(spec.type)
+
+
+#: the largest vertex index any option accepts (meshes have fewer than 2**31 vertices)
+MAX_INDEX = 2**31 - 1
+#: the largest coordinate of a fixed point (squares of larger ones overflow float64)
+MAX_COORDINATE = 1e150
 
 
 def _coerce_fixed(value: Any) -> tuple[Any, Optional[str]]:
@@ -209,19 +217,26 @@ def _coerce_fixed(value: Any) -> tuple[Any, Optional[str]]:
             i = int(it)
             if i < 0:
                 return None, f"fixed vertex indices must be >= 0, got {i}"
+            if i > MAX_INDEX:
+                return None, f"fixed vertex indices must be <= {MAX_INDEX}, got {str(i)[:40]}"
             out.append(i)
             kinds.add("index")
             continue
-        if isinstance(it, float) and it == int(it):
+        if isinstance(it, float) and math.isfinite(it) and it == int(it):
+            if not 0 <= it <= MAX_INDEX:
+                return None, f"fixed vertex indices must be 0 .. {MAX_INDEX}, got {it!r}"
             out.append(int(it))
             kinds.add("index")
             continue
         try:
             p = [float(c) for c in it]
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             return None, f"fixed must hold vertex indices or [x, y, z] points, got {it!r}"
         if len(p) != 3 or not all(math.isfinite(c) for c in p):
             return None, f"a fixed point must be 3 finite numbers, got {it!r}"
+        if not all(abs(c) <= MAX_COORDINATE for c in p):  # its squared distances would overflow
+            return None, (f"a fixed point's coordinates must be within +-{MAX_COORDINATE:g}, "
+                          f"got {it!r}")
         out.append(tuple(p))
         kinds.add("point")
     if len(kinds) > 1:
