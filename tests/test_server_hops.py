@@ -18,7 +18,7 @@ URL = "http://127.0.0.1:8750/discretize"
 FAST = {"Tolerance": 1.0, "MaxClasses": 4}  # loose tolerance, few classes: quick solves
 
 INPUTS = ["Mesh", "Tolerance", "AbsTolerance", "Classes", "MaxClasses", "Oriented", "Fixed",
-          "MaxDeviation"]
+          "MaxDeviation", "Polygons"]
 OUTPUTS = ["Mesh", "Labels", "Outlines", "Counts", "Panels", "MaxGap", "Report", "Sheets"]
 
 
