@@ -161,10 +161,14 @@ class Session:
 
     def nthreads(self) -> int:
         """Worker threads in the cluster now (0 when it has none or cannot be asked)."""
+        return int(sum(self.worker_threads().values()))
+
+    def worker_threads(self) -> dict:
+        """{worker address: threads} now ({} when the scheduler cannot be asked)."""
         try:
-            return int(sum(self.client.nthreads().values()))
+            return dict(self.client.nthreads())
         except Exception:  # noqa: BLE001 - scheduler gone: as good as no workers
-            return 0
+            return {}
 
     def close(self) -> None:
         for thing in (self.client, self.cluster):
@@ -194,12 +198,14 @@ class Session:
         run_id = uuid.uuid4().hex[:10]
         topic = f"equiclass-batch-{run_id}"
         started: dict = {}           # key -> monotonic time its current attempt started
+        attempts: dict = {}          # key -> workers that started it, in order
         wake = threading.Event()
 
         def on_event(event) -> None:  # in the client's event loop
             msg = event[1] if isinstance(event, (tuple, list)) else event
             if isinstance(msg, dict) and msg.get("key") in payload:
                 started[msg["key"]] = time.monotonic()
+                attempts.setdefault(msg["key"], []).append(str(msg.get("worker", "")))
 
         client.subscribe_topic(topic, on_event)
         pending = list(payload)
@@ -240,7 +246,13 @@ class Session:
                 now = time.monotonic()
                 if now - last_check >= 1.0 or not running:
                     last_check = now
-                    threads = self.nthreads()
+                    alive = self.worker_threads()
+                    threads = sum(alive.values())
+                    for k in list(started):
+                        if attempts.get(k) and attempts[k][-1] not in alive:
+                            # its worker is gone: the file waits for another one, and its time
+                            # limit counts again from when that one starts it
+                            started.pop(k, None)
                     if threads == 0:
                         no_workers_since = no_workers_since or now
                         if now - no_workers_since > self.worker_timeout:
@@ -264,7 +276,10 @@ class Session:
                 for fut in [f for f in running if f.done()]:
                     k = running.pop(fut)
                     started.pop(k, None)
-                    finish(self._row(fut, k, failed, _reason, distributed))
+                    row = self._row(fut, k, failed, _reason, distributed)
+                    if attempts.get(k):  # where it ran (a worker that died shows up here)
+                        row["workers"] = list(attempts[k])
+                    finish(row)
                     fut.release()
                 now = time.monotonic()
                 for fut, k in list(running.items()):
