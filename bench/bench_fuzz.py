@@ -78,6 +78,15 @@ def main(argv=None) -> int:
     config = dict(CONFIG, EQUICLASS_WORKERS=a.workers)
     proc = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--serve", json.dumps(config)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        return _run(a, proc)
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(10)
+
+
+def _run(a, proc) -> int:
     port = int(proc.stdout.readline())
     base = f"http://127.0.0.1:{port}"
     send = http_transport(timeout=120)

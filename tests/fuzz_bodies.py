@@ -16,6 +16,7 @@ import copy
 import json
 import math
 import random
+import re
 from typing import Any, Optional
 
 import numpy as np
@@ -185,14 +186,11 @@ def serialize_value(t: Any) -> Any:
 
 def _dumps(t: Any) -> str:
     text = json.dumps(t, separators=(",", ":"), allow_nan=True)
-    # deep nestings, written out here: json.dumps would recurse
-    prefix = json.dumps(DEEP)[:-1]  # '"\u0000deep:'
-    while prefix in text:
-        i = text.index(prefix)
-        j = text.index('"', i + 1)
-        d = int(text[i + len(prefix):j])
-        text = text[:i] + "[" * d + "0" + "]" * d + text[j + 1:]
-    return text
+    # deep nestings, written out here (json.dumps would recurse); a cut marker stays a string
+    return _DEEP_RE.sub(lambda m: "[" * int(m.group(1)) + "0" + "]" * int(m.group(1)), text)
+
+
+_DEEP_RE = re.compile(re.escape(json.dumps(DEEP)[:-1]) + r'(\d+)"')
 
 
 def serialize(tree: Any) -> bytes:
