@@ -103,7 +103,10 @@ def _schemas() -> dict:
             "labels": {"type": "array", "items": _INT}, "counts": {"type": "array", "items": _INT},
             "max_gap": _NUM, "classes": {"type": "array", "items": cls}, "stats": stats,
             "warnings": {"type": "array", "items": {"type": "string"}},
-            "report": {"type": "string"}, "cached": {"type": "boolean"}}},
+            "report": {"type": "string"}, "cached": {"type": "boolean"},
+            "sheets": {"type": "array", "items": _ENCODED,
+                       "description": "the Hops Sheets output: each sheet's border, then its parts"},
+            "sheets_summary": {"type": ["object", "null"]}}},
     }
 
 
@@ -115,14 +118,20 @@ def _json(ref: str, description: str) -> dict:
 def _errors(*codes: int) -> dict:
     words = {400: "malformed request or wrong type", 404: "unknown component, route or job",
              413: "request or mesh too large", 422: "mesh or option value refused",
-             429: "too many jobs", 500: "internal error (JSON; the server keeps serving)"}
+             429: "too many jobs", 500: "internal error (JSON; the server keeps serving)",
+             401: "API key missing or wrong (RhinoComputeKey header)",
+             403: "a web page's Origin, or a Host that is not this server's name",
+             503: "every solver busy and the queue full, or the solver process died (Retry-After)"}
     return {str(c): _json("Error", words[c]) for c in codes}
 
 
 def _hops_errors(*codes: int) -> dict:
     words = {400: "malformed request or wrong input type (Hops envelope with errors)",
              404: "unknown pointer", 413: "request or mesh too large",
-             422: "mesh or option value refused", 500: "internal error"}
+             422: "mesh or option value refused", 500: "internal error",
+             401: "API key missing or wrong (RhinoComputeKey header)",
+             403: "a web page's Origin, or a Host that is not this server's name",
+             503: "every solver busy and the queue full, or the solver process died (Retry-After)"}
     return {str(c): _json("HopsSchema", words[c]) for c in codes}
 
 
@@ -214,8 +223,24 @@ def openapi_document(server_url: Optional[str] = None) -> dict:
                  "description": "Hops components, compute_rhino3d-compatible routes and a JSON REST "
                                 "API for discretizing triangle meshes into few congruent panel types."},
         "paths": paths,
-        "components": {"schemas": _schemas()},
+        "components": {"schemas": _schemas(), "securitySchemes": {"RhinoComputeKey": {
+            "type": "apiKey", "in": "header", "name": "RhinoComputeKey",
+            "description": "needed when the server has an API key (equiclass serve --api-key-file)"}}},
+        # the key is optional: servers on loopback usually have none
+        "security": [{}, {"RhinoComputeKey": []}],
     }
+    solving = ("/solve", "/grasshopper", "/equiclass/discretize", "/api/v1/discretize")
+    for path, ops in paths.items():
+        for op in ops.values():
+            hops_route = path in ("/solve", "/grasshopper")
+            extra = (401, 403) if path != "/health" else (403,)
+            if path in solving:
+                extra += (503,)
+            more = _hops_errors(*extra) if hops_route else _errors(*extra)
+            for code, resp in more.items():
+                op["responses"].setdefault(code, resp)
+        if path == "/health":
+            ops["get"]["security"] = []
     if server_url:
         doc["servers"] = [{"url": server_url}]
     return doc
