@@ -1,0 +1,422 @@
+"""Fabrication of planar polygon panels (``polygons=True`` results): labels, cut list (n edges, n
+angles per class), nesting without overlap, DXF and SVG sheets.
+
+Corners of a class are named after its canonical outline: A = outline[0], B = outline[1], ...; edge i
+runs from corner i to corner i + 1 (the class's ``edge_lengths``).  Every face's label says which of
+its vertices is corner A (the least-squares placement of the certificate), so the part marked "A" goes
+in the right way round.
+
+Nesting: each part, turned so that one of its edges lies along x (the turn with the smallest bounding
+box, tried also a quarter turn further), is reserved its bounding box grown by the kerf and the spacing;
+the boxes are packed on the sheets' usable area (the sheet less the margin) by rectpack's MaxRects
+packer on an integer grid whose rounding only ever makes boxes bigger and sheets smaller.  Disjoint
+boxes make disjoint parts, at least ``max(kerf, spacing)`` apart.  The yield (part area over the area
+of the sheets used) is reported.  Part outlines are net sizes, as built.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from ..core.result import _plain
+from .nesting import DEFAULT_SHEET, Layout, NestingError, PlacedPart, SheetLayout, parse_sheet
+
+__all__ = ["PolygonLabel", "polygon_labels", "polygon_cut_list", "polygon_cutlist_json",
+           "polygon_cutlist_csv", "nest_polygons", "polygon_sheet_dxf_text", "polygon_sheet_svg",
+           "polygon_fabrication_files", "is_polygonal"]
+
+
+def is_polygonal(result) -> bool:
+    return getattr(result, "sides", None) is not None
+
+
+def _area(o: np.ndarray) -> float:
+    o = np.asarray(o, float)
+    return 0.5 * float((o[:, 0] * np.roll(o[:, 1], -1) - np.roll(o[:, 0], -1) * o[:, 1]).sum())
+
+
+def corner_angles(outline: np.ndarray) -> List[float]:
+    """Interior angles (degrees) at corners A, B, ... of a counter-clockwise outline (n, 2)."""
+    o = np.asarray(outline, float)
+    if _area(o) < 0:
+        o = o[::-1]
+        rev = True
+    else:
+        rev = False
+    prev, nxt = np.roll(o, 1, axis=0) - o, np.roll(o, -1, axis=0) - o
+    ang = np.degrees(np.arctan2(prev[:, 0] * nxt[:, 1] - prev[:, 1] * nxt[:, 0], (prev * nxt).sum(1)))
+    ang = np.where(ang < 0, ang + 360.0, ang)          # the turn from "next" to "prev", inside
+    ang = 360.0 - ang
+    ang = np.where(ang > 360.0 - 1e-12, ang - 360.0, ang)
+    out = ang[::-1].tolist() if rev else ang.tolist()
+    return [float(a) for a in out]
+
+
+@dataclass(frozen=True)
+class PolygonLabel:
+    face: int
+    class_id: int
+    instance: int
+    text: str
+    mirrored: bool
+    corner_a: int            # face-local vertex (0..n-1) where corner A goes
+    position: np.ndarray     # (3,) the panel's vertex mean, where the label goes
+
+    def to_json(self) -> dict:
+        return {"face": int(self.face), "class": int(self.class_id), "instance": int(self.instance),
+                "label": self.text, "mirrored": bool(self.mirrored), "corner_a": int(self.corner_a),
+                "position": [float(v) for v in self.position]}
+
+
+def polygon_labels(result) -> List[PolygonLabel]:
+    """``C07-012`` per face (class 7, instance 12 in face order) and where corner A goes."""
+    labels = np.asarray(result.labels, np.int64)
+    n_cls = max(len(result.classes), 1)
+    most = int(np.bincount(labels).max()) if labels.size else 1
+    wc, wi = max(2, len(str(n_cls - 1))), max(3, len(str(most)))
+    seen: Dict[int, int] = {}
+    out = []
+    for f, (panel, lab) in enumerate(zip(result.panel_polygons(), labels.tolist())):
+        seen[lab] = seen.get(lab, 0) + 1
+        outline = np.asarray(result.classes[lab].outline, float)
+        # corner A: the panel vertex whose in-plane position matches outline[0] (the panel is the
+        # class outline placed; its vertex i matches face vertex i)
+        P = np.asarray(panel, float)
+        d = _corner_match(P, outline)
+        out.append(PolygonLabel(face=f, class_id=lab, instance=seen[lab],
+                                text=f"C{lab:0{wc}d}-{seen[lab]:0{wi}d}",
+                                mirrored=bool(np.asarray(result.mirrored)[f]), corner_a=d,
+                                position=P.mean(axis=0)))
+    return out
+
+
+def _corner_match(P: np.ndarray, outline: np.ndarray) -> int:
+    """Which vertex of the placed panel P (n, 3) is outline corner 0: the cyclic or reversed shift
+    whose pairwise distances agree best."""
+    n = len(P)
+    DP = np.linalg.norm(P[:, None] - P[None], axis=2)
+    DO = np.linalg.norm(outline[:, None] - outline[None], axis=2)
+    best, arg = np.inf, 0
+    for s in range(n):
+        for sign in (1, -1):
+            idx = (s + sign * np.arange(n)) % n          # panel vertex matched to corner j
+            e = np.abs(DP[np.ix_(idx, idx)] - DO).max()
+            if e < best - 1e-12:
+                best, arg = e, s
+    return int(arg)
+
+
+# ---------------------------------------------------------------------------------------- cut list
+
+def polygon_cut_list(result, labels: Optional[List[PolygonLabel]] = None) -> List[dict]:
+    if labels is None:
+        labels = polygon_labels(result)
+    width = max(2, len(str(max(len(result.classes), 1) - 1)))
+    rows = []
+    for c in result.classes:
+        mine = [lab for lab in labels if lab.class_id == c.id]
+        o = np.asarray(c.outline, float)
+        n_mir = sum(1 for lab in mine if lab.mirrored)
+        rows.append({
+            "id": int(c.id), "tag": f"C{int(c.id):0{width}d}", "sides": int(len(o)),
+            "edge_lengths": [float(e) for e in c.edge_lengths], "angles": corner_angles(o),
+            "area": float(c.area), "quantity": len(mine), "mirrored": n_mir,
+            "unmirrored": len(mine) - n_mir, "outline": o.tolist(),
+            "face_ids": [lab.face for lab in mine], "labels": [lab.text for lab in mine],
+        })
+    return rows
+
+
+def polygon_cutlist_json(result, units: str = "mm", labels=None) -> dict:
+    if labels is None:
+        labels = polygon_labels(result)
+    rows = polygon_cut_list(result, labels)
+    warnings = [f"class {r['tag']}: stored count {c.count} differs from the {r['quantity']} faces "
+                "labelled with it; the cut list uses the faces"
+                for c, r in zip(result.classes, rows) if int(c.count) != r["quantity"]]
+    return {"units": units, "classes": rows, "panels": [lab.to_json() for lab in labels],
+            "totals": {"classes": sum(1 for r in rows if r["quantity"]),
+                       "quantity": sum(r["quantity"] for r in rows),
+                       "mirrored": sum(r["mirrored"] for r in rows),
+                       "area": float(sum(r["area"] * r["quantity"] for r in rows))},
+            "warnings": warnings}
+
+
+def polygon_cutlist_csv(rows: List[dict], units: str = "mm") -> str:
+    """One line per class: id, tag, sides, the n edge lengths and n angles (space separated, edge i
+    from corner i to corner i + 1, angle i at corner i), area, quantity, mirrored, face ids."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["id", "tag", "sides", f"edges_{units}", "angles_deg", f"area_{units}2", "quantity",
+                "mirrored", "unmirrored", "face_ids"])
+    for r in rows:
+        w.writerow([r["id"], r["tag"], r["sides"], " ".join(f"{e:.6f}" for e in r["edge_lengths"]),
+                    " ".join(f"{a:.4f}" for a in r["angles"]), f"{r['area']:.6f}", r["quantity"],
+                    r["mirrored"], r["unmirrored"], " ".join(str(f) for f in r["face_ids"])])
+    return buf.getvalue()
+
+
+# ----------------------------------------------------------------------------------------- nesting
+
+@dataclass
+class PolygonPart(PlacedPart):
+    """A nested polygon part: ``outline`` (n, 2) in sheet coordinates, rows = corners A, B, ..."""
+
+    @property
+    def area(self) -> float:
+        return abs(_area(self.outline))
+
+
+def _best_turn(o: np.ndarray) -> np.ndarray:
+    """The outline turned so an edge lies along x, with the smallest bounding box (then the
+    shorter height), moved to the origin."""
+    best, key = None, None
+    n = len(o)
+    for i in range(n):
+        e = o[(i + 1) % n] - o[i]
+        t = -math.atan2(e[1], e[0])
+        for extra in (0.0, math.pi / 2):
+            c, s = math.cos(t + extra), math.sin(t + extra)
+            p = o @ np.array([[c, s], [-s, c]])
+            ext = p.max(0) - p.min(0)
+            k = (round(float(ext[0] * ext[1]), 12), float(ext[1]))
+            if key is None or k < key:
+                best, key = p - p.min(0), k
+    return best
+
+
+def nest_polygons(result, sheet=DEFAULT_SHEET, kerf: float = 0.0, margin: float = 0.0,
+                  spacing: float = 0.0, units: str = "mm", one_sided: bool = True,
+                  labels: Optional[List[PolygonLabel]] = None, method: str = "best") -> Layout:
+    """Lay every polygon panel of ``result`` out on sheets without overlap (module docstring).
+    ``one_sided``: a mirrored panel is cut as the mirror image of its class outline.
+    Raises NestingError for a bad sheet or a panel that does not fit.  (``method`` is accepted for
+    the triangle nesting's signature; polygon parts have one packer.)"""
+    import rectpack
+    W, H = parse_sheet(sheet)
+    for nm, v in (("kerf", kerf), ("margin", margin), ("spacing", spacing)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            raise NestingError(f"{nm} must be a finite number >= 0, got {v!r}")
+    if labels is None:
+        labels = polygon_labels(result)
+    gap = max(float(kerf), float(spacing))
+    uw, uh = W - 2 * margin, H - 2 * margin
+    if uw <= 0 or uh <= 0:
+        raise NestingError(f"the margin {margin:g} leaves nothing of the {W:g} x {H:g} sheet")
+    q = max(W, H) / 200000.0                               # the integer grid
+    bw, bh = int(math.floor((uw + gap) / q)), int(math.floor((uh + gap) / q))
+    shapes = {}
+    parts_in = []
+    for lab in labels:
+        key = (lab.class_id, bool(one_sided and lab.mirrored))
+        if key not in shapes:
+            o = np.asarray(result.classes[lab.class_id].outline, float)
+            if key[1]:
+                o = o * [1.0, -1.0]
+            shapes[key] = _best_turn(o)
+        p = shapes[key]
+        ext = p.max(0)
+        w, h = int(math.ceil((ext[0] + gap) / q)), int(math.ceil((ext[1] + gap) / q))
+        fits = (w <= bw and h <= bh) or (h <= bw and w <= bh)
+        if not fits:
+            raise NestingError(f"panel {lab.text} ({ext[0]:.6g} x {ext[1]:.6g} {units}) does not fit "
+                               f"on the {W:g} x {H:g} sheet with margin {margin:g}")
+        parts_in.append((lab, p, w, h))
+    packer = rectpack.newPacker(mode=rectpack.PackingMode.Offline, bin_algo=rectpack.PackingBin.BFF,
+                                pack_algo=rectpack.MaxRectsBssf, sort_algo=rectpack.SORT_AREA,
+                                rotation=True)
+    for i, (_, _, w, h) in enumerate(parts_in):
+        packer.add_rect(w, h, rid=i)
+    packer.add_bin(bw, bh, count=float("inf"))
+    packer.pack()
+    placed = {}
+    for b, x, y, w, h, rid in packer.rect_list():
+        placed[rid] = (b, x, y, w, h)
+    if len(placed) != len(parts_in):  # pragma: no cover - every part fits a bin by the check above
+        raise NestingError("the packer left parts out")
+    n_sheets = 1 + max((v[0] for v in placed.values()), default=-1)
+    sheets = [SheetLayout(index=i, width=W, height=H) for i in range(n_sheets)]
+    parts: List[PlacedPart] = []
+    for rid in range(len(parts_in)):
+        lab, p, w, h = parts_in[rid]
+        b, x, y, pw, ph = placed[rid]
+        pts = p
+        if (pw, ph) != (w, h):                            # turned a quarter by the packer
+            pts = np.column_stack([p[:, 1], -p[:, 0]])
+            pts = pts - pts.min(0)
+        pts = pts + [margin + x * q, margin + y * q]
+        part = PolygonPart(face=lab.face, class_id=lab.class_id, label=lab.text,
+                           mirrored=bool(lab.mirrored), sheet=b, strip=-1, outline=pts)
+        sheets[b].parts.append(len(parts))
+        sheets[b].part_area += part.area
+        parts.append(part)
+    classes = []
+    for c in result.classes:
+        mine = [p for p in parts if p.class_id == c.id]
+        classes.append({"id": int(c.id), "quantity": len(mine),
+                        "mirrored": sum(1 for p in mine if p.mirrored), "strips": 0,
+                        "part_area": float(sum(p.area for p in mine))})
+    return Layout(sheet=(W, H), kerf=float(kerf), margin=float(margin), spacing=float(spacing),
+                  units=units, one_sided=one_sided, sheets=sheets, strips=[], parts=parts,
+                  classes=classes, algorithm="polygon bounding boxes, rectpack MaxRects")
+
+
+def parts_overlap(layout: Layout) -> List[Tuple[str, str]]:
+    """Pairs of part labels on the same sheet whose outlines come closer than the kerf (a check)."""
+    bad = []
+    for s in layout.sheets:
+        ps = [layout.parts[i] for i in s.parts]
+        boxes = [(p.outline.min(0), p.outline.max(0)) for p in ps]
+        for i in range(len(ps)):
+            for j in range(i + 1, len(ps)):
+                (a0, a1), (b0, b1) = boxes[i], boxes[j]
+                if np.all(a0 < b1 + layout.kerf - 1e-9) and np.all(b0 < a1 + layout.kerf - 1e-9):
+                    if _polys_close(ps[i].outline, ps[j].outline, layout.kerf):
+                        bad.append((ps[i].label, ps[j].label))
+    return bad
+
+
+def _polys_close(A, B, d) -> bool:
+    """Do convex-or-not polygons A, B (k, 2) overlap or come closer than d?  (segment distances and
+    containment; for checks, not speed)"""
+    def seg_dist(p, q, r, s):
+        def pt_seg(x, a, b):
+            ab = b - a
+            t = np.clip(np.dot(x - a, ab) / max(np.dot(ab, ab), 1e-300), 0, 1)
+            return np.linalg.norm(x - (a + t * ab))
+        def cross(o, a, b):
+            return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+        if cross(p, q, r) * cross(p, q, s) < 0 and cross(r, s, p) * cross(r, s, q) < 0:
+            return 0.0
+        return min(pt_seg(p, r, s), pt_seg(q, r, s), pt_seg(r, p, q), pt_seg(s, p, q))
+
+    def inside(x, P):
+        c = False
+        for i in range(len(P)):
+            a, b = P[i], P[(i + 1) % len(P)]
+            if (a[1] > x[1]) != (b[1] > x[1]) and x[0] < a[0] + (x[1] - a[1]) * (b[0] - a[0]) / (b[1] - a[1]):
+                c = not c
+        return c
+    if inside(A[0], B) or inside(B[0], A):
+        return True
+    for i in range(len(A)):
+        for j in range(len(B)):
+            if seg_dist(A[i], A[(i + 1) % len(A)], B[j], B[(j + 1) % len(B)]) < d - 1e-9:
+                return True
+    return False
+
+
+# ------------------------------------------------------------------------------------- DXF and SVG
+
+def _label_spot(o: np.ndarray, text: str):
+    """Centre, text height, mark point and mark height inside a part outline (n, 2): the label at the
+    vertex mean, sized by the shortest distance from there to an edge."""
+    o = np.asarray(o, float)
+    c = o.mean(0)
+    n = len(o)
+    r = min(_pt_seg(c, o[i], o[(i + 1) % n]) for i in range(n))
+    height = min(0.4 * r, r / (0.62 * max(len(text), 1)))
+    mark = o[0] + 0.3 * (c - o[0])
+    return c, height, mark, 0.25 * r
+
+
+def _pt_seg(x, a, b):
+    ab = b - a
+    t = np.clip(np.dot(x - a, ab) / max(np.dot(ab, ab), 1e-300), 0, 1)
+    return float(np.linalg.norm(x - (a + t * ab)))
+
+
+def polygon_sheet_dxf_text(layout: Layout, index: int) -> str:
+    """One DXF sheet: layers CUT (closed outline per part), TEXT (label and the mark "A"), SHEET."""
+    import ezdxf
+    from ezdxf.enums import TextEntityAlignment
+
+    from .dxf import LAYERS, METRIC, units_code
+    doc = ezdxf.new("R2010", setup=False)
+    doc.header["$INSUNITS"] = units_code(layout.units)
+    doc.header["$MEASUREMENT"] = 1 if layout.units in METRIC else 0
+    doc.header["$LUNITS"] = 2
+    for name, colour in LAYERS.items():
+        doc.layers.add(name, color=colour)
+    msp = doc.modelspace()
+    s = layout.sheets[index]
+    msp.add_lwpolyline([(0, 0), (s.width, 0), (s.width, s.height), (0, s.height)], close=True,
+                       dxfattribs={"layer": "SHEET"})
+    for i in s.parts:
+        p = layout.parts[i]
+        msp.add_lwpolyline([tuple(map(float, v)) for v in p.outline], close=True,
+                           dxfattribs={"layer": "CUT"})
+        c, h, mark, mh = _label_spot(p.outline, p.label)
+        if h > 0:
+            msp.add_text(p.label, height=h, dxfattribs={"layer": "TEXT"}).set_placement(
+                tuple(map(float, c)), align=TextEntityAlignment.MIDDLE_CENTER)
+            msp.add_text("A", height=mh, dxfattribs={"layer": "TEXT"}).set_placement(
+                tuple(map(float, mark)), align=TextEntityAlignment.MIDDLE_CENTER)
+    buf = io.StringIO()
+    doc.write(buf)
+    return buf.getvalue()
+
+
+def polygon_sheet_svg(layout: Layout, index: int, max_px: int = 1000) -> str:
+    from xml.sax.saxutils import escape
+
+    from .svg import class_colour
+    s = layout.sheets[index]
+    W, H = s.width, s.height
+    scale = max_px / max(W, H)
+    line = max(W, H) / 1500.0
+
+    def pt(x, y):
+        return f"{x:.4f},{H - y:.4f}"
+    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{W * scale:.0f}" height="{H * scale:.0f}" '
+           f'viewBox="0 0 {W:.6g} {H:.6g}">',
+           f'<title>{escape(s.name)}: {len(s.parts)} parts, yield {100 * s.yield_:.1f}% '
+           f'({escape(layout.units)})</title>',
+           f'<rect x="0" y="0" width="{W:.6g}" height="{H:.6g}" fill="#f4f4f0" stroke="#555" '
+           f'stroke-width="{2 * line:.4g}"/>']
+    for i in s.parts:
+        p = layout.parts[i]
+        pts = " ".join(pt(x, y) for x, y in p.outline)
+        out.append(f'<polygon points="{pts}" fill="{class_colour(p.class_id, p.mirrored)}" stroke="#c00" '
+                   f'stroke-width="{line:.4g}"><title>{escape(p.label)} (face {p.face}'
+                   f'{", mirrored" if p.mirrored else ""})</title></polygon>')
+        c, h, mark, mh = _label_spot(p.outline, p.label)
+        out.append(f'<text x="{c[0]:.4f}" y="{H - c[1]:.4f}" font-size="{h:.4g}" font-family="sans-serif" '
+                   f'text-anchor="middle" dominant-baseline="middle">{escape(p.label)}</text>')
+        out.append(f'<text x="{mark[0]:.4f}" y="{H - mark[1]:.4f}" font-size="{mh:.4g}" '
+                   f'font-family="sans-serif" font-weight="bold" fill="#00c" text-anchor="middle" '
+                   f'dominant-baseline="middle">A</text>')
+    out.append("</svg>")
+    return "\n".join(out) + "\n"
+
+
+def polygon_fabrication_files(result, sheet=DEFAULT_SHEET, kerf: float = 0.0, margin: float = 0.0,
+                              spacing: float = 0.0, units: str = "mm", one_sided: bool = True,
+                              layout: Optional[Layout] = None):
+    """(files {relative path: text}, layout, report) for a polygon result, as
+    :func:`equiclass.fab.fabrication_files` for triangles."""
+    from .dxf import units_code
+    units_code(units)
+    labels = polygon_labels(result)
+    cl = polygon_cutlist_json(result, units, labels)
+    if layout is None:
+        layout = nest_polygons(result, sheet=sheet, kerf=kerf, margin=margin, spacing=spacing,
+                               units=units, one_sided=one_sided, labels=labels)
+    files: Dict[str, str] = {"cutlist.csv": polygon_cutlist_csv(cl["classes"], units),
+                             "cutlist.json": json.dumps(cl, indent=1) + "\n"}
+    for s in layout.sheets:
+        files[f"sheets/{s.name}.dxf"] = polygon_sheet_dxf_text(layout, s.index)
+        files[f"sheets/{s.name}.svg"] = polygon_sheet_svg(layout, s.index)
+    nesting = layout.to_json()
+    files["nesting.json"] = json.dumps(nesting, indent=1) + "\n"
+    report = {k: v for k, v in nesting.items() if k != "layout"}
+    report["files"] = sorted(files)
+    report["warnings"] = list(cl["warnings"])
+    return files, layout, report
