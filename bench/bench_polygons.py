@@ -35,7 +35,12 @@ CASES = {
              lambda: E.quad_grid(40, 40, "dome", angle=25)),
     "saddle": ("saddle, 40x40 quads (grid turned 25 deg)",
                lambda: E.quad_grid(40, 40, "saddle", angle=25)),
-    "wavy": ("wavy roof, 40x40 quads", lambda: E.quad_grid(40, 40, "wavy")),
+    "wavy": ("wavy roof, 40x40 quads (grid turned 25 deg)",
+             lambda: E.quad_grid(40, 40, "wavy", angle=25)),
+    # the same roof with an axis-aligned grid: its quads are further from planar than 0.01 %,
+    # and no planar quad mesh is near (the grid does not follow conjugate directions)
+    "wavy-axis": ("wavy roof, 40x40 quads (axis-aligned grid)",
+                  lambda: E.quad_grid(40, 40, "wavy")),
     "hex": ("hexagons on a saddle, 20 rings", lambda: E.hex_mesh(20, "saddle")),
     "mixed": ("mixed tri/quad on the wavy roof, 36x36", lambda: E.mixed_grid(36, 36, "wavy", angle=20)),
 }

@@ -29,6 +29,11 @@ def fabrication_files(result, sheet=DEFAULT_SHEET, kerf: float = 0.0, margin: fl
                       layout: Optional[Layout] = None, method: str = "best"):
     """(files: {relative path: text}, layout, report) without touching the disk."""
     units_code(units)   # unknown units -> ValueError before any work
+    if getattr(result, "sides", None) is not None:   # planar polygon panels
+        from .polygons import polygon_fabrication_files
+        return polygon_fabrication_files(result, sheet=sheet, kerf=kerf, margin=margin,
+                                         spacing=spacing, units=units, one_sided=one_sided,
+                                         layout=layout)
     labels = panel_labels(result)
     cl = cutlist_json(result, units, labels)
     if layout is None:

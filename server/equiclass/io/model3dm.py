@@ -242,6 +242,7 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
         nest_options(opts, units)          # bad options fail before the model is touched
     V = np.asarray(result.vertices, float)
     Fc = np.asarray(result.faces, np.int64)
+    poly = getattr(result, "sides", None) is not None     # planar polygon panels
     face_class = np.asarray(result.labels, np.int64).reshape(-1)
     if len(face_class) != len(Fc):
         raise Model3dmError(f"{name}: the result has {len(face_class)} labels for {len(Fc)} faces")
@@ -261,7 +262,7 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
              "warnings": list(nest_warnings)}
 
     # the optimized mesh, with the result on its geometry
-    mesh = R.arrays_to_mesh(V, Fc)
+    mesh = R.polygons_to_mesh(V, result.polygons()) if poly else R.arrays_to_mesh(V, Fc)
     mesh.SetUserString("equiclass.labels", json.dumps(js["labels"]))
     mesh.SetUserString("equiclass.classes", json.dumps(js["classes"]))
     mesh.SetUserString("equiclass.stats", json.dumps(js["stats"]))
@@ -275,8 +276,14 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
         sel = np.nonzero(face_class == c.id)[0]
         if len(sel) == 0:
             continue
-        used, inv = np.unique(Fc[sel], return_inverse=True)
-        sub = R.arrays_to_mesh(V[used], inv.reshape(-1, 3))
+        if poly:
+            polys = [Fc[i, :result.sides[i]] for i in sel]
+            used, inv = np.unique(np.concatenate(polys), return_inverse=True)
+            cuts = np.cumsum([0] + [len(p) for p in polys])
+            sub = R.polygons_to_mesh(V[used], [inv[cuts[i]:cuts[i + 1]] for i in range(len(polys))])
+        else:
+            used, inv = np.unique(Fc[sel], return_inverse=True)
+            sub = R.arrays_to_mesh(V[used], inv.reshape(-1, 3))
         user = {"equiclass.class": str(int(c.id)), "equiclass.count": str(int(len(sel))),
                 "equiclass.mirrored": str(int(np.sum(np.asarray(result.mirrored)[sel])))
                 if np.size(result.mirrored) == len(face_class) else str(int(c.mirrored)),
@@ -298,6 +305,8 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
             user = {"class": cn, "quantity": str(int(c.count)), "mirrored": str(int(c.mirrored)),
                     "edge_lengths": json.dumps([_fmt(x) for x in cj["edge_lengths"]]),
                     "area": repr(_fmt(c.area))}
+            if poly:
+                user["sides"] = str(int(len(cj["outline"])))
             if c.custom:
                 user["custom"] = "true"
             curve = R.polyline_curve(poly, closed=True)
@@ -311,8 +320,9 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
     # a text dot with its panel label on every face
     if labels and len(Fc):
         from ..fab import panel_labels
+        from ..fab.polygons import polygon_labels
         labels_i, _ = _ensure_layer(f, "labels", parent_id, LABELS_COLOR)
-        for lab in panel_labels(result):
+        for lab in (polygon_labels(result) if poly else panel_labels(result)):
             dot = rhino3dm.TextDot(lab.text, rhino3dm.Point3d(*map(float, lab.position)))
             user = {"label": lab.text, "face": str(int(lab.face)), "class": class_name(lab.class_id),
                     "instance": str(int(lab.instance)), "mirrored": str(int(bool(lab.mirrored))),
@@ -454,7 +464,7 @@ def process_3dm(input_path: Any, output_path: Any, options: Any = None, *,
         g = obj.Geometry
         label = _unique_parent_name(f, oname or f"mesh{idx + 1:02d}", used_names)
         try:
-            vm = R.mesh_to_validated(g, quads=quads)
+            vm = R.mesh_to_polygons(g) if opts.polygons else R.mesh_to_validated(g, quads=quads)
         except MeshError as e:
             raise MeshError(e.problem, f"{inp.name}, object {label!r} on layer {lp!r}: {e}",
                             e.indices, e.kind) from None

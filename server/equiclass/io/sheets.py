@@ -112,14 +112,19 @@ def nest_for_model(result, nesting: Optional[Mapping[str, Any]] = None, units: A
     opts = nest_options(nesting, units)
     if nesting and "max_panels" in nesting:
         max_panels = nesting["max_panels"]
-    m = len(np.asarray(result.faces).reshape(-1, 3))
+    m = len(result.faces) if getattr(result, "sides", None) is not None \
+        else len(np.asarray(result.faces).reshape(-1, 3))
     if m == 0 or not len(result.classes):
         return None, []
     if max_panels is not None and m > max_panels:
         return None, [f"no sheet layout: {m} panels are more than the {int(max_panels)} nested here; "
                       "use 'equiclass nest' on the saved result"]
     try:
-        layout = nest(result, **opts)
+        if getattr(result, "sides", None) is not None:   # planar polygon panels
+            from ..fab.polygons import nest_polygons
+            layout = nest_polygons(result, **opts)
+        else:
+            layout = nest(result, **opts)
     except NestingError as e:
         w, h = opts["sheet"]
         return None, [f"no sheet layout on {w:g} x {h:g} {opts['units']} sheets: {e}"]
