@@ -218,3 +218,15 @@ def test_a_cached_mesh_with_other_options_warm_starts_the_engine():
     assert r.status_code == 200 and r.headers["X-Equiclass-Cache"] == "miss"
     assert solver.warm_starts == 1
     a.extensions["equiclass"].shutdown()
+
+
+def test_a_solve_that_waited_runs_only_for_what_is_left_of_its_deadline():
+    from equiclass.app.executor import SolveHandle, _Task
+    opts = parse_options(dict(FAST, time_limit=60)).to_dict()
+    msg = ("solve", V_FAST, F_FAST, opts, None)
+    assert _Task(SolveHandle(), msg, None, 60.0).start_message() is msg  # no deadline
+    late = _Task(SolveHandle(), msg, None, 60.0, deadline=time.monotonic() + 5.0)
+    assert 4.0 < late.start_message()[3]["time_limit"] <= 5.0 and late.time_limit <= 5.0
+    gone = _Task(SolveHandle(), msg, None, 60.0, deadline=time.monotonic() - 1.0)
+    assert gone.start_message()[3]["time_limit"] == 0.5
+    assert opts["time_limit"] == 60  # the caller's options are not changed

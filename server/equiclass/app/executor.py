@@ -265,11 +265,24 @@ _SPAWN_LOCK = threading.Lock()
 
 
 class _Task:
-    __slots__ = ("handle", "message", "progress", "time_limit")
+    __slots__ = ("handle", "message", "progress", "time_limit", "deadline")
 
-    def __init__(self, handle, message, progress, time_limit):
+    def __init__(self, handle, message, progress, time_limit, deadline=None):
         self.handle, self.message, self.progress = handle, message, progress
         self.time_limit = time_limit
+        self.deadline = deadline
+
+    def start_message(self) -> tuple:
+        """The message to send now: a solve that waited runs only for what is left before its
+        deadline (a Hops request must answer before Hops gives up), at least half a second."""
+        if self.deadline is None or not self.is_solve:
+            return self.message
+        left = max(0.5, self.deadline - time.monotonic())
+        if left >= self.time_limit:
+            return self.message
+        kind, V, F, options, initial = self.message
+        self.time_limit = left
+        return (kind, V, F, dict(options, time_limit=left), initial)
 
     @property
     def is_solve(self) -> bool:
@@ -398,7 +411,7 @@ class _Slot:
         self.solves += 1
         pid = self.proc.pid
         try:
-            self.conn.send(task.message)
+            self.conn.send(task.start_message())
         except (OSError, ValueError, pickle.PicklingError) as e:
             if isinstance(e, pickle.PicklingError):
                 raise
@@ -523,7 +536,9 @@ class ProcessExecutor(SolveExecutor):
         return sum(1 for s in self._slots if s.busy_since is not None)
 
     def submit(self, vertices, faces, options: dict, *, initial=None, progress=None,
-               cancel=None) -> SolveHandle:
+               cancel=None, deadline: Optional[float] = None) -> SolveHandle:
+        """As :meth:`SolveExecutor.submit`; ``deadline`` (``time.monotonic()`` seconds): a solve
+        that waits in the queue has its time limit cut to what is left at its start."""
         h = SolveHandle(cancel)
         with self._lock:
             if self._closed:
@@ -544,7 +559,7 @@ class ProcessExecutor(SolveExecutor):
             tl = float(options.get("time_limit") or 600.0)
             self._waiting += 1
             self._put(1, _Task(h, ("solve", vertices, faces, options, initial),
-                               _safe_progress(progress), tl))
+                               _safe_progress(progress), tl, deadline))
         return h
 
     def call(self, fn: Callable, *args) -> Any:

@@ -308,6 +308,9 @@ def report_text(out: Outcome, req: Optional[SolveRequest], warnings: list,
     if st.get("seconds") is not None:
         line += f", solve time: {float(st['seconds']):.1f} s"
     lines.append(line)
+    if st.get("passes"):
+        from ..core.result import describe_passes
+        lines.append(describe_passes(st))
     if out.cached:
         lines.append("answered from the server's cache (identical mesh and options)")
     if time_budget_hit:
@@ -433,7 +436,7 @@ def run_discretize(req: SolveRequest, solver: Solver, budget: float,
             except OptionsError as e:
                 raise OptionsError([hops_words(p) for p in e.problems]) from None
             t = time.perf_counter()
-            out = solver.solve(vm, opts, nominal_time_limit=budget / len(decoded))
+            out = solver.solve(vm, opts, nominal_time_limit=budget / len(decoded), deadline=True)
             timings["solve"] += time.perf_counter() - t
             t = time.perf_counter()
             ans = answer_for(out, req, budget)

@@ -202,12 +202,13 @@ class Solver:
     def solve(self, vm: ValidatedMesh, opts: Options,
               progress: Optional[Callable[[dict], None]] = None,
               cancel: Optional[threading.Event] = None,
-              nominal_time_limit: Optional[float] = None) -> Outcome:
+              nominal_time_limit: Optional[float] = None, deadline: bool = False) -> Outcome:
         """Solve (or answer from the cache).  Raises :class:`Cancelled` when ``cancel`` is set.
 
         ``nominal_time_limit`` is what the cache compares instead of ``opts.time_limit``: a Hops
         solve runs for what is left of its budget (a little less each time, as decoding varies),
-        but an identical request must still find the earlier answer."""
+        but an identical request must still find the earlier answer.  ``deadline``: the time
+        limit counts from now, waiting for a free solver included (a Hops request)."""
         t0 = time.perf_counter()
         mkey = mesh_key(vm.vertices, vm.faces)
         key = result_key(vm.vertices, vm.faces, opts, mesh=mkey)
@@ -225,8 +226,11 @@ class Solver:
                 initial = prev.result
                 self.warm_starts += 1
         EngineCancelled = engine_cancelled()
+        extra = {}
+        if deadline and _takes_deadline(self.executor):
+            extra["deadline"] = time.monotonic() + opts.time_limit
         handle = self.executor.submit(vm.vertices, vm.faces, opts.to_dict(), initial=initial,
-                                      progress=progress, cancel=cancel)
+                                      progress=progress, cancel=cancel, **extra)
         try:
             result = handle.result()
         except EngineCancelled:
@@ -240,6 +244,14 @@ class Solver:
 
     def shutdown(self, wait: bool = True) -> None:
         self.executor.shutdown(wait=wait)
+
+
+def _takes_deadline(executor) -> bool:
+    import inspect
+    try:
+        return "deadline" in inspect.signature(executor.submit).parameters
+    except (TypeError, ValueError):  # pragma: no cover
+        return False
 
 
 def _merge_warnings(first: list, second: list) -> list:
