@@ -113,6 +113,9 @@ def test_compute_fetch_returns_the_sheets_of_the_hops_route(server):
     assert r.status == 200, r.errors
     hops_sheets = r.values("Sheets")
     assert hops_sheets and all(isinstance(c, rhino3dm.PolylineCurve) for c in hops_sheets)
+    # the sheets are kept with the cached result: a re-solve hitting the cache does not nest again
+    cache = server.app.extensions["equiclass"].solver.cache
+    assert any("hops_sheets:millimeters" in e.extras for e in list(cache._d.values()))
     res = cu.ComputeFetch("equiclass/discretize?units=Millimeters",
                           [rhino_mesh(V, F), {"tolerance": 0.7, "max_classes": 6}])
     assert res["cached"] is True  # the Hops solve's result, with its sheets
