@@ -327,6 +327,33 @@ class Session:
 # ---------------------------------------------------------------------------------------------
 # on the worker
 
+class TaskCancel:
+    """What the engine polls (``is_set()``) on a cluster worker: set when ``event`` is, or when
+    the scheduler has dropped the running task (the client cancelled it or gave up on it), read
+    from the worker's own task state: no network round trip per poll."""
+
+    def __init__(self, event: Optional[threading.Event] = None):
+        self.event = event if event is not None else threading.Event()
+        self.worker = self.key = None
+        try:
+            from distributed import get_worker
+            self.worker = get_worker()
+            self.key = self.worker.get_current_task()
+        except Exception:  # noqa: BLE001 - not in a Dask task: only the event counts
+            pass
+
+    def is_set(self) -> bool:
+        if self.event.is_set():
+            return True
+        if self.worker is None or self.key is None:
+            return False
+        ts = self.worker.state.tasks.get(self.key)
+        return ts is None or ts.state in ("cancelled", "released", "forgotten")
+
+    def set(self) -> None:
+        self.event.set()
+
+
 def remote_work(job: dict) -> dict:
     """One batch file on a cluster worker: the input arrives as bytes, the outputs go back as
     bytes (``row["files"]``: extra outputs, then the primary one).  Never raises for a bad
@@ -346,7 +373,7 @@ def remote_work(job: dict) -> dict:
                 "reason": f"a worker runs equiclass {mine}, this client {job['version']}: "
                           "install the same version on every worker", "seconds": 0.0}
     limit = float(job["options"]["time_limit"])
-    cancel = threading.Event()
+    cancel = TaskCancel()
     soft = threading.Timer(limit + 0.5 * _grace(job), cancel.set)
     soft.daemon = True
     soft.start()

@@ -7,7 +7,8 @@ cluster's workers through the shared :func:`~equiclass.app.executor.run_solve`.
 - Progress: the worker sends the engine's progress dicts as Dask events (``log_event`` on a topic
   of this executor); the client calls each solve's ``progress`` in this process.
 - Cancel: the server's ``threading.Event`` is forwarded to a Dask ``Event`` named after the
-  solve; on the worker a watcher thread turns it into a local event that the engine polls.
+  solve, and the task is cancelled; on the worker the engine polls both (a watcher thread turns
+  the Dask Event into a local one; the task's state is read from the worker's memory).
 - A worker that dies mid-solve: the scheduler runs the solve again on another worker; a mesh
   that kills every worker it touches fails with :class:`WorkerLost` after the scheduler's
   ``allowed-failures``; a cluster left without workers fails its solves with WorkerLost after
@@ -56,9 +57,15 @@ def dask_solve(vertices, faces, options: dict, initial, topic: Optional[str], so
                          "same version on every worker")
     worker = get_worker()
     stop, done = threading.Event(), threading.Event()
-    remote = Event(cancel_name)
+    # the engine polls both: the solve's Dask Event (set by the server) and the task's own state
+    # on this worker (the server also cancels the task)
+    probe = cluster.TaskCancel(stop)
 
     def watch() -> None:
+        try:
+            remote = Event(cancel_name)
+        except Exception:  # noqa: BLE001 - no scheduler: the task state still counts
+            return
         while not done.is_set():
             try:
                 if remote.wait(timeout=0.5):
@@ -75,7 +82,7 @@ def dask_solve(vertices, faces, options: dict, initial, topic: Optional[str], so
         def sink(d: dict) -> None:
             worker.log_event(topic, {"id": solve_id, "progress": _plain(d)})
     try:
-        return run_solve(vertices, faces, options, initial, sink, stop.is_set)
+        return run_solve(vertices, faces, options, initial, sink, probe.is_set)
     finally:
         done.set()
 
