@@ -90,6 +90,10 @@ def text_layout(outline2d: np.ndarray, text: str) -> dict:
     sits at ``MARK_DEPTH`` from A towards the incenter: 0.3 r from both sides at A and at least 0.7 r
     from the incenter, clear of the label whatever the angle at A."""
     o = np.asarray(outline2d, float)
+    if len(o) != 3:  # a polygon panel (polygons=True)
+        from .polygons import label_spot
+        c, h, mark, mh = label_spot(o, text)
+        return {"center": c, "height": h, "mark": mark, "mark_height": mh}
     r = inradius(o)
     n = max(len(text), 1)
     height = min(0.4 * r, r / (0.62 * n))

@@ -315,7 +315,7 @@ def _polys_close(A, B, d) -> bool:
 
 # ------------------------------------------------------------------------------------- DXF and SVG
 
-def _label_spot(o: np.ndarray, text: str):
+def label_spot(o: np.ndarray, text: str):
     """Centre, text height, mark point and mark height inside a part outline (n, 2): the label at the
     vertex mean, sized by the shortest distance from there to an edge."""
     o = np.asarray(o, float)
@@ -353,7 +353,7 @@ def polygon_sheet_dxf_text(layout: Layout, index: int) -> str:
         p = layout.parts[i]
         msp.add_lwpolyline([tuple(map(float, v)) for v in p.outline], close=True,
                            dxfattribs={"layer": "CUT"})
-        c, h, mark, mh = _label_spot(p.outline, p.label)
+        c, h, mark, mh = label_spot(p.outline, p.label)
         if h > 0:
             msp.add_text(p.label, height=h, dxfattribs={"layer": "TEXT"}).set_placement(
                 tuple(map(float, c)), align=TextEntityAlignment.MIDDLE_CENTER)
@@ -387,7 +387,7 @@ def polygon_sheet_svg(layout: Layout, index: int, max_px: int = 1000) -> str:
         out.append(f'<polygon points="{pts}" fill="{class_colour(p.class_id, p.mirrored)}" stroke="#c00" '
                    f'stroke-width="{line:.4g}"><title>{escape(p.label)} (face {p.face}'
                    f'{", mirrored" if p.mirrored else ""})</title></polygon>')
-        c, h, mark, mh = _label_spot(p.outline, p.label)
+        c, h, mark, mh = label_spot(p.outline, p.label)
         out.append(f'<text x="{c[0]:.4f}" y="{H - c[1]:.4f}" font-size="{h:.4g}" font-family="sans-serif" '
                    f'text-anchor="middle" dominant-baseline="middle">{escape(p.label)}</text>')
         out.append(f'<text x="{mark[0]:.4f}" y="{H - mark[1]:.4f}" font-size="{mh:.4g}" '

@@ -242,7 +242,7 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
         nest_options(opts, units)          # bad options fail before the model is touched
     V = np.asarray(result.vertices, float)
     Fc = np.asarray(result.faces, np.int64)
-    poly = getattr(result, "sides", None) is not None     # planar polygon panels
+    is_poly = getattr(result, "sides", None) is not None     # planar polygon panels
     face_class = np.asarray(result.labels, np.int64).reshape(-1)
     if len(face_class) != len(Fc):
         raise Model3dmError(f"{name}: the result has {len(face_class)} labels for {len(Fc)} faces")
@@ -262,7 +262,7 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
              "warnings": list(nest_warnings)}
 
     # the optimized mesh, with the result on its geometry
-    mesh = R.polygons_to_mesh(V, result.polygons()) if poly else R.arrays_to_mesh(V, Fc)
+    mesh = R.polygons_to_mesh(V, result.polygons()) if is_poly else R.arrays_to_mesh(V, Fc)
     mesh.SetUserString("equiclass.labels", json.dumps(js["labels"]))
     mesh.SetUserString("equiclass.classes", json.dumps(js["classes"]))
     mesh.SetUserString("equiclass.stats", json.dumps(js["stats"]))
@@ -276,7 +276,7 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
         sel = np.nonzero(face_class == c.id)[0]
         if len(sel) == 0:
             continue
-        if poly:
+        if is_poly:
             polys = [Fc[i, :result.sides[i]] for i in sel]
             used, inv = np.unique(np.concatenate(polys), return_inverse=True)
             cuts = np.cumsum([0] + [len(p) for p in polys])
@@ -305,7 +305,7 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
             user = {"class": cn, "quantity": str(int(c.count)), "mirrored": str(int(c.mirrored)),
                     "edge_lengths": json.dumps([_fmt(x) for x in cj["edge_lengths"]]),
                     "area": repr(_fmt(c.area))}
-            if poly:
+            if is_poly:
                 user["sides"] = str(int(len(cj["outline"])))
             if c.custom:
                 user["custom"] = "true"
@@ -322,7 +322,7 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
         from ..fab import panel_labels
         from ..fab.polygons import polygon_labels
         labels_i, _ = _ensure_layer(f, "labels", parent_id, LABELS_COLOR)
-        for lab in (polygon_labels(result) if poly else panel_labels(result)):
+        for lab in (polygon_labels(result) if is_poly else panel_labels(result)):
             dot = rhino3dm.TextDot(lab.text, rhino3dm.Point3d(*map(float, lab.position)))
             user = {"label": lab.text, "face": str(int(lab.face)), "class": class_name(lab.class_id),
                     "instance": str(int(lab.instance)), "mirrored": str(int(bool(lab.mirrored))),
