@@ -547,7 +547,8 @@ def fetch_answer(out: Outcome, model_units: Optional[str] = None, layers: tuple 
         "counts": [int(c.count) for c in r.classes],
         "panels": _json.loads(geo["Panels"]),
         "max_gap": r.stats.get("max_gap"),
-        "classes": [class_to_json(c) for c in r.classes],
+        "classes": [class_to_json(c, polygons=getattr(r, "sides", None) is not None)
+                    for c in r.classes],
         "stats": r.stats,
         "warnings": warnings,
         "report": report_text(out, req, warnings, False, sheets["summary"]),
