@@ -144,19 +144,21 @@ def face_outline(P: np.ndarray, oriented: bool = False) -> np.ndarray:
 
 def _pq(A: np.ndarray, Bs: np.ndarray):
     """A (..., n, 3), Bs (..., n, 2) matched vertex by vertex -> p, q (..., 3)."""
-    p = np.einsum("...i,...ie->...e", Bs[..., 0], A)
-    q = np.einsum("...i,...ie->...e", Bs[..., 1], A)
-    return p, q
+    M = np.matmul(np.swapaxes(Bs, -1, -2), A)
+    return M[..., 0, :], M[..., 1, :]
 
 
 def _trace(p, q, normal, oriented: bool):
     """The best sum_i (R b_i) . a_i: the nuclear norm, or for oriented panels the best value with
     the panel facing ``normal``'s side (module docstring)."""
-    cr = np.cross(p, q)
-    c = np.linalg.norm(cr, axis=-1)
-    pp = (p * p).sum(-1) + (q * q).sum(-1)
+    px, py, pz = p[..., 0], p[..., 1], p[..., 2]
+    qx, qy, qz = q[..., 0], q[..., 1], q[..., 2]
+    cx, cy, cz = py * qz - pz * qy, pz * qx - px * qz, px * qy - py * qx
+    c = np.sqrt(cx * cx + cy * cy + cz * cz)
+    pp = px * px + py * py + pz * pz + qx * qx + qy * qy + qz * qz
     if oriented:
-        c = np.where((cr * normal).sum(-1) >= 0, c, -c)
+        side = cx * normal[..., 0] + cy * normal[..., 1] + cz * normal[..., 2]
+        c = np.where(side >= 0, c, -c)
     return np.sqrt(np.maximum(pp + 2 * c, 0.0))
 
 
@@ -177,9 +179,11 @@ def pair_distance(A: np.ndarray, normal: np.ndarray, B: np.ndarray, oriented: bo
     step = max(1, chunk // len(S))
     for s0 in range(0, f, step):
         sl = slice(s0, s0 + step)
-        Bs = B[sl][:, S]                          # (c, s, n, 2)
-        p, q = _pq(A[sl][:, None], Bs)            # (c, s, 3)
-        t = _trace(p, q, normal[sl][:, None], oriented)
+        Bl = B[sl]
+        G = np.concatenate([Bl[:, :, 0][:, S], Bl[:, :, 1][:, S]], axis=1)   # (c, 2s, n)
+        M = np.matmul(G, A[sl])                   # (c, 2s, 3): p for each s, then q
+        ns = len(S)
+        t = _trace(M[:, :ns], M[:, ns:], normal[sl][:, None], oriented)
         j = np.argmax(t, axis=1)
         code[sl] = j
         D[sl] = np.maximum(a2[sl] + b2[sl] - 2 * t[np.arange(len(j)), j], 0.0)
@@ -249,22 +253,34 @@ def place(A: np.ndarray, normal: np.ndarray, B: np.ndarray, code: np.ndarray, or
 
 
 def best_placement(A: np.ndarray, normal: np.ndarray, B: np.ndarray, oriented: bool = False,
-                   minmax: bool = True):
+                   minmax: bool = True, chunk: int = 8192):
     """Best placement of B_i on A_i over all allowed correspondences: the least-squares placement
     for each correspondence, the correspondence chosen by the smallest max vertex distance (the
     panel gap) with ``minmax``, else by the least-squares residual.
 
     Returns Q (f, n, 3), code (f,), gap (f,), d (f,) sum of squared distances, mirrored (f,)."""
     f, n = A.shape[:2]
-    best = (np.zeros_like(A), np.zeros(f, np.int64), np.full(f, np.inf), np.full(f, np.inf),
-            np.zeros(f, bool))
-    Q0, c0, g0, d0, m0 = best
-    for s in range(len(perms(n, oriented))):
-        Q, mir = place(A, normal, B, np.full(f, s), oriented)
-        dist = np.linalg.norm(Q - A, axis=2)
-        gap, d = dist.max(1), (dist ** 2).sum(1)
-        better = gap < g0 - 1e-15 if minmax else d < d0 - 1e-15
-        Q0[better], c0[better], g0[better], d0[better], m0[better] = Q[better], s, gap[better], d[better], mir[better]
+    S = perms(n, oriented)
+    ns = len(S)
+    side = _panel_side(normal, B)
+    Q0 = np.zeros_like(A)
+    c0 = np.zeros(f, np.int64)
+    g0, d0 = np.zeros(f), np.zeros(f)
+    m0 = np.zeros(f, bool)
+    for s0 in range(0, f, chunk):
+        sl = slice(s0, min(f, s0 + chunk))
+        c = sl.stop - sl.start
+        Bs = B[sl][:, S].reshape(c * ns, n, 2)
+        Af = np.repeat(A[sl], ns, axis=0)
+        nf = np.repeat(side[sl], ns, axis=0)
+        r1, r2, N = _frame(Af, nf, Bs, oriented)
+        Q = (Bs[..., 0:1] * r1[:, None, :] + Bs[..., 1:2] * r2[:, None, :]).reshape(c, ns, n, 3)
+        dist = np.sqrt(((Q - A[sl][:, None]) ** 2).sum(-1))          # (c, ns, n)
+        gap, d = dist.max(-1), (dist ** 2).sum(-1)
+        j = np.argmin(gap if minmax else d, axis=1)
+        r = np.arange(c)
+        Q0[sl], c0[sl], g0[sl], d0[sl] = Q[r, j], j, gap[r, j], d[r, j]
+        m0[sl] = ((N * nf).sum(1) < 0).reshape(c, ns)[r, j]
     return Q0, c0, g0, d0, m0
 
 
