@@ -70,20 +70,40 @@ def main(argv=None) -> int:
     p.add_argument("--cases", type=int, default=100_000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--malloc-arenas", type=int, default=0, metavar="N",
+                   help="start the server with MALLOC_ARENA_MAX=N (glibc; 0: its default)")
     p.add_argument("--serve", default=None, help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.serve is not None:
         serve(json.loads(a.serve))
         return 0
     config = dict(CONFIG, EQUICLASS_WORKERS=a.workers)
+    import tempfile
+    env = dict(os.environ)
+    if a.malloc_arenas:
+        env["MALLOC_ARENA_MAX"] = str(a.malloc_arenas)
+    log = tempfile.TemporaryFile("w+")  # the server's error log (a pipe could fill and block it)
     proc = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--serve", json.dumps(config)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=log, text=True, env=env)
     try:
         return _run(a, proc)
     finally:
         if proc.poll() is None:
             proc.terminate()
             proc.wait(10)
+        log.seek(0)
+        where = collections.Counter()
+        last = ""
+        for line in log:  # the innermost frame and the exception of each logged traceback
+            if line.startswith('  File "'):
+                last = line.strip()
+            elif last and line[:1] not in (" ", "") and ("Error" in line or "Exception" in line):
+                where[(last, line.strip()[:120])] += 1
+                last = ""
+        if where:
+            print("\nserver-side tracebacks (innermost frame, exception):")
+            for (frame, exc), c in where.most_common(10):
+                print(f"  {c} x {exc}\n      at {frame}")
 
 
 def _run(a, proc) -> int:

@@ -320,8 +320,13 @@ def create_app(config: Optional[Mapping[str, Any]] = None) -> Flask:
                 raise HopsError("no 'pointer': pass the component URL, e.g. "
                                 "http://127.0.0.1:8750/discretize", status=404,
                                 code="unknown_component")
-            name = urlparse(str(pointer)).path.strip("/") if "://" in str(pointer) \
-                else str(pointer).strip("/")
+            try:
+                name = urlparse(str(pointer)).path.strip("/") if "://" in str(pointer) \
+                    else str(pointer).strip("/")
+            except ValueError:  # e.g. "http://127.0.0.1:8]50/discretize"
+                raise HopsError(f"the pointer {hops._short(pointer)} is not a URL; pass the "
+                                "component URL, e.g. http://127.0.0.1:8750/discretize",
+                                status=404, code="unknown_component") from None
             return _run_hops(body, t0, pointer=name)
         except BAD_INPUT as e:
             return _exception_response(e, hops_style=True)

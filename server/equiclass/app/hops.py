@@ -394,7 +394,7 @@ def _opt_float(x: Any) -> Optional[float]:
         return None
     try:
         f = float(x)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         return None
     return f if math.isfinite(f) and f > 0 else None
 
