@@ -16,7 +16,7 @@ iteration:
      the tolerance, add classes at the worst faces when progress stalls.
 After convergence: a merge pass removes classes while the tolerance holds; then every face is
 certified from the final geometry (gap over all allowed correspondences, planarity defect).
-Beyond the triangle engine's options, ``max_custom`` and ``restarts`` are not used here.
+Of the triangle engine's options, ``max_custom`` is not used here.
 """
 from __future__ import annotations
 
@@ -419,6 +419,25 @@ def _iterate(run: _Run, st: _State, n_iter: int, stop_at_tol: bool = True, allow
     return best, reached
 
 
+def _restarts(run: _Run, start: _State, best: _State, n: int) -> _State:
+    """As the triangle engine: re-run from the start with a more patient schedule, capped at one
+    class fewer than the best so far and at 1.5x the iterations the first run needed; keep it only
+    when it reaches the tolerance with fewer classes."""
+    first_iters = max(20, run.iterations)
+    weights, anchors = run.vertex_weight.copy(), run.anchor_weight.copy()
+    for i in range(n):
+        if _n_classes(best.B) <= len(run.mesh.groups) or run.out_of_time():
+            break
+        run.vertex_weight = np.ones_like(weights)
+        run.anchor_weight = np.zeros_like(anchors)
+        alt, ok = _iterate(run, start, int(1.5 * first_iters), max_classes=_n_classes(best.B) - 1,
+                           patience=4 + 2 * (i + 1))
+        if ok and _n_classes(alt.B) < _n_classes(best.B):
+            best, weights, anchors = alt, run.vertex_weight.copy(), run.anchor_weight.copy()
+    run.vertex_weight, run.anchor_weight = weights, anchors
+    return best
+
+
 def _merge_pass(run: _Run, st: _State) -> _State:
     """Try to remove classes (most promising first: the worst member's RMS distance to its
     second-best class), re-optimize briefly, keep each removal while the tolerance holds."""
@@ -586,8 +605,11 @@ def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None,
         progress({"iteration": 0, "classes": _n_classes(B), "max_gap": st.max_gap,
                   "max_deviation": 0.0, "tolerance": eps, "seconds": time.perf_counter() - t0})
     reached = st.max_gap <= eps
+    start = st
     if not reached and (baseline is None or _n_classes(baseline[0]) > len(mesh.groups)):
         st, reached = _iterate(run, st, opts.max_iterations, max_classes=max_classes)
+    if reached and opts.restarts and _n_classes(st.B) > len(mesh.groups):
+        st = _restarts(run, start, st, opts.restarts)
     fell_back = False
     if not reached and baseline is not None:
         st = _State(V0.copy(), baseline[0], baseline[1], float(baseline[2].max()), 0.0)
