@@ -304,6 +304,10 @@ def report_text(out: Outcome, req: Optional[SolveRequest], warnings: list,
             lines.append("every gap is within the document's absolute tolerance")
     lines.append(f"max deviation from the original: {_fmt_len(st.get('max_deviation'), req)} "
                  f"({pct(st.get('max_deviation'))}), mean {_fmt_len(st.get('mean_deviation'), req)}")
+    if st.get("max_planarity") is not None:   # polygon panels
+        sides = ", ".join(f"{v} with {k} sides" for k, v in (st.get("faces_by_sides") or {}).items())
+        lines.append(f"planar panels ({sides}): max planarity defect "
+                     f"{_fmt_len(st.get('max_planarity'), req)} ({pct(st.get('max_planarity'))})")
     line = f"iterations: {st.get('iterations', 'n/a')}"
     if st.get("seconds") is not None:
         line += f", solve time: {float(st['seconds']):.1f} s"
