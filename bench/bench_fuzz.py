@@ -41,7 +41,9 @@ def serve(config: dict) -> None:
     import logging
     import waitress
     from equiclass.app import create_app
+    from equiclass.cli.serve_cmd import limit_malloc_arenas
     logging.basicConfig(level=logging.ERROR, format="%(name)s %(message)s")
+    limit_malloc_arenas()  # as equiclass serve does
     app = create_app(config)
     srv = waitress.create_server(app, host="127.0.0.1", port=0, threads=8,
                                  max_request_body_size=4 * config["MAX_CONTENT_LENGTH"])
@@ -71,7 +73,8 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--malloc-arenas", type=int, default=0, metavar="N",
-                   help="start the server with MALLOC_ARENA_MAX=N (glibc; 0: its default)")
+                   help="start the server with MALLOC_ARENA_MAX=N (glibc; 0: what equiclass "
+                        "serve sets, 2)")
     p.add_argument("--serve", default=None, help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.serve is not None:
@@ -183,7 +186,11 @@ def _run(a, proc) -> int:
         print(f"{r['cases']:>7d}  {r['server']:>9.1f}  {w:>16}  {r['cache']:>13d}  {r['jobs']:>9d}  "
               f"{r['elapsed']:>7.0f}")
     growth = mem[-1]["server"] - mem[0]["server"]
-    print(f"\nserver memory growth: {growth:+.1f} MB")
+    print(f"\nserver memory growth: {growth:+.1f} MB from the start")
+    full = next((r for r in mem if r["cache"] >= 32 and r["jobs"] >= 64), None)
+    if full is not None and full is not mem[-1]:
+        print(f"  of which {mem[-1]['server'] - full['server']:+.1f} MB after the result cache and "
+              f"the job history were full ({full['cases']} cases)")
     return 0 if (alive and not bad and not down) else 1
 
 

@@ -73,6 +73,21 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+def limit_malloc_arenas(n: int = 2) -> bool:
+    """On glibc, keep at most ``n`` malloc arenas (unless MALLOC_ARENA_MAX is set): glibc gives
+    each busy thread its own arena, and a server with 16 request threads otherwise keeps ~100 MB
+    more resident after a burst of large requests.  False where it does not apply."""
+    import ctypes
+    import ctypes.util
+    if not sys.platform.startswith("linux") or os.environ.get("MALLOC_ARENA_MAX"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        return bool(libc.mallopt(-8, int(n)))  # M_ARENA_MAX
+    except (OSError, AttributeError):
+        return False
+
+
 def read_api_key(path: Optional[str]) -> Optional[str]:
     """The key from --api-key-file (its first line) or EQUICLASS_API_KEY, or None.
     ValueError with a sentence when the file cannot be read or the key is empty."""
@@ -177,6 +192,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    limit_malloc_arenas()
     state = app.extensions["equiclass"]
     try:
         # waitress buffers bodies up to its own limit before Flask sees them; keep it above
