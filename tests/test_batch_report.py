@@ -40,6 +40,43 @@ def test_picture_colours_every_face_by_its_class():
     assert panels_svg([]) == ""
 
 
+def test_large_meshes_are_drawn_as_an_embedded_png_of_the_class_colours():
+    import struct
+    import zlib
+    V, T, _ = sheet(6, amp=2.0)
+    r = discretize(V, T, tolerance=0.05, max_classes=6, time_limit=5)
+    svg = panels_svg([("roof", r)], max_vector_faces=10)
+    m = re.search(r'<image width="(\d+)" height="(\d+)" href="data:image/png;base64,([^"]+)"', svg)
+    assert m and "<path" not in svg
+    png = base64.b64decode(m.group(3))
+    assert png.startswith(b"\x89PNG\r\n\x1a\n")
+    w, h = struct.unpack(">II", png[16:24])
+    assert (w, h) == (int(m.group(1)), int(m.group(2)))
+    idat = png[png.index(b"IDAT") + 4:png.index(b"IEND") - 8]
+    rows = np.frombuffer(zlib.decompress(idat), np.uint8).reshape(h, 1 + 3 * w)[:, 1:]
+    px = rows.reshape(-1, 3)
+    painted = px[(px != 255).any(axis=1)]
+    assert len(painted) > 0.3 * w * h  # the surface fills much of the picture
+    hues = np.array([_hue(c[:3]) for c in class_colors(r.n_classes)])
+    # shading changes brightness only: nearly every pixel has the hue of a class (a few mix
+    # two neighbouring panels or the background along edges)
+    got = np.array([_hue(c) for c in painted])
+    near = np.abs(got[:, None] - hues[None, :]).min(axis=1) < 0.02
+    assert near.mean() > 0.9, near.mean()
+
+
+def test_polygon_panels_are_drawn_with_all_their_corners():
+    from types import SimpleNamespace
+    V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 0, 0], [2, 1, 0]], float)
+    F = np.array([[0, 1, 2, 3], [1, 4, 5, -1]])  # a quad and a triangle, padded with -1
+    r = SimpleNamespace(vertices=V, faces=F, labels=np.array([0, 1]),
+                        classes=[SimpleNamespace(custom=False), SimpleNamespace(custom=True)])
+    paths = re.findall(r'<path d="M([^"]*)Z" fill="#([0-9a-f]{6})"/>', panels_svg([("p", r)]))
+    assert sorted(p.count("L") + 1 for p, _ in paths) == [3, 4]
+    grey = [f for p, f in paths if p.count("L") == 2][0]
+    assert len({grey[0:2], grey[2:4], grey[4:6]}) == 1  # the one-off panel is grey
+
+
 def _batch(tmp_path):
     d = tmp_path / "in"
     (d / "sub").mkdir(parents=True)

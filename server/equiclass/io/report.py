@@ -53,13 +53,15 @@ def _view(V: np.ndarray, F: np.ndarray) -> tuple:
     return e1, up, toward
 
 
-def panels_svg(results: Sequence, size: int = 240) -> str:
+def panels_svg(results: Sequence, size: int = 240, max_vector_faces: int = 12000) -> str:
     """SVG picture of the panels of one file.
 
     results : list of (name, Result); every result is drawn in one view, its faces coloured by
               class as in the .3dm output (each object's classes from the first colour on),
-              one-off panels grey
+              one-off panels grey; triangles and polygon panels (faces padded with -1)
     size    : the longer side of the picture in px
+    max_vector_faces : above this many faces the panels are drawn as a PNG inside the SVG (the
+              picture stays a few tens of kB however large the mesh)
     Returns the SVG document as a string ("" when there is nothing to draw).
     """
     Vs, Fs, cols = [], [], []
@@ -67,48 +69,128 @@ def panels_svg(results: Sequence, size: int = 240) -> str:
     for _, r in results:
         V = np.asarray(r.vertices, float)
         F = np.asarray(r.faces, np.int64)
-        if not len(F):
+        if F.ndim != 2 or not len(F):
             continue
         lab = np.asarray(r.labels, np.int64)
         k = max(len(r.classes), int(lab.max()) + 1 if len(lab) else 0)
         custom = np.array([bool(getattr(c, "custom", False)) for c in r.classes] +
                           [False] * (k - len(r.classes)), bool)
-        pal = class_colors(k)
-        col = pal[lab]
+        col = class_colors(k)[lab]
         col[custom[lab]] = CUSTOM_COLOR
         Vs.append(V)
-        Fs.append(F + offset)
+        Fs.append(np.where(F >= 0, F + offset, -1))
         cols.append(col)
         offset += len(V)
     if not Fs:
         return ""
-    V, F, col = np.concatenate(Vs), np.concatenate(Fs), np.concatenate(cols)
-    right, up, toward = _view(V, F)
+    width = max(f.shape[1] for f in Fs)
+    F = np.concatenate([np.pad(f, ((0, 0), (0, width - f.shape[1])), constant_values=-1)
+                        for f in Fs])
+    V, col = np.concatenate(Vs), np.concatenate(cols)
+    valid = F >= 0
+    Fz = np.where(valid, F, F[:, :1])          # padding repeats the first corner
+    tri = Fz[:, :3]
+    right, up, toward = _view(V, tri)
     x, y, depth = V @ right, -(V @ up), V @ toward
     x0, x1, y0, y1 = x.min(), x.max(), y.min(), y.max()
     span = max(x1 - x0, y1 - y0) or 1.0
     s = (size - 8) / span
     w, h = int(np.ceil((x1 - x0) * s)) + 8, int(np.ceil((y1 - y0) * s)) + 8
     px, py = (x - x0) * s + 4, (y - y0) * s + 4
-    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    n = np.cross(V[tri[:, 1]] - V[tri[:, 0]], V[tri[:, 2]] - V[tri[:, 0]])
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
     shade = 0.55 + 0.45 * np.abs(n @ toward)
-    rgb = np.clip(np.rint(col * shade[:, None] * 255), 0, 255).astype(int)
-    order = np.argsort(depth[F].mean(axis=1), kind="stable")  # far faces first (painter)
-    edge = np.linalg.norm(np.column_stack([px[F[:, 1]] - px[F[:, 0]],
-                                           py[F[:, 1]] - py[F[:, 0]]]), axis=1)
-    mean_edge = float(edge.mean()) if len(edge) else 0.0
+    rgb = np.clip(np.rint(col * shade[:, None] * 255), 0, 255).astype(np.uint8)
+    d = (depth[Fz] * valid).sum(axis=1) / valid.sum(axis=1)
+    order = np.argsort(d, kind="stable")  # far faces first (painter)
+    head = (f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" '
+            f'viewBox="0 0 {w} {h}">')
+    if len(F) > max_vector_faces:
+        png = _raster_png(px, py, Fz[order], valid[order], rgb[order], w, h)
+        return (head + f'<image width="{w}" height="{h}" href="data:image/png;base64,'
+                f'{base64.b64encode(png).decode("ascii")}"/></svg>')
+    edge = np.hypot(px[tri[:, 1]] - px[tri[:, 0]], py[tri[:, 1]] - py[tri[:, 0]])
+    mean_edge = float(edge.mean())
     stroke = (f' stroke="#ffffff" stroke-width="{min(0.6, 0.08 * mean_edge):.2f}" '
               'stroke-linejoin="round"') if mean_edge > 3 else ""
-    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" '
-             f'viewBox="0 0 {w} {h}"><g{stroke}>']
+    parts = [head, f"<g{stroke}>"]
     for i in order:
-        a, b, c = F[i]
+        corners = F[i][valid[i]]
+        path = "L".join(f"{px[v]:.1f} {py[v]:.1f}" for v in corners)
         r_, g_, b_ = rgb[i]
-        parts.append(f'<path d="M{px[a]:.1f} {py[a]:.1f}L{px[b]:.1f} {py[b]:.1f}L{px[c]:.1f} '
-                     f'{py[c]:.1f}Z" fill="#{r_:02x}{g_:02x}{b_:02x}"/>')
+        parts.append(f'<path d="M{path}Z" fill="#{r_:02x}{g_:02x}{b_:02x}"/>')
     parts.append("</g></svg>")
     return "".join(parts)
+
+
+def _raster_png(px, py, F, valid, rgb, w: int, h: int, ss: int = 2) -> bytes:
+    """Fill the polygons (painter's order: later ones cover earlier ones) into a white RGB
+    image, supersampled ``ss`` x ``ss`` and averaged; returns PNG bytes."""
+    W, H = w * ss, h * ss
+    img = np.full((H, W, 3), 255, np.uint8)
+    X, Y = px * ss, py * ss
+    k = F.shape[1]
+    tris, colors = [], []
+    for j in range(1, k - 1):  # fan triangles (0, j, j+1) of every polygon with that corner
+        keep = valid[:, j + 1]
+        tris.append(np.column_stack([F[keep, 0], F[keep, j], F[keep, j + 1]]))
+        colors.append((np.nonzero(keep)[0], rgb[keep]))
+    # one painter's order over all fan triangles: by their polygon's rank
+    rank = np.concatenate([c[0] for c in colors])
+    T = np.concatenate(tris)[np.argsort(rank, kind="stable")]
+    C = np.concatenate([c[1] for c in colors])[np.argsort(rank, kind="stable")]
+    ax, ay = X[T[:, 0]], Y[T[:, 0]]
+    bx, by = X[T[:, 1]], Y[T[:, 1]]
+    cx, cy = X[T[:, 2]], Y[T[:, 2]]
+    xmin = np.clip(np.floor(np.minimum(np.minimum(ax, bx), cx)), 0, W - 1).astype(int)
+    xmax = np.clip(np.ceil(np.maximum(np.maximum(ax, bx), cx)), 0, W - 1).astype(int)
+    ymin = np.clip(np.floor(np.minimum(np.minimum(ay, by), cy)), 0, H - 1).astype(int)
+    ymax = np.clip(np.ceil(np.maximum(np.maximum(ay, by), cy)), 0, H - 1).astype(int)
+    area = (bx - ax) * (cy - ay) - (cx - ax) * (by - ay)
+    sign = np.sign(area)
+    box = np.maximum(xmax - xmin, ymax - ymin) + 1
+    lo = 0
+    while lo < len(T):
+        # a batch in painter's order: up to 4096 small triangles, or one big triangle alone
+        if box[lo] > 16:
+            hi = lo + 1
+        else:
+            hi = lo + 1
+            while hi < len(T) and hi - lo < 4096 and box[hi] <= 16:
+                hi += 1
+        sl = slice(lo, hi)
+        nb = int(box[sl].max())
+        gx = xmin[sl, None, None] + np.arange(nb)[None, None, :]
+        gy = ymin[sl, None, None] + np.arange(nb)[None, :, None]
+        sx, sy = gx + 0.5, gy + 0.5
+        g = sign[sl, None, None]
+
+        def edge(px_, py_, qx, qy):
+            return ((px_[sl, None, None] - sx) * (qy[sl, None, None] - sy) -
+                    (qx[sl, None, None] - sx) * (py_[sl, None, None] - sy)) * g
+        inside = (edge(bx, by, cx, cy) >= 0) & (edge(cx, cy, ax, ay) >= 0) & \
+            (edge(ax, ay, bx, by) >= 0) & (gx <= xmax[sl, None, None]) & \
+            (gy <= ymax[sl, None, None]) & (g != 0)
+        t, yy, xx = np.nonzero(inside)
+        # a pixel written twice keeps the last write: the nearest triangle of the batch
+        img[gy[t, yy, 0], gx[t, 0, xx]] = C[lo + t]
+        lo = hi
+    small = img.reshape(h, ss, w, ss, 3).mean(axis=(1, 3)).astype(np.uint8)
+    return _png(small)
+
+
+def _png(rgb: np.ndarray) -> bytes:
+    """(h, w, 3) uint8 -> PNG bytes (stdlib zlib; filter 0 on every row)."""
+    import struct
+    import zlib
+    h, w, _ = rgb.shape
+    raw = b"".join(b"\x00" + rgb[i].tobytes() for i in range(h))
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return (struct.pack(">I", len(data)) + kind + data +
+                struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF))
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)) +
+            chunk(b"IDAT", zlib.compress(raw, 9)) + chunk(b"IEND", b""))
 
 
 _IMG_RE = re.compile(r'<img data-output="([^"]*)" alt="[^"]*" src="data:image/svg\+xml;base64,'
