@@ -241,6 +241,7 @@ class Session:
 
         no_workers_since = None
         last_check = 0.0
+        threads = 0
         try:
             while pending or running:
                 now = time.monotonic()
@@ -268,9 +269,10 @@ class Session:
                             break
                     else:
                         no_workers_since = None
-                    size = window or max(2, 2 * max(threads, 1))
-                    while pending and len(running) < size:
-                        submit(pending.pop(0))
+                # refill at once as files end (the thread count is asked once a second)
+                size = window or max(2, 2 * max(threads, 1))
+                while pending and len(running) < size:
+                    submit(pending.pop(0))
                 wake.wait(0.25)
                 wake.clear()
                 for fut in [f for f in running if f.done()]:
