@@ -598,6 +598,10 @@ def nest(result, sheet=DEFAULT_SHEET, kerf: float = 0.0, margin: float = 0.0, sp
     """
     if method not in ("best", "shelves", "rectpack"):
         raise NestingError(f"unknown nesting method {method!r}: use best, shelves or rectpack")
+    if getattr(result, "sides", None) is not None:   # planar polygon panels (polygons=True)
+        from .polygons import nest_polygons
+        return nest_polygons(result, sheet=sheet, kerf=kerf, margin=margin, spacing=spacing,
+                             units=units, one_sided=one_sided)
     sheet = parse_sheet(sheet)
     kerf = _check_length("kerf", kerf)
     margin = _check_length("margin", margin)

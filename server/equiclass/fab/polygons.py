@@ -244,6 +244,7 @@ def nest_polygons(result, sheet=DEFAULT_SHEET, kerf: float = 0.0, margin: float 
     n_sheets = 1 + max((v[0] for v in placed.values()), default=-1)
     sheets = [SheetLayout(index=i, width=W, height=H) for i in range(n_sheets)]
     parts: List[PlacedPart] = []
+    box = []                                               # reserved area of each part
     for rid in range(len(parts_in)):
         lab, p, w, h = parts_in[rid]
         b, x, y, pw, ph = placed[rid]
@@ -257,12 +258,24 @@ def nest_polygons(result, sheet=DEFAULT_SHEET, kerf: float = 0.0, margin: float 
         sheets[b].parts.append(len(parts))
         sheets[b].part_area += part.area
         parts.append(part)
+        box.append(pw * ph * q * q)
+    # as for triangle strips: "strip_area" is the area reserved for the class's parts (their boxes),
+    # each sheet's area shared among the classes in proportion to it
+    on_sheet = np.zeros(n_sheets)
+    for p, a_ in zip(parts, box):
+        on_sheet[p.sheet] += a_
     classes = []
     for c in result.classes:
-        mine = [p for p in parts if p.class_id == c.id]
-        classes.append({"id": int(c.id), "quantity": len(mine),
-                        "mirrored": sum(1 for p in mine if p.mirrored), "strips": 0,
-                        "part_area": float(sum(p.area for p in mine))})
+        idx = [i for i, p in enumerate(parts) if p.class_id == c.id]
+        part_area = float(sum(parts[i].area for i in idx))
+        reserved = float(sum(box[i] for i in idx))
+        share = float(sum(W * H * box[i] / on_sheet[parts[i].sheet] for i in idx))
+        classes.append({"id": int(c.id), "quantity": len(idx),
+                        "mirrored": sum(1 for i in idx if parts[i].mirrored), "strips": 0,
+                        "sheets": sorted({parts[i].sheet for i in idx}),
+                        "strip_area": reserved, "part_area": part_area,
+                        "yield": part_area / reserved if reserved else 0.0,
+                        "sheet_area": share, "sheet_yield": part_area / share if share else 0.0})
     return Layout(sheet=(W, H), kerf=float(kerf), margin=float(margin), spacing=float(spacing),
                   units=units, one_sided=one_sided, sheets=sheets, strips=[], parts=parts,
                   classes=classes, algorithm="polygon bounding boxes, rectpack MaxRects")
