@@ -68,6 +68,7 @@ ITEM, LIST, TREE = 0, 1, 2
 #: Inputs the definition drives with a slider or a toggle (the others keep the server's defaults).
 SLIDER_INPUTS = ("Tolerance", "Classes", "MaxClasses")
 TOGGLE_INPUTS = ("Oriented",)
+#: Any other Boolean input with a Default gets a toggle too (set to the Default), after these.
 #: Outputs also shown in a panel by the list definition, to compare the meshes' numbers.
 LIST_PANELS = ("Counts", "MaxGap")
 #: A slider spanning a huge declared range (e.g. 1..100000 classes) cannot be dragged to a useful value;
@@ -596,7 +597,10 @@ def build(description: dict, filename: str, *, port: int, many: bool = False) ->
         sources[name] = sid
         option_ids.append(sid)
         y += 30
-    for name in TOGGLE_INPUTS:
+    toggles = TOGGLE_INPUTS + tuple(
+        i["Name"] for i in description["Inputs"] if i["ParamType"].lower() == "boolean"
+        and i.get("Default") is not None and i["Name"] not in TOGGLE_INPUTS)
+    for name in toggles:
         inp = inputs[name]
         if inp["ParamType"].lower() != "boolean":
             raise ValueError(f"input {name!r} is {inp['ParamType']}, not Boolean: no toggle")

@@ -51,8 +51,8 @@ itself: add it once as an alias.
 2. Tools > Options > Aliases (Mac: Rhino > Settings > Aliases): add the alias EquiclassDiscretize
    with the macro
        _-RunPythonScript "<that folder>/equiclass_discretize.py"
-3. Install and start the equiclass server, which does the work:
-       pip install equiclass
+3. Install the equiclass server, which does the work (a Python package: see the project's
+   docs/grasshopper.md, step 1), and start it in a terminal:
        equiclass serve
 
 Then type EquiclassDiscretize.  The command's Server option sets the server's address when it is

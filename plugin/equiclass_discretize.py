@@ -101,7 +101,7 @@ def connect(doc):
         url, origin = transport.resolve_server_url(doc.Strings.GetValue(SETTINGS, "server"), os.environ)
     except transport.BadAddress as e:
         _say("equiclass: {0}".format(e))
-        url = ask_server(doc, transport.DEFAULT_URL)
+        url, origin = ask_server(doc, transport.DEFAULT_URL), "your answer"
         if url is None:
             return None
     while True:
@@ -110,6 +110,9 @@ def connect(doc):
             return url
         except transport.TransportError as e:
             _say(str(e))
+            if origin:  # once: where the address came from, so that the user knows what to change
+                _say("equiclass: the address {0} comes from {1}".format(url, origin))
+                origin = None
         url = ask_server(doc, url, "Start the server, then press Enter to try again (or type another "
                                    "address)")
         if url is None:

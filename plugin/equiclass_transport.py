@@ -29,7 +29,7 @@ COMPONENT = "discretize"
 #: best result so far, so this only has to outlast that limit.
 DEFAULT_TIMEOUT = 660.0
 START_HINT = ("Start it in a terminal with:  equiclass serve   "
-              "(install it once with:  pip install equiclass)")
+              "(installing it: docs/grasshopper.md, step 1)")
 
 #: The route compute_rhino3d's ``ComputeFetch("equiclass/discretize", [mesh, options])`` posts to.
 FETCH_PATH = "/equiclass/discretize"

@@ -14,8 +14,10 @@ description: >
   The command sends the selected triangle meshes to the local equiclass server
   (Singh & Schaefer 2010, "Triangle Surfaces with Discrete Equivalence Classes") and
   bakes the optimized mesh, a layer per panel class, the flat outlines with their
-  quantities, the panel labels and the sheet layouts. It needs the equiclass server,
-  installed separately: pip install equiclass, then equiclass serve.
+  quantities, the panel labels and the sheet layouts. It needs the equiclass server
+  (a Python package, installed separately), started with: equiclass serve.
+# url: the project's page (equiclass is not on PyPI yet: point this at the project's repository
+# before pushing the package to a public Yak server)
 url: https://pypi.org/project/equiclass/
 icon: icon.png
 keywords:

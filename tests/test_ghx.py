@@ -596,11 +596,12 @@ def test_the_note_says_what_to_do_when_hops_stays_empty(path):
 
 
 def test_a_new_input_on_the_server_is_just_a_rerun(served):
-    """The next input the server grows (say an optional list of closed polylines, and a number with a
-    default) lands in the definition by re-running the generator: wired, shown, valid, no overlap."""
+    """The next input the server grows (say an optional list of closed polylines, a number with a
+    default) lands in the definition by re-running the generator: wired, shown, valid, no overlap;
+    a Boolean with a default (as Polygons was) gets a toggle."""
     gen = load_generator()
     grown = copy.deepcopy(served)
-    grown["Inputs"].append({"Name": "Polygons", "Nickname": "P", "ParamType": "Curve",
+    grown["Inputs"].append({"Name": "Regions", "Nickname": "Rg", "ParamType": "Curve",
                             "Description": "Optional: closed polylines, one per planar panel region "
                                            "that must stay flat", "AtLeast": 0, "AtMost": 2147483647,
                             "TreeAccess": False})
@@ -612,12 +613,14 @@ def test_a_new_input_on_the_server_is_just_a_rerun(served):
         g = Graph(root)
         ins = chunks_of(sub(g.of_type(HOPS)[0], "ParameterData"), "InputParam")
         assert [item(p, "Name") for p in ins] == [i["Name"] for i in grown["Inputs"]]
-        poly = next(p for p in ins if item(p, "Name") == "Polygons")
+        poly = next(p for p in ins if item(p, "Name") == "Regions")
         (src,) = indexed(poly, "Source")
         _, t, ch, _ = g.by_id[src]
         assert t == PARAM_GUID["curve"] and chunks_of(ch, "PersistentData") == []
         notes = [item(c, "UserText") for c in g.of_type(PANEL)]
         assert any("closed polylines" in n and "Set Multiple Curves" in n for n in notes)
+        toggles = {item(c, "NickName") for c in g.of_type(TOGGLE)}
+        assert {i["Name"] for i in grown["Inputs"] if i["ParamType"] == "Boolean" and "Default" in i} <= toggles
         weight = next(p for p in ins if item(p, "Name") == "Weight")
         assert float(item(sub(sub(sub(weight, "PersistentData"), "Branch"), "Item"), "number")) == 0.25
         boxes = [(item(c, "NickName"), bounds_and_pivot(c)[0]) for _, c in g.objects]

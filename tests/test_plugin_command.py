@@ -107,17 +107,24 @@ def test_a_rerun_replaces_hidden_and_locked_results_and_drops_stale_class_layers
     doc.on("membrane::labels")[0].locked = True
     hidden = doc.on(classes_before[0])[0]
     assert doc.Objects.Delete(hidden, True) is False  # what the old call did: nothing
-    # the second run: one class only
+    # the second run, after an edit of the mesh (a new mesh to the server): one class only
+    obj.Geometry.vertices = [(x, y, 1.05 * z) for x, y, z in obj.Geometry.vertices]
     result, user = run(doc, solve_answers(obj, tolerance=0.2, classes=1,
                                           extra=[("option", "MaxClasses", 1)]))
     assert result == "success", user.lines
     mine = of_source(doc, obj)
-    assert len(mine) < first and hidden not in doc.Objects.objects
+    assert hidden not in doc.Objects.objects
     by_layer = {}
     for o in mine:
         by_layer.setdefault(layer_of(doc, o), []).append(o)
-    assert len(by_layer["membrane::panels"]) == 1 and len(by_layer["membrane::classes::C00"]) == 1
+    (panels,) = by_layer["membrane::panels"]
+    assert set(json.loads(panels.Geometry.GetUserString("equiclass.labels"))) == {0}  # one class now
+    assert len(by_layer["membrane::classes::C00"]) == 1
     assert len(by_layer["membrane::labels"]) == 32  # not 64: nothing doubled
+    assert len(by_layer["membrane::outlines"]) == 2  # the outline of C00 and its dot
+    names = [o.Attributes.Name for o in by_layer["membrane::nesting"]]
+    assert len(names) == len(set(names))
+    assert len(mine) == sum(len(v) for v in by_layer.values()) < first + 32  # no second copy
     assert [p for p in doc.layer_paths() if "::classes::" in p] == ["membrane::classes::C00"]
     c00 = doc.Layers[doc.Layers.FindByFullPath("membrane::classes::C00", -1)]
     assert c00.IsVisible is False  # the layer the designer hid stays hidden

@@ -37,7 +37,7 @@ def test_the_manifest_says_what_the_package_is():
     # exactly what it is: scripts, no compiled plug-in, no command of its own, and the server it needs
     for words in ("Python 3 script files", "holds no compiled plug-in (.rhp)",
                   "does not register a command by itself", "alias EquiclassDiscretize",
-                  "pip install equiclass"):
+                  "equiclass serve"):
         assert words in description, words
 
 
