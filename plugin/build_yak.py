@@ -45,6 +45,9 @@ This package holds the command's Python 3 script (equiclass_discretize.py) and i
 (equiclass_transport.py).  It holds no compiled plug-in, so Rhino does not list a new command by
 itself: add it once as an alias.
 
+0. (Installing from a .yak file: put it in a folder and add that folder to the Rhino setting
+   Tools > Options > Advanced > Rhino.Options.PackageManager.Sources, after a ";"; then
+   _PackageManager finds equiclass.)
 1. Find the folder this package was installed to: Rhino's package folder, usually
    %APPDATA%\\McNeel\\Rhinoceros\\packages\\8.0\\equiclass\\{version}  (Windows) or
    ~/Library/Application Support/McNeel/Rhinoceros/packages/8.0/equiclass/{version}  (Mac).
