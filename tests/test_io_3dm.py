@@ -374,7 +374,9 @@ def test_layout_outlines_grid():
     assert np.allclose(polys[0][:, :2].min(0), 0)
     assert layout_outlines([]) == []
     with pytest.raises(ValueError, match="shape"):
-        layout_outlines([np.zeros((4, 2))])
+        layout_outlines([np.zeros((9, 2))])     # polygon classes have 3..8 corners
+    with pytest.raises(ValueError, match="shape"):
+        layout_outlines([np.zeros((4, 3))])
     with pytest.raises(ValueError, match="spacing"):
         layout_outlines(classes, spacing=-1)
     with pytest.raises(ValueError, match="bbox"):
