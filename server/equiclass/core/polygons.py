@@ -193,10 +193,16 @@ def pair_distance(A: np.ndarray, normal: np.ndarray, B: np.ndarray, oriented: bo
 def distance_matrix(A: np.ndarray, normal: np.ndarray, B: np.ndarray, oriented: bool = False):
     """Brute force: D (f, k) and code (f, k) of every face against every class (same n)."""
     f, k = len(A), len(B)
-    fi = np.repeat(np.arange(f), k)
-    kj = np.tile(np.arange(k), f)
-    D, code = pair_distance(A[fi], normal[fi], B[kj], oriented)
-    return D.reshape(f, k), code.reshape(f, k)
+    D = np.empty((f, k))
+    code = np.empty((f, k), np.int64)
+    step = max(1, 200_000 // max(1, k))
+    for s in range(0, f, step):
+        c = min(f, s + step) - s
+        fi = s + np.repeat(np.arange(c), k)
+        kj = np.tile(np.arange(k), c)
+        d_, c_ = pair_distance(A[fi], normal[fi], B[kj], oriented)
+        D[s:s + c], code[s:s + c] = d_.reshape(c, k), c_.reshape(c, k)
+    return D, code
 
 
 def _panel_side(normal, B):
@@ -343,6 +349,12 @@ def nearest_class(A: np.ndarray, normal: np.ndarray, B: np.ndarray, oriented: bo
         raise ValueError("no classes with this number of sides")
     ka = pair_distances_sorted(A) if keys_a is None else keys_a
     kb = pair_distances_sorted(B) if keys_b is None else keys_b
+    step = max(1, 4_000_000 // max(1, k * ka.shape[1]))
+    if f > step:  # bounded memory: the (f, k, pairs) differences in chunks of faces
+        parts = [nearest_class(A[s:s + step], normal[s:s + step], B, oriented, ka[s:s + step], kb,
+                               return_stats=True) for s in range(0, f, step)]
+        out = tuple(np.concatenate([p_[i] for p_ in parts]) for i in range(3))
+        return out + (sum(p_[3] for p_ in parts),) if return_stats else out
     lb = ((ka[:, None, :] - kb[None, :, :]) ** 2).sum(-1) / n           # (f, k) lower bounds of D
     j0 = np.argmin(lb, axis=1)
     d0, _ = pair_distance(A, normal, B[j0], oriented)
