@@ -1,16 +1,22 @@
 """Benchmark of the discretization engine: prints a table (not a timed test).
 
-    python bench/bench_engine.py                 # every case
-    python bench/bench_engine.py dome tensile    # some cases
-    python bench/bench_engine.py --scaling       # per-iteration time at ~3k, 12k, 50k faces
+    python bench/bench_engine.py                          # every case
+    python bench/bench_engine.py dome tensile             # some cases
+    python bench/bench_engine.py --compare OTHER_PYTHON   # an older engine beside this one
+    python bench/bench_engine.py --scaling                # per-iteration time at 3k..500k faces
 
-Each case runs in its own process so peak memory (max RSS) is per case.  Reference meshes are read
-from ../shared/reference/meshes when that folder exists (they are not part of the project);
-cases whose file is missing are skipped.
+``--compare`` runs every case a second time with another interpreter, e.g. the venv of a
+``git worktree`` of an older commit with that commit installed, so every speed-up is a ratio
+measured side by side in one run.  Each case runs in its own process, so peak memory (max RSS)
+is per case.  Reference meshes are read from ../shared/reference/meshes when that folder exists
+(they are not part of the project); cases whose file is missing are skipped.
 
-Columns: faces, tolerance (% of diagonal), classes, classes of clustering alone at the same
-tolerance (no vertex moved), certified max/mean gap (% diag), max/mean deviation from the original
-(% diag), max change of face normal (degrees), iterations, seconds, peak memory (MB).
+Columns: faces, tolerance (% of diagonal), classes (this engine, and the other one), classes of
+clustering alone at the same tolerance (no vertex moved), certified max gap (% diag), max
+deviation (% diag) and the deviation budget used (max deviation / deviation target), max change
+of a face normal (degrees), outer iterations and iterations per class, seconds (both engines and
+their ratio), peak memory (MB), converged, and the warm start of a tolerance step (the same mesh
+re-solved at 0.8x the tolerance from this result): seconds and ratio to a cold solve there.
 """
 from __future__ import annotations
 
@@ -35,10 +41,18 @@ CASES = {
     "geodesic8": ("gen:geodesic8", 0.001, {}),
     "xochimilco": ("Xochimilco.ply", 0.05, {}),
     "bubbleshell": ("BubbleShell.ply", 0.05, {}),
+    "taut": ("Taut.ply", 0.05, {}),
     "spot": ("spot_low_resolution.obj", 0.1, {}),
-    # the optimization budget; validation, the AABB tree and certification add about a second
-    "mountain": ("mountain.obj", 0.1, {"time_limit": 110}),
+    "manta": ("Manta.ply", 0.05, {}),
+    "inspired": ("inspired_mesh.obj", 0.05, {}),
+    "bunny": ("bunny.off", 0.1, {}),
+    "fertility": ("fertility.off", 0.1, {}),
+    "mountain": ("mountain.obj", 0.1, {}),
+    "grid100k": ("gen:grid:224", 0.002, {}),
+    "grid500k": ("gen:grid:500", 0.002, {"time_limit": 3600}),
 }
+#: cases left out unless named (minutes each)
+SLOW = ("grid500k",)
 
 
 def load(source: str):
@@ -60,35 +74,51 @@ def load(source: str):
     return V, F
 
 
-def run_case(name: str) -> dict:
+def run_case(name: str, warm: bool, baseline: bool) -> dict:
     import equiclass
-    from equiclass.core.mesh import bbox_diagonal, validate_mesh
-    from equiclass.core.pipeline import clustering_only
+    from equiclass.core.mesh import validate_mesh
     source, tol, extra = CASES[name]
     mesh = load(source)
     if mesh is None:
         return {"case": name, "skipped": f"{source} not found"}
     V, F = mesh
-    opts = dict(tolerance=tol, time_limit=60.0)
+    opts = dict(tolerance=tol, time_limit=600.0)
     opts.update(extra)
     t = time.perf_counter()
     r = equiclass.discretize(V, F, **opts)
     secs = time.perf_counter() - t
     s = r.stats
-    vm = validate_mesh(V, F)
-    eps = s["tolerance"]
-    t = time.perf_counter()
-    base = clustering_only(vm.vertices, vm.faces, eps, max_classes=2000,
-                           deadline=time.perf_counter() + 60)
-    base_classes = len(base[0]) if base is not None else None
-    return {"case": name, "faces": s["faces"], "tolerance": tol, "classes": s["classes"],
-            "custom": s["custom_panels"], "clustering_only": base_classes,
-            "clustering_only_s": time.perf_counter() - t,
-            "max_gap": s["max_gap_percent"], "mean_gap": s["mean_gap_percent"],
-            "max_dev": s["max_deviation_percent"], "mean_dev": s["mean_deviation_percent"],
-            "normal": s["max_normal_change_deg"], "iterations": s["iterations"],
-            "seconds": secs, "converged": s["converged"],
-            "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+    out = {"case": name, "faces": s["faces"], "tolerance": tol, "classes": s["classes"],
+           "custom": s["custom_panels"], "max_gap": s["max_gap_percent"],
+           "max_dev": s["max_deviation_percent"], "normal": s["max_normal_change_deg"],
+           "iterations": s["iterations"], "seconds": secs, "converged": s["converged"],
+           "dev_used": s["max_deviation"] / s.get("deviation_target", 2.0 * s["tolerance"]),
+           "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+           "warnings": r.warnings}
+    if warm:
+        try:
+            step = dict(opts, tolerance=0.8 * tol)
+            t = time.perf_counter()
+            w = equiclass.discretize(V, F, initial=r, **step)
+            out["warm_s"] = time.perf_counter() - t
+            out["warm_classes"] = w.stats["classes"]
+            out["warm_conv"] = w.stats["converged"]
+            t = time.perf_counter()
+            c = equiclass.discretize(V, F, **step)
+            out["cold_step_s"] = time.perf_counter() - t
+            out["cold_step_classes"] = c.stats["classes"]
+        except TypeError:   # an engine without warm starts
+            pass
+    if baseline:
+        try:
+            from equiclass.core.iterate import clustering_only
+        except ImportError:
+            from equiclass.core.pipeline import clustering_only
+        vm = validate_mesh(V, F)
+        base = clustering_only(vm.vertices, vm.faces, s["tolerance"], max_classes=2000,
+                               deadline=time.perf_counter() + 60)
+        out["clustering_only"] = len(base[0]) if base is not None else None
+    return out
 
 
 def run_scaling(n: int) -> dict:
@@ -99,7 +129,7 @@ def run_scaling(n: int) -> dict:
     stamps = []
     t = time.perf_counter()
     r = equiclass.discretize(V, F, tolerance=1e-6, classes=20, max_classes=20, max_iterations=12,
-                             merge=False, time_limit=600,
+                             merge=False, time_limit=3600,
                              progress=lambda p: stamps.append((p["iteration"], p["seconds"])))
     total = time.perf_counter() - t
     it = [s for i, s in stamps if i >= 1]
@@ -110,59 +140,89 @@ def run_scaling(n: int) -> dict:
 
 
 def child(args):
-    out = run_scaling(int(args.child_scaling)) if args.child_scaling else run_case(args.child)
+    if args.child_scaling:
+        out = run_scaling(int(args.child_scaling))
+    else:
+        out = run_case(args.child, warm=not args.no_warm, baseline=not args.no_baseline)
     print("RESULT " + json.dumps(out))
 
 
-def spawn(extra: list) -> dict:
-    cmd = [sys.executable, str(Path(__file__).resolve())] + extra
-    p = subprocess.run(cmd, capture_output=True, text=True)
+def spawn(python: str, extra: list) -> dict:
+    cmd = [python, str(Path(__file__).resolve())] + extra
+    env = dict(os.environ)
+    env.pop("PYTHONPATH", None)
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env)
     for line in p.stdout.splitlines():
         if line.startswith("RESULT "):
             return json.loads(line[7:])
     return {"case": " ".join(extra), "error": (p.stderr or p.stdout)[-500:]}
 
 
-def fmt(x, spec):
-    return "-" if x is None else format(x, spec)
+def fmt(x, spec, none="-"):
+    return none if x is None else format(x, spec)
 
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("cases", nargs="*", help=f"cases (default all): {', '.join(CASES)}")
-    ap.add_argument("--scaling", action="store_true", help="per-iteration time at ~3k/12k/50k")
+    ap.add_argument("cases", nargs="*", help=f"cases (default all but {', '.join(SLOW)}): "
+                                             f"{', '.join(CASES)}")
+    ap.add_argument("--compare", metavar="PYTHON",
+                    help="also run every case with this interpreter (an older engine's venv)")
+    ap.add_argument("--scaling", action="store_true", help="per-iteration time, 3k to 500k faces")
+    ap.add_argument("--no-warm", action="store_true", help="skip the warm-start columns")
+    ap.add_argument("--no-baseline", action="store_true", help="skip clustering alone")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     ap.add_argument("--child-scaling", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child or args.child_scaling:
         return child(args)
+    print(f"# load average at start: {' '.join(f'{x:.2f}' for x in os.getloadavg())}, "
+          f"{os.cpu_count()} cores")
     if args.scaling:
-        print(f"{'faces':>7} {'iters':>5} {'s/iter':>8} {'per face us':>12} {'peak MB':>8}")
-        for n in (39, 78, 159):  # 2 n^2 faces: 3042, 12168, 50562
-            r = spawn(["--child-scaling", str(n)])
+        print(f"{'faces':>7} {'iters':>5} {'s/iter':>8} {'per face us':>12} {'total s':>8} {'peak MB':>8}")
+        for n in (39, 78, 159, 224, 500):  # 2 n^2 faces: 3042 .. 500000
+            r = spawn(sys.executable, ["--child-scaling", str(n)])
             if "error" in r:
                 print(r)
                 continue
             print(f"{r['faces']:>7} {r['iterations']:>5} {r['per_iteration']:>8.3f} "
-                  f"{1e6 * r['per_iteration'] / r['faces']:>12.2f} {r['peak_mb']:>8.0f}")
+                  f"{1e6 * r['per_iteration'] / r['faces']:>12.2f} {r['seconds']:>8.1f} "
+                  f"{r['peak_mb']:>8.0f}", flush=True)
         return
-    names = args.cases or list(CASES)
-    head = (f"{'case':<12} {'faces':>6} {'tol%':>6} {'classes':>7} {'clust.only':>10} "
-            f"{'max gap%':>9} {'mean gap%':>9} {'max dev%':>8} {'mean dev%':>9} {'normal':>6} "
-            f"{'iters':>5} {'sec':>6} {'MB':>5} {'conv':>4}")
+    names = args.cases or [c for c in CASES if c not in SLOW]
+    head = (f"{'case':<12} {'faces':>6} {'tol%':>6} {'classes':>7} {'before':>6} {'clust.only':>10} "
+            f"{'max gap%':>8} {'max dev%':>8} {'budget':>6} {'normal':>6} {'iters':>5} {'it/cls':>6} "
+            f"{'sec':>7} {'before':>7} {'speedup':>7} {'MB':>5} {'conv':>4} {'warm s':>6} "
+            f"{'warm/cold':>9}")
     print(head)
     print("-" * len(head))
+    flags = (["--no-warm"] if args.no_warm else []) + (["--no-baseline"] if args.no_baseline else [])
     for name in names:
-        r = spawn(["--child", name])
+        r = spawn(sys.executable, ["--child", name] + flags)
         if "skipped" in r or "error" in r:
-            print(f"{name:<12} {r.get('skipped') or r.get('error')}")
+            print(f"{name:<12} {r.get('skipped') or r.get('error')}", flush=True)
             continue
-        co = r["clustering_only"]
+        o = {}
+        if args.compare:
+            o = spawn(args.compare, ["--child", name, "--no-warm", "--no-baseline"])
+            if "error" in o:
+                print(f"  (before: {o['error'][-200:]})")
+                o = {}
+        co = r.get("clustering_only", "?")
+        co = ">2000" if co is None else str(co)
+        ratio = o["seconds"] / r["seconds"] if o.get("seconds") else None
+        warm = r.get("warm_s")
+        wr = warm / r["cold_step_s"] if warm is not None and r.get("cold_step_s") else None
         print(f"{name:<12} {r['faces']:>6} {r['tolerance']:>6.3f} {r['classes']:>7} "
-              f"{(str(co) if co is not None else '>2000'):>10} {r['max_gap']:>9.4f} "
-              f"{r['mean_gap']:>9.4f} {r['max_dev']:>8.4f} {r['mean_dev']:>9.4f} "
-              f"{r['normal']:>6.2f} {r['iterations']:>5} {r['seconds']:>6.1f} "
-              f"{r['peak_mb']:>5.0f} {'yes' if r['converged'] else 'NO':>4}", flush=True)
+              f"{fmt(o.get('classes'), 'd'):>6} {co:>10} {r['max_gap']:>8.4f} "
+              f"{r['max_dev']:>8.4f} {r['dev_used']:>6.2f} {r['normal']:>6.2f} "
+              f"{r['iterations']:>5} {r['iterations'] / max(1, r['classes']):>6.1f} "
+              f"{r['seconds']:>7.2f} {fmt(o.get('seconds'), '7.2f'):>7} {fmt(ratio, '6.1f'):>6}x "
+              f"{r['peak_mb']:>5.0f} {'yes' if r['converged'] else 'NO':>4} "
+              f"{fmt(warm, '6.2f'):>6} {fmt(wr, '9.2f'):>9}", flush=True)
+        if not r["converged"]:
+            for w in r["warnings"][-2:]:
+                print(f"    {w[:160]}")
 
 
 if __name__ == "__main__":

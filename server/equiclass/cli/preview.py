@@ -35,7 +35,22 @@ def draw_preview(result, path: Path, title: str = "") -> Path:
     ax2 = fig.add_subplot(1, 2, 2)
     h = np.asarray(s.get("history") or [[0, k, s["max_gap"]]], float)
     pct = 100.0 / s["bbox_diagonal"]
+    # the passes of the schedule (climb, restart, merge...) as shaded spans, and the kept state:
+    # the history concatenates every pass, the result is the marked point
+    shades = ("#dde8f5", "#f5e8dd", "#e2f2dd", "#eeeeee")
+    for i, p in enumerate(s.get("passes") or []):
+        if p.get("iterations", 0) <= 0:
+            continue
+        x0, x1 = p["first_iteration"] - 0.5, p["last_iteration"] + 0.5
+        ax2.axvspan(x0, x1, color=shades[i % len(shades)], alpha=0.8, lw=0)
+        ax2.text((x0 + x1) / 2, 0.98, p["pass"], transform=ax2.get_xaxis_transform(),
+                 ha="center", va="top", fontsize=8, color="0.3")
     ax2.semilogy(h[:, 0], h[:, 2] * pct, label="max panel gap")
+    kept = s.get("kept") or {}
+    rows = h[h[:, 0] == kept.get("iteration", -1)] if len(h) else h
+    if len(rows):
+        ax2.plot(rows[-1, 0], rows[-1, 2] * pct, marker="*", ms=14, color="tab:red", ls="none",
+                 label=f"kept ({kept.get('pass', '?')}, {int(rows[-1, 1])} classes)")
     ax2.axhline(s["tolerance"] * pct, color="k", ls="--", lw=1, label="tolerance")
     ax2.set_xlabel("iteration")
     ax2.set_ylabel("% of bounding-box diagonal")

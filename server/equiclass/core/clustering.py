@@ -13,15 +13,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from .congruence import PERMS, distance_to_classes, normal_form, outline_coords
+from .assign import ClassIndex
+from .congruence import PERMS, normal_form, outline_coords
 
 
-def assign(a: np.ndarray, b: np.ndarray, oriented: bool):
-    """Nearest class of every face.  Returns labels (m,), D (m,) and correspondence code (m,)."""
-    D = distance_to_classes(a, b, oriented, with_code=False)
-    lab = np.argmin(D, axis=1)
-    d, code = distance_to_classes_for_labels(a, b, lab, oriented)
-    return lab, d, code
+def assign(a: np.ndarray, b: np.ndarray, oriented: bool, hint=None):
+    """Nearest class of every face (exact, by branch and bound: ``assign.ClassIndex``).
+    ``hint``: each face's previous class, which only narrows the search.
+    Returns labels (m,), D (m,) and correspondence code (m,)."""
+    return ClassIndex(b, oriented).nearest(a, hint)
 
 
 def _aligned_members(a: np.ndarray, b_lab: np.ndarray, code: np.ndarray) -> np.ndarray:
@@ -83,7 +83,7 @@ def kmeans(a: np.ndarray, b: np.ndarray, oriented: bool, max_iter: int = 50):
     """
     prev = None
     for _ in range(max_iter):
-        lab, D, code = assign(a, b, oriented)
+        lab, D, code = assign(a, b, oriented, prev)
         used = np.unique(lab)
         if len(used) < len(b):  # drop empty classes, relabel densely
             remap = -np.ones(len(b), np.int64)
@@ -94,7 +94,7 @@ def kmeans(a: np.ndarray, b: np.ndarray, oriented: bool, max_iter: int = 50):
         if prev is not None and np.array_equal(lab, prev):
             break
         prev = lab
-    lab, D, code = assign(a, b, oriented)
+    lab, D, code = assign(a, b, oriented, prev)
     used = np.unique(lab)
     if len(used) < len(b):
         remap = -np.ones(len(b), np.int64)

@@ -63,9 +63,9 @@ OPTION_SPECS: tuple[OptionSpec, ...] = (
                "after convergence, try to merge or remove classes while the tolerance holds",
                advanced=True),
     OptionSpec("restarts", "int", 1,
-               "re-runs from the start with a more patient class-adding schedule, kept when they "
-               "need fewer classes", minimum=0, maximum=10, advanced=True),
-    OptionSpec("merge_trials", "int", 2,
+               "re-runs of the class climb, more patient, from its state at ~60% of its classes; "
+               "kept when they need fewer classes", minimum=0, maximum=10, advanced=True),
+    OptionSpec("merge_trials", "int", 4,
                "how many failed class removals the merge pass tolerates before it stops",
                minimum=0, maximum=10**6, advanced=True),
     OptionSpec("max_custom", "int", 0,
@@ -111,7 +111,7 @@ class Options:
     max_iterations: int = 2000
     merge: bool = True
     restarts: int = 1
-    merge_trials: int = 2
+    merge_trials: int = 4
     max_custom: int = 0
     closeness: float = 0.3
     boundary: float = 10.0

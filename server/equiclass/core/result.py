@@ -236,3 +236,19 @@ def _polygon_result_from_json(data: dict) -> Result:
 
 def dumps(result: Result, **kw) -> str:
     return json.dumps(result_to_json(result), **kw)
+
+
+def describe_passes(stats: dict) -> str:
+    """One line naming the passes of the run and the state that was kept, e.g.
+    ``passes: climb 1-113 (62 classes), merge 114-125 (60 classes); kept: merge, iteration 125``.
+    The history concatenates the passes; this says which point of it the result is."""
+    parts = []
+    for p in stats.get("passes") or []:
+        span = (f"{p['first_iteration']}-{p['last_iteration']}" if p.get("iterations", 0) > 0
+                else "no iteration")
+        parts.append(f"{p['pass']} {span} ({p.get('classes', '?')} classes)")
+    kept = stats.get("kept") or {}
+    text = "passes: " + (", ".join(parts) if parts else "none")
+    if kept:
+        text += f"; kept: {kept.get('pass', '?')}, iteration {kept.get('iteration', '?')}"
+    return text

@@ -1,0 +1,348 @@
+"""The local/global iteration of section 4, and the measurements every pass shares.
+
+One outer iteration:
+  1. one Lloyd pass of eq. (2): refit the canonical triangles (generalized Procrustes), reassign
+     every face to its nearest class (exact branch and bound, ``assign.ClassIndex``);
+  2. place every canonical triangle on its face by the best rigid motion (eq. 1) and rotate it
+     toward the original normal (section 3.2; ``adaptive_pull`` turns tilting faces back harder);
+  3. one global sparse solve (``solve.GlobalSolver``) for new vertex positions;
+  4. measure: max panel gap, deviation from the original, normal change; raise the closeness of
+     vertices that near their deviation target or whose faces tilt; when progress stalls, add
+     classes at the worst faces.
+
+Which passes run, in which order and why, is ``schedule.py``; building the Result is
+``pipeline.py``.  Everything here works on plain arrays.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+
+from .assign import ClassIndex, pair_gap
+from .clustering import assign, fit_canonical, kmeans, seed_clusters
+from .congruence import distance_to_classes, face_frames, normal_form, outline_coords, place, to_3d
+from .options import Options
+from .solve import GlobalSolver, SolveTerms, SurfaceProjector, adaptive_pull, rotate_toward
+
+
+class Cancelled(Exception):
+    """Raised when the caller's cancel event is set during a run."""
+
+
+@dataclass
+class State:
+    """A candidate answer: positions, classes, labels, and what was measured on them."""
+    X: np.ndarray
+    b: np.ndarray
+    labels: np.ndarray
+    custom: np.ndarray  # (m,) bool
+    max_gap: float
+    max_dev: float
+    max_normal: float = 0.0   # degrees, largest change of a face normal from the original
+    iteration: int = 0        # the engine iteration that produced it (0: before any solve)
+
+    @property
+    def k(self) -> int:
+        return len(self.b)
+
+
+@dataclass
+class Engine:
+    """What every pass shares: the input, the options in model units, the solver and the
+    bookkeeping (iterations, history, time, cancellation)."""
+    V0: np.ndarray
+    F: np.ndarray
+    opts: Options
+    eps: float
+    dev_limit: Optional[float]
+    dev_target: np.ndarray  # (n,) per-vertex deviation target (model units)
+    normal_limit: float     # degrees: no returned state turns a face further than this
+    proj: SurfaceProjector
+    solver: GlobalSolver
+    free: np.ndarray
+    boundary: np.ndarray
+    t0: float
+    deadline: float
+    progress: Optional[Callable]
+    cancel: Optional[object]
+    vertex_weight: np.ndarray
+    anchor_weight: np.ndarray
+    n0: np.ndarray          # (m, 3) original face normals
+    history: list = field(default_factory=list)
+    iterations: int = 0
+    pass_name: str = "climb"
+
+    def check_cancel(self):
+        c = self.cancel
+        if c is None:
+            return
+        if (c() if callable(c) and not hasattr(c, "is_set") else c.is_set()):
+            raise Cancelled("cancelled")
+
+    def out_of_time(self) -> bool:
+        return time.perf_counter() > self.deadline or self.iterations >= self.opts.max_iterations
+
+    def seconds(self) -> float:
+        return time.perf_counter() - self.t0
+
+    def admissible(self, s: State) -> bool:
+        """Within the deviation limit (when given) and the normal-change limit."""
+        return (self.dev_limit is None or s.max_dev <= self.dev_limit) and \
+            s.max_normal <= self.normal_limit
+
+    def reached(self, s: State) -> bool:
+        return s.max_gap <= self.eps and self.admissible(s)
+
+    def better(self, cur: State, best: State) -> bool:
+        """Admissible states first, then fewer classes at the tolerance, then the smaller gap."""
+        def key(s):
+            ok = self.admissible(s)
+            r = s.max_gap <= self.eps
+            return (not ok, not r, s.k if r else 0, s.max_gap)
+        return key(cur) < key(best)
+
+    def record(self, k: int, max_gap: float, max_dev: float) -> None:
+        self.history.append([self.iterations, k, max_gap])
+        if self.progress is not None:
+            try:
+                self.progress({"iteration": self.iterations, "classes": k, "max_gap": max_gap,
+                               "max_deviation": max_dev, "tolerance": self.eps,
+                               "seconds": self.seconds(), "pass": self.pass_name})
+            except Exception:  # a broken progress callback must not kill the run
+                self.progress = None
+
+
+def evaluate(X, F, b, oriented, custom, labels=None, hint=None):
+    """Assign faces to their nearest class (unless ``labels`` are given), then the per-face max gap
+    of the best rigid placement (0 for custom panels).
+
+    Returns labels (m,), gap (m,), the face frames (c, e1, e2, a) and the least-squares
+    correspondence codes of the assignment (None when ``labels`` were given)."""
+    frames = face_frames(X[F])
+    a = frames[3]
+    code = None
+    if labels is None:
+        labels, _, code = assign(a, b, oriented, hint)
+    gap, _, _ = pair_gap(a, b[labels], oriented)
+    return labels, np.where(custom, 0.0, gap), frames, code
+
+
+def normal_change(n0: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
+    """(m,) degrees between each face's current normal (e1 x e2) and its original normal."""
+    return np.degrees(np.arccos(np.clip((np.cross(e1, e2) * n0).sum(1), -1, 1)))
+
+
+def measure(eng: Engine, st: State) -> State:
+    """The same state with its gap, deviation and normal change measured (labels: nearest)."""
+    lab, gap, (c, e1, e2, a), _ = evaluate(st.X, eng.F, st.b, eng.opts.oriented, st.custom,
+                                           hint=st.labels)
+    d2, _, _ = eng.proj.closest(st.X)
+    return State(st.X, st.b, np.where(st.custom, 0, lab), st.custom, float(gap.max()),
+                 float(np.sqrt(max(float(d2.max()), 0.0))),
+                 float(normal_change(eng.n0, e1, e2).max()), st.iteration)
+
+
+def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
+            allow_add: bool = True, max_classes: Optional[int] = None,
+            abort_above: Optional[float] = None, patience: int = 3,
+            stop_when: Optional[Callable[[State, int], bool]] = None,
+            on_add: Optional[Callable[[State], None]] = None) -> tuple[State, bool]:
+    """Run up to n_iter outer iterations from state st.  Returns (best state, reached).
+
+    ``abort_above``: give up (a merge trial) when the gap is still above this after 3 iterations,
+    or has stopped falling.  ``stop_when(state, iteration)`` ends the loop early (the schedule's
+    diagnosis of a tolerance out of reach); ``on_add(state)`` sees the state before each
+    class addition (the schedule keeps them as restart points)."""
+    opts = eng.opts
+    F = eng.F
+    oriented = opts.oriented
+    max_classes = opts.max_classes if max_classes is None else max_classes
+    X, b, custom = st.X.copy(), st.b.copy(), st.custom.copy()
+    keep = ~custom
+    best = st
+    since_add = 0
+    recent: list = []
+    c, e1, e2, a = face_frames(X[F])
+    lab, _, code = assign(a, b, oriented, st.labels)
+    d2v, pv, _ = eng.proj.closest(X)
+    for it in range(n_iter):
+        eng.check_cancel()
+        if eng.out_of_time():
+            break
+        eng.iterations += 1
+        # 1. one Lloyd pass of eq. (2): refit the canonical triangles, reassign
+        if keep.any():
+            b = fit_canonical(a[keep], lab[keep], b, oriented, steps=1)
+            lk, _, ck = assign(a[keep], b, oriented, lab[keep])
+            used = np.unique(lk)
+            if len(used) < len(b):  # a class lost all its faces
+                remap = -np.ones(len(b), np.int64)
+                remap[used] = np.arange(len(used))
+                b, lk = b[used], remap[lk]
+            lab = np.zeros(len(F), np.int64)
+            code = np.zeros(len(F), np.int64)
+            lab[keep], code[keep] = lk, ck
+        # 2. placement (eq. 1) + rotation toward the original normal (section 3.2)
+        q = a.copy()
+        q[keep] = place(a[keep], b[lab[keep]], code[keep])
+        targets = to_3d(q, c, e1, e2)
+        _, pc, nc = eng.proj.closest(c)
+        m_i = np.cross(e1, e2)
+        if opts.adaptive_pull:
+            # the reported normal change is against the face's own original normal: pull there
+            # when the face has turned away from it, else toward the closest point's normal
+            own = (m_i * eng.n0).sum(1) < (m_i * nc).sum(1)
+            nt = np.where(own[:, None], eng.n0, nc)
+            targets = rotate_toward(targets, m_i, nt, adaptive_pull(m_i, nt, opts.normal_pull))
+        else:
+            targets = rotate_toward(targets, m_i, nc, opts.normal_pull)
+        # 3. global solve
+        tb = eng.proj.closest_on_boundary(X[eng.boundary]) if len(eng.boundary) else None
+        terms = SolveTerms(free=eng.free, boundary=eng.boundary, alpha=opts.closeness,
+                           beta=opts.boundary, vertex_weight=eng.vertex_weight,
+                           face_weight=np.where(custom, 0.0, 1.0),
+                           anchor_weight=eng.anchor_weight, anchor=eng.V0)
+        X = eng.solver.solve(X, targets, terms, pv, pc, tb)
+        # 4. measure: gap of the best placement of each face's nearest class
+        lab, gap, (c, e1, e2, a), code = evaluate(X, F, b, oriented, custom, hint=lab)
+        lab = np.where(custom, 0, lab)
+        d2v, pv, _ = eng.proj.closest(X)
+        dev = np.sqrt(np.maximum(d2v, 0))
+        tilt = normal_change(eng.n0, e1, e2)
+        max_gap, max_dev, max_normal = float(gap.max()), float(dev.max()), float(tilt.max())
+        _adapt_weights(eng, dev, tilt)
+        eng.record(len(b), max_gap, max_dev)
+        cur = State(X.copy(), b.copy(), lab.copy(), custom.copy(), max_gap, max_dev, max_normal,
+                    eng.iterations)
+        if eng.better(cur, best):
+            best = cur
+        if stop_at_tol and eng.reached(cur):
+            return cur, True
+        recent.append(max_gap)
+        if abort_above is not None and it >= 2:
+            if max_gap > abort_above or (len(recent) >= 4 and recent[-1] > 0.98 * min(recent[:-2])):
+                break
+        if stop_when is not None and stop_when(cur, it):
+            break
+        # stall detection (section 4): add classes at the worst faces
+        since_add += 1
+        if allow_add and since_add >= patience:
+            stalled = recent[-1] > 0.97 * min(recent[:-patience + 1])
+            if stalled or since_add > 30:
+                if len(b) >= max_classes:
+                    if since_add > 20:
+                        break
+                    continue
+                if on_add is not None:
+                    on_add(cur)
+                n_add = n_to_add(gap, eng.eps, len(b), max_classes)
+                b = add_classes(a, b, gap, n_add, eng.eps, oriented, custom)
+                lab, _, code = assign(a, b, oriented, lab)
+                lab = np.where(custom, 0, lab)
+                since_add = 0
+                recent = []
+    return best, eng.reached(best)
+
+
+def _adapt_weights(eng: Engine, dev: np.ndarray, tilt: np.ndarray) -> None:
+    """Bounded deviation and no jagged panels (ours): vertices past half their deviation target
+    are held closer to the surface; faces turned past max_tilt degrees hold their vertices closer
+    and stop sliding (on a rough surface a vertex that slides onto other facets tilts its faces
+    while staying on the surface).  Weights only grow within a run of passes."""
+    opts = eng.opts
+    F = eng.F
+    over = dev / (0.5 * eng.dev_target)
+    w = np.where(over > 1, over ** 2, 0)
+    if opts.max_tilt > 0:
+        bad = tilt > opts.max_tilt
+        if bad.any():
+            wt = np.zeros(len(dev))
+            np.maximum.at(wt, F[bad].reshape(-1), np.repeat(2.0 * tilt[bad] / opts.max_tilt, 3))
+            w = np.maximum(w, wt * eng.vertex_weight)
+            aw = eng.anchor_weight
+            eng.anchor_weight = np.minimum(np.maximum(aw, np.where(wt > 0, np.maximum(2 * aw, 0.5), 0)),
+                                           1e3)
+    eng.vertex_weight = np.minimum(np.maximum(eng.vertex_weight, w), 1e4)
+
+
+def n_to_add(gap: np.ndarray, eps: float, k: int, max_classes: int) -> int:
+    """How many classes to add at a stall: one per 20 faces over the tolerance, at most a third of
+    the classes there are (at least one), never past ``max_classes``."""
+    over = int((gap > eps).sum())
+    n = max(1, min(over // 20, max(1, k // 3)))
+    return int(max(0, min(n, max_classes - k)))
+
+
+def add_classes(a, b, gap, n_add, eps, oriented, custom):
+    """Add up to n_add classes shaped like the worst faces, skipping faces congruent (within the
+    tolerance) to a class just added."""
+    order = np.argsort(-np.where(custom, -1, gap), kind="stable")
+    new = []
+    for f in order[: max(50, 20 * n_add)]:
+        if gap[f] <= eps or len(new) >= n_add:
+            break
+        cand = outline_coords(normal_form(a[f:f + 1], oriented))
+        if new:
+            D, _ = distance_to_classes(cand, np.concatenate(new), oriented)
+            if D.min() < (2 * eps) ** 2:
+                continue
+        new.append(cand)
+    if not new:
+        f = int(order[0])
+        new = [outline_coords(normal_form(a[f:f + 1], oriented))]
+    return np.concatenate([b] + new)
+
+
+def clustering_only(vertices: np.ndarray, faces: np.ndarray, eps: float, oriented: bool = False,
+                    max_classes: int = 10**6, deadline: Optional[float] = None,
+                    max_work: Optional[float] = None, check: Optional[Callable] = None):
+    """Classes needed at tolerance ``eps`` (model units) without moving any vertex: deterministic
+    seeding, k-means, classes added at the worst faces until every panel gap is <= eps.
+    Clustering alone is always a valid answer (zero deviation); the optimizer must beat it.
+    Returns (b (k,3) complex, labels (m,), gap (m,)), or None when max_classes, the deadline
+    (a time.perf_counter() value) or ``max_work`` (faces x classes, a deterministic cap) comes
+    first.  ``check`` is called between steps (cancellation)."""
+    c, e1, e2, a = face_frames(vertices[faces])
+    b, lab, D, code = seed_clusters(a, 1, oriented)
+    none = np.zeros(len(faces), bool)
+    while True:
+        _, gap, _, _ = evaluate(vertices, faces, b, oriented, none, lab)
+        if gap.max() <= eps:
+            return b, lab, gap
+        if check is not None:
+            check()
+        if len(b) >= max_classes or (deadline is not None and time.perf_counter() > deadline) \
+                or (max_work is not None and len(b) * len(faces) > max_work):
+            return None
+        over = int((gap > eps).sum())
+        n_add = int(min(max(1, min(over // 10, len(b) // 2 + 1)), max_classes - len(b)))
+        b = add_classes(a, b, gap, n_add, eps, oriented, none)
+        b, lab, D, code = kmeans(a, b, oriented, max_iter=10)
+
+
+def classes_without_moving_lower_bound(a: np.ndarray, eps: float, cap: int) -> int:
+    """A lower bound of the classes clustering alone needs at tolerance ``eps``, in well under a
+    second: faces whose sorted side lengths differ by more than 4 eps (max norm) cannot share a
+    class (each side of a member is within 2 eps of its class's, ``assign``'s gap bound), so a
+    greedy set of pairwise-separated faces needs one class each.  Stops counting at ``cap``."""
+    from scipy.spatial import cKDTree
+    from .assign import side_lengths
+    s = side_lengths(a)
+    if not len(s):
+        return 0
+    # visit faces in a fixed order (largest first): deterministic
+    order = np.lexsort((s[:, 0], s[:, 1], -s[:, 2]))
+    tree = cKDTree(s)
+    taken = np.zeros(len(s), bool)
+    n = 0
+    for f in order:
+        if taken[f]:
+            continue
+        n += 1
+        if n >= cap:
+            return n
+        taken[tree.query_ball_point(s[f], 4.0 * eps, p=np.inf)] = True
+    return n

@@ -1,0 +1,280 @@
+"""The schedule: which pass runs when, and why.  One place to read; the iteration itself is
+``iterate.py``, building the Result is ``pipeline.py``.
+
+    run(eng, start, warm=None) -> Outcome
+
+Passes, in order (each is recorded in ``Engine.passes`` with the iterations it used, so the
+history, the preview plot and the Hops report can show which state was kept):
+
+  estimate  A lower bound of the classes clustering alone needs (sorted side lengths 4 eps apart
+            cannot share a class), in milliseconds.  Only used to explain a tolerance out of reach.
+  baseline  Clustering alone at the tolerance, without moving a vertex, when it is cheap (faces x
+            classes bounded).  Clustering alone is always a valid answer (zero deviation): the
+            optimizer must beat it, so the climb is capped one class below it.
+  climb     The paper's loop (section 4) from ``start``: iterate, add classes when progress stalls.
+            Several classes are added at once while many faces are over the tolerance, one at a
+            time near it.  With a warm start the climb starts from the previous result instead
+            of from one class.  When ``max_classes`` is reached and the gap stays above the
+            tolerance the climb ends, and the result says why, with the numbers.
+  restart   (``restarts`` > 0) From the climb's state at about 60% of its final class count, a
+            more patient climb capped at one class fewer; kept only when it reaches the tolerance
+            with fewer classes (the count the paper's loop ends with depends on when classes are
+            added).
+  fallback  When the climb did not reach the tolerance, or needs 85% or more of the baseline's
+            classes, the undisturbed surface with the baseline's classes goes on instead: merging
+            from it, with the whole deviation budget left, was measured to end with fewer classes
+            (Xochimilco: 53 against 59-62).
+  merge     Remove classes one at a time, most promising first; each trial is a short
+            re-optimization that stops as soon as it is clearly failing; a removal is kept when
+            the tolerance holds.  The paper only adds classes.
+  custom    (``max_custom`` > 0) Spend the one-off panel budget on the smallest classes.
+  guard     The returned state keeps every limit (normal change, ``max_deviation``): states that
+            break one are never kept, and when no admissible state reached the tolerance the best
+            admissible one is returned (the undisturbed mesh at worst), not converged.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from .assign import ClassIndex
+from .clustering import kmeans
+from .congruence import face_frames
+from .iterate import (Engine, State, classes_without_moving_lower_bound, clustering_only, iterate,
+                      measure)
+
+#: outer iterations a class removal may take before it counts as failed
+MERGE_TRIAL_ITERATIONS = 12
+#: iterations without 3% progress before the climb adds classes
+CLIMB_PATIENCE = 3
+#: clustering alone is tried first while faces x classes stays below this (a few seconds at most)
+BASELINE_MAX_WORK = 4e6
+#: the undisturbed surface is preferred when the optimizer needs this share of its classes
+BASELINE_PREFERRED = 0.85
+
+
+@dataclass
+class Outcome:
+    state: State
+    reached: bool
+    warnings: list = field(default_factory=list)
+    passes: list = field(default_factory=list)
+    kept: str = ""
+    estimate: Optional[int] = None
+    fell_back: bool = False
+
+
+class _Passes:
+    """Bookkeeping of the passes: first and last iteration, class count and gap at the end."""
+
+    def __init__(self, eng: Engine):
+        self.eng = eng
+        self.items: list = []
+
+    def start(self, name: str) -> dict:
+        self.eng.pass_name = name
+        d = {"pass": name, "first_iteration": self.eng.iterations + 1}
+        self.items.append(d)
+        return d
+
+    def end(self, d: dict, st: State, reached: bool, note: str = "") -> None:
+        d["last_iteration"] = self.eng.iterations
+        d["iterations"] = d["last_iteration"] - d["first_iteration"] + 1
+        d["classes"] = st.k
+        d["max_gap"] = st.max_gap
+        d["reached"] = bool(reached)
+        if note:
+            d["note"] = note
+
+
+def run(eng: Engine, start: State, warm: Optional[State] = None,
+        warm_same_tolerance: bool = False) -> Outcome:
+    opts = eng.opts
+    out = Outcome(start, False)
+    P = _Passes(eng)
+    F, V0 = eng.F, eng.V0
+    none = np.zeros(len(F), bool)
+
+    # estimate ----------------------------------------------------------------------------------
+    a0 = face_frames(V0[F])[3]
+    out.estimate = classes_without_moving_lower_bound(a0, eng.eps, cap=max(4 * opts.max_classes, 50))
+
+    # baseline: clustering alone, first, when it is cheap ------------------------------------
+    # (faces x classes bounded): it caps the climb, and is kept when the climb cannot beat it
+    base = None
+    if out.estimate <= opts.max_classes and (warm is None or not eng.reached(warm)):
+        base = clustering_only(V0, F, eng.eps, opts.oriented, max_classes=opts.max_classes,
+                               deadline=eng.t0 + min(0.25 * opts.time_limit, 30.0),
+                               max_work=BASELINE_MAX_WORK, check=eng.check_cancel)
+    k_base = len(base[0]) if base is not None else None
+
+    # climb -------------------------------------------------------------------------------------
+    st = warm if warm is not None else start
+    reached = eng.reached(st)
+    if warm is not None and reached and warm_same_tolerance:
+        # the previous answer already holds at these options: nothing to do
+        out.state, out.reached, out.kept = st, True, "warm start"
+        out.passes = [{"pass": "warm start", "first_iteration": eng.iterations,
+                       "last_iteration": eng.iterations, "iterations": 0, "classes": st.k,
+                       "max_gap": st.max_gap, "reached": True}]
+        return out
+    kept = "warm start" if warm is not None else "start"
+    snapshots: list = []
+    climb_cap = opts.max_classes if k_base is None else max(1, min(opts.max_classes, k_base - 1))
+    if not reached and (k_base is None or k_base > 1):
+        d = P.start("climb")
+        st, reached = iterate(eng, st, opts.max_iterations, patience=CLIMB_PATIENCE,
+                              max_classes=climb_cap, on_add=lambda s: snapshots.append(s))
+        kept = "climb"
+        note = ""
+        if not reached and st.k >= climb_cap:
+            note = ("max_classes reached" if climb_cap == opts.max_classes
+                    else "as many classes as clustering alone")
+        P.end(d, st, reached, note)
+
+    # restart from a good state ----------------------------------------------------------------
+    if reached and opts.restarts and st.k > 2 and snapshots:
+        for i in range(opts.restarts):
+            if eng.out_of_time() or st.k <= 2:
+                break
+            target = 0.6 * st.k
+            snap = min(snapshots, key=lambda s: (abs(s.k - target), s.k))
+            if snap.k >= st.k - 1:
+                break
+            d = P.start("restart")
+            alt, ok = iterate(eng, snap, max(30, 2 * (eng.iterations - snap.iteration)),
+                              max_classes=st.k - 1, patience=5 + 2 * i)
+            P.end(d, alt, ok)
+            if ok and alt.k < st.k:
+                st, kept = alt, "restart"
+
+    # the undisturbed surface when the optimizer did not beat clustering alone clearly ---------
+    # (within 15% of its classes: merging from the undisturbed surface, with the whole deviation
+    # budget left, was measured to end with fewer classes than merging from the optimized one)
+    fell_back = False
+    k_opt, reached_opt = st.k, reached
+    if base is not None and (not reached or st.k >= BASELINE_PREFERRED * k_base):
+        b, lab, gap = base
+        st = State(V0.copy(), b, lab, none, float(gap.max()), 0.0, 0.0, eng.iterations)
+        reached, fell_back, kept = True, True, "baseline"
+        P.items.append({"pass": "baseline", "first_iteration": eng.iterations,
+                        "last_iteration": eng.iterations, "iterations": 0, "classes": st.k,
+                        "max_gap": st.max_gap, "reached": True,
+                        "note": "clustering alone, no vertex moved"})
+
+    # merge -------------------------------------------------------------------------------------
+    if reached and opts.merge and st.k > 1:
+        d = P.start("merge")
+        k_before = st.k
+        st = _merge_pass(eng, st)
+        P.end(d, st, True, f"{k_before - st.k} classes removed")
+        if st.k < k_before:
+            kept = "merge"
+
+    # custom panels -----------------------------------------------------------------------------
+    if reached and opts.max_custom > 0:
+        d = P.start("custom")
+        k_before = st.k
+        st = _custom_pass(eng, st)
+        P.end(d, st, True)
+        if st.k < k_before:
+            kept = "custom"
+
+    # guard -------------------------------------------------------------------------------------
+    if not eng.admissible(st):
+        st = kmeans_state(eng, V0.copy(), st.b, st.custom)
+        kept = "undisturbed"
+        reached = eng.reached(st)
+    out.state, out.reached, out.kept, out.fell_back = st, reached, kept, fell_back
+    out.passes = P.items
+    if fell_back:
+        got = (f"the optimizer's best needs {k_opt}" if reached_opt
+               else "the optimizer found no fewer")
+        if st.k < k_base:
+            out.warnings.append(f"clustering alone reaches the tolerance with {k_base} classes "
+                                f"({got}); merging from there reached {st.k}")
+        else:
+            out.warnings.append(f"clustering alone reaches the tolerance with {k_base} classes "
+                                f"({got}), so no vertex was moved")
+    return out
+
+
+def _merge_order(eng: Engine, st: State) -> list:
+    """Classes worth trying to remove, most promising first.
+
+    For class j the score is the worst member's distance to its second-best class,
+    sqrt(D / 3) (the RMS vertex distance, a lower bound of the member's max gap after the
+    merge without moving a vertex).  Classes whose members all sit far from every other class are
+    not tried: the optimizer would have to move the surface a long way."""
+    keep = ~st.custom
+    a = face_frames(st.X[eng.F[keep]])[3]
+    lab = st.labels[keep]
+    k = st.k
+    if k < 2 or not len(a):
+        return []
+    second = np.sqrt(ClassIndex(st.b, eng.opts.oriented).second_nearest_D(a, lab) / 3.0)
+    score = np.zeros(k)
+    np.maximum.at(score, lab, second)
+    return [int(j) for j in np.argsort(score, kind="stable") if score[j] < 4.0 * eng.eps]
+
+
+def _merge_pass(eng: Engine, st: State) -> State:
+    """Try to remove classes (most promising first), re-optimize briefly, keep each removal while
+    the tolerance holds; stop after ``merge_trials`` failures.  A trial stops as soon as the
+    tolerance holds (often after one or two iterations) or as soon as it is clearly failing.
+    (Removing several classes per trial was measured slower: failed batches cost more than the
+    single removals they replace.)"""
+    failed: list = []
+    while st.k > 1 and not eng.out_of_time() and len(failed) < eng.opts.merge_trials:
+        cand = [j for j in _merge_order(eng, st)
+                if not any(np.allclose(st.b[j], f, atol=1e-3 * eng.eps) for f in failed)]
+        if not cand:
+            break
+        j = cand[0]
+        keep = np.ones(st.k, bool)
+        keep[j] = False
+        b2 = st.b[keep]
+        remap = np.cumsum(keep) - 1
+        hint = np.where(keep[st.labels], remap[st.labels], -1)
+        trial = State(st.X, b2, hint, st.custom, np.inf, st.max_dev, st.max_normal, st.iteration)
+        new, reached = iterate(eng, trial, MERGE_TRIAL_ITERATIONS, allow_add=False,
+                               max_classes=len(b2), abort_above=2.0 * eng.eps)
+        if reached and new.k <= len(b2):
+            st = new
+        else:
+            failed.append(st.b[j].copy())
+    return st
+
+
+def _custom_pass(eng: Engine, st: State) -> State:
+    """Spend the one-off panel budget on the smallest classes when that removes them."""
+    budget = eng.opts.max_custom - int(st.custom.sum())
+    while budget > 0 and st.k > 1:
+        counts = np.bincount(st.labels[~st.custom], minlength=st.k)
+        j = int(np.argmin(counts))
+        if counts[j] > budget:
+            break
+        custom = st.custom | ((st.labels == j) & ~st.custom)
+        keep = np.ones(st.k, bool)
+        keep[j] = False
+        remap = np.cumsum(keep) - 1
+        trial = State(st.X, st.b[keep], np.where(custom, 0, remap[st.labels]), custom, np.inf,
+                      st.max_dev, st.max_normal, st.iteration)
+        new, reached = iterate(eng, trial, 8, allow_add=False, max_classes=int(keep.sum()))
+        if not reached:
+            break
+        budget -= int(counts[j])
+        st = new
+    return st
+
+
+def kmeans_state(eng: Engine, X: np.ndarray, b: np.ndarray, custom: np.ndarray) -> State:
+    """Classes b refitted by k-means on positions X (no vertex moved), measured."""
+    a = face_frames(X[eng.F])[3]
+    keep = ~custom
+    b2, lab, _, _ = kmeans(a[keep], b, eng.opts.oriented, max_iter=10)
+    labels = np.zeros(len(eng.F), np.int64)
+    labels[keep] = lab
+    return measure(eng, State(X, b2, labels, custom, np.inf, 0.0))

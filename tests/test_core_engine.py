@@ -1,0 +1,145 @@
+"""Engine behaviour beyond a single run: warm starts, the limits every returned result keeps,
+the diagnosis of a tolerance out of reach, the pass marks of the history, determinism."""
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import equiclass
+from equiclass.core import examples
+
+from test_core_pipeline import check_result
+
+
+def normal_change_deg(V0, X, F):
+    n0 = np.cross(V0[F[:, 1]] - V0[F[:, 0]], V0[F[:, 2]] - V0[F[:, 0]])
+    n1 = np.cross(X[F[:, 1]] - X[F[:, 0]], X[F[:, 2]] - X[F[:, 0]])
+    c = (n0 * n1).sum(1) / np.linalg.norm(n0, axis=1) / np.linalg.norm(n1, axis=1)
+    return np.degrees(np.arccos(np.clip(c, -1, 1)))
+
+
+@pytest.fixture(scope="module")
+def dome_result():
+    V, F = examples.paraboloid_dome(14)
+    return V, F, equiclass.discretize(V, F, tolerance=0.1)
+
+
+def test_warm_start_from_a_converged_result_returns_at_once_with_the_same_answer(dome_result):
+    V, F, r = dome_result
+    assert r.converged
+    w = equiclass.discretize(V, F, tolerance=0.1, initial=r)
+    assert w.converged
+    assert w.stats["iterations"] == 0                       # nothing to do
+    assert w.stats["kept"]["pass"] == "warm start"
+    np.testing.assert_array_equal(w.vertices, r.vertices)
+    np.testing.assert_array_equal(w.labels, r.labels)
+    assert [c.outline.tolist() for c in w.classes] == [c.outline.tolist() for c in r.classes]
+    assert w.stats["max_gap"] == pytest.approx(r.stats["max_gap"], rel=1e-12)
+    check_result(V, F, w, tol_pct=0.1)
+
+
+@pytest.mark.parametrize("step", [0.8, 1.25])
+def test_a_tolerance_step_from_a_warm_start_is_certified_and_cheaper(dome_result, step):
+    V, F, r = dome_result
+    cold = equiclass.discretize(V, F, tolerance=0.1 * step)
+    warm = equiclass.discretize(V, F, tolerance=0.1 * step, initial=r)
+    assert warm.converged
+    check_result(V, F, warm, tol_pct=0.1 * step)
+    assert warm.stats["iterations"] < cold.stats["iterations"]
+    if step > 1:   # a looser tolerance never needs more classes than the previous answer
+        assert warm.stats["classes"] <= r.stats["classes"]
+
+
+def test_warm_start_of_another_mesh_is_ignored_with_a_warning(dome_result):
+    V, F, r = dome_result
+    V2, F2 = examples.paraboloid_dome(10)
+    w = equiclass.discretize(V2, F2, tolerance=0.1, initial=r)
+    assert any("not of this mesh" in x for x in w.warnings), w.warnings
+    check_result(V2, F2, w, tol_pct=0.1)
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), n=st.integers(6, 12), amp=st.floats(0.2, 2.5),
+       tol=st.sampled_from([1e-4, 0.01, 0.05, 0.2]), max_classes=st.integers(1, 8),
+       max_tilt=st.sampled_from([0.0, 3.0, 10.0]), iters=st.integers(1, 40))
+def test_every_returned_result_keeps_the_normal_change_limit(seed, n, amp, tol, max_classes,
+                                                             max_tilt, iters):
+    rng = np.random.default_rng(seed)
+    V, F = examples.wavy_sheet(n, amp=amp, seed=seed % 7)
+    V = V + rng.normal(scale=0.02, size=V.shape)            # a rough, irregular surface
+    r = equiclass.discretize(V, F, tolerance=tol, max_classes=max_classes, max_tilt=max_tilt,
+                             max_iterations=iters, time_limit=20)
+    limit = max_tilt if max_tilt > 0 else 10.0
+    got = normal_change_deg(r.original_vertices, r.vertices, r.faces)
+    assert got.max() <= limit + 1e-6, (got.max(), r.stats["kept"], r.warnings)
+    assert r.stats["max_normal_change_deg"] <= limit + 1e-6
+    check_result(V, F, r, tol_pct=tol)
+
+
+def test_a_time_limited_run_keeps_the_normal_change_limit():
+    V, F = examples.wavy_sheet(20, amp=2.0)
+    r = equiclass.discretize(V, F, tolerance=1e-4, time_limit=0.5)
+    assert not r.converged
+    assert normal_change_deg(V, r.vertices, F).max() <= 10.0 + 1e-6
+
+
+def test_a_cancelled_run_raises_and_leaves_nothing_half_done():
+    V, F = examples.wavy_sheet(14)
+    ev = threading.Event()
+    calls = []
+
+    def progress(p):
+        calls.append(p)
+        if p["iteration"] >= 3:
+            ev.set()
+    with pytest.raises(equiclass.Cancelled):
+        equiclass.discretize(V, F, tolerance=1e-4, progress=progress, cancel=ev)
+    assert calls and calls[-1]["iteration"] <= 4
+
+
+def test_a_tolerance_out_of_reach_is_diagnosed_with_the_numbers():
+    rng = np.random.default_rng(1)
+    V, F = examples.wavy_sheet(16, amp=1.0)
+    V = V + rng.normal(scale=0.05, size=V.shape)             # every triangle different
+    r = equiclass.discretize(V, F, tolerance=0.005, max_classes=4, time_limit=60)
+    assert not r.converged
+    text = " ".join(r.warnings)
+    assert "max_classes" in text and "without moving a vertex" in text, r.warnings
+    assert "raise the tolerance" in text
+    # said early: the climb stops soon after it reaches max_classes, not at the time limit
+    climb = [p for p in r.stats["passes"] if p["pass"] == "climb"][0]
+    assert climb["note"] == "max_classes reached"
+    assert r.stats["iterations"] < 120
+    check_result(V, F, r, tol_pct=0.005)
+
+
+def test_the_history_marks_its_passes_and_the_kept_state(dome_result):
+    V, F, r = dome_result
+    s = r.stats
+    names = [p["pass"] for p in s["passes"]]
+    assert names and names[0] in ("climb", "baseline")
+    its = [row[0] for row in s["history"]]
+    for p in s["passes"]:
+        assert p["first_iteration"] >= 0 and p["last_iteration"] <= s["iterations"]
+        assert p["iterations"] == max(0, p["last_iteration"] - p["first_iteration"] + 1)
+    kept = s["kept"]
+    assert kept["pass"] in names + ["start"]
+    assert kept["iteration"] in its
+    # the kept row of the history is the returned class count (before certification relabels)
+    row = [h for h in s["history"] if h[0] == kept["iteration"]][-1]
+    assert row[1] >= s["classes"]
+    assert row[2] <= s["tolerance"] * (1 + 1e-9)
+
+
+def test_clustering_alone_is_never_beaten_by_a_worse_answer():
+    """A near-flat regular grid: clustering alone is exact with 2 classes (no vertex moves);
+    the result never has more."""
+    V, F = examples.tensile_grid(12, relax=False)
+    V = V.copy()
+    V[:, 2] = 0.0
+    r = equiclass.discretize(V, F, tolerance=0.01)
+    assert r.converged and r.stats["classes"] <= 2
