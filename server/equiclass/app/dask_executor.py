@@ -14,7 +14,7 @@ cluster's workers through the shared :func:`~equiclass.app.executor.run_solve`.
   ``allowed-failures``; a cluster left without workers fails its solves with WorkerLost after
   ``worker_timeout`` seconds.
 - Time limits: the engine stops itself at ``time_limit``; a solve still running 1.1 x the limit +
-  30 s after it was sent is cancelled, and given up (WorkerLost) 30 s later.
+  30 s after a worker started it is cancelled, and given up (WorkerLost) 30 s later.
 """
 from __future__ import annotations
 
@@ -46,8 +46,8 @@ def _plain(x: Any) -> Any:
     return str(x)
 
 
-def dask_solve(vertices, faces, options: dict, initial, topic: Optional[str], solve_id: str,
-               cancel_name: str, version: str):
+def dask_solve(vertices, faces, options: dict, initial, topic: str, want_progress: bool,
+               solve_id: str, cancel_name: str, version: str):
     """On a cluster worker: :func:`run_solve` with progress sent back as events and the cancel
     event of the solve watched."""
     from distributed import Event, get_worker
@@ -77,8 +77,9 @@ def dask_solve(vertices, faces, options: dict, initial, topic: Optional[str], so
     watcher = threading.Thread(target=watch, name=f"equiclass-cancel-{solve_id}", daemon=True)
     watcher.start()
 
+    worker.log_event(topic, {"id": solve_id, "started": True})  # the time limit counts from now
     sink = None
-    if topic:
+    if want_progress:
         def sink(d: dict) -> None:
             worker.log_event(topic, {"id": solve_id, "progress": _plain(d)})
     try:
@@ -88,13 +89,13 @@ def dask_solve(vertices, faces, options: dict, initial, topic: Optional[str], so
 
 
 class _Solve:
-    __slots__ = ("handle", "future", "progress", "cancel_name", "sent", "time_limit",
+    __slots__ = ("handle", "future", "progress", "cancel_name", "started", "time_limit",
                  "forwarded", "id")
 
     def __init__(self, handle, progress, cancel_name, time_limit, solve_id):
         self.handle, self.progress, self.cancel_name = handle, progress, cancel_name
         self.future = None
-        self.sent = time.monotonic()
+        self.started: Optional[float] = None  # when a worker started it (its latest attempt)
         self.time_limit = time_limit
         self.forwarded = False
         self.id = solve_id
@@ -160,8 +161,8 @@ class DaskExecutor(SolveExecutor):
             self._solves[sid] = s
         try:
             s.future = self.client.submit(
-                dask_solve, vertices, faces, options, initial,
-                self.topic if progress is not None else None, sid, s.cancel_name,
+                dask_solve, vertices, faces, options, initial, self.topic,
+                progress is not None, sid, s.cancel_name,
                 self.session.version, key=f"equiclass-solve-{sid}", pure=False)
         except Exception as e:  # noqa: BLE001 - e.g. the scheduler is gone
             self._forget(sid)
@@ -212,7 +213,11 @@ class DaskExecutor(SolveExecutor):
         if not isinstance(msg, dict):
             return
         s = self._solves.get(msg.get("id"))
-        if s is not None and s.progress is not None and not s.handle.done():
+        if s is None or s.handle.done():
+            return
+        if msg.get("started"):
+            s.started = time.monotonic()
+        elif s.progress is not None:
             s.progress(msg.get("progress") or {})
 
     def _forget(self, sid: str) -> Optional[_Solve]:
@@ -307,7 +312,8 @@ class DaskExecutor(SolveExecutor):
                             self.client.cancel([s.future])
                         except Exception:  # noqa: BLE001
                             pass
-                soft = s.sent + 1.1 * s.time_limit + 30.0
+                soft = (s.started + 1.1 * s.time_limit + 30.0) if s.started is not None \
+                    else float("inf")
                 if now > soft and not s.forwarded:
                     log.warning("solve %s is past its time limit on the cluster; asking it to "
                                 "stop", s.id)
