@@ -127,3 +127,29 @@ def test_a_job_on_the_cluster_reports_progress_and_is_cancelled(served):
                    {"vertices": V_FAST.tolist(), "faces": F_FAST.tolist(),
                     "options": {"tolerance": 0.9, "max_classes": 4}}, timeout=60)
     assert st == 200 and len(out["labels"]) == len(F_FAST)
+
+
+def test_a_solve_whose_worker_dies_is_answered_by_another(tmp_path):
+    """The executor behind ``serve --scheduler``: the worker running a solve is killed; the
+    scheduler runs it again on the other worker and the request gets its result."""
+    import threading
+    from equiclass.app.dask_executor import DaskExecutor
+    from equiclass.core.options import parse_options
+    with dask_cluster(tmp_path, 2) as c:
+        ex = DaskExecutor(c.address)
+        try:
+            progress = []
+            h = ex.submit(V_SLOW, F_SLOW, parse_options(dict(SLOW, time_limit=2)).to_dict(),
+                          progress=progress.append, cancel=threading.Event())
+            first = _wait(lambda: [w for ws in ex.running_on().values() for w in ws], 60,
+                          "the solve to start")[0]
+            _wait(lambda: progress, 30, "progress")
+            c.kill_worker(first)
+            again = _wait(lambda: [ws for ws in ex.running_on().values() if len(ws) > 1], 60,
+                          "the solve to start again")[0]
+            assert again[0] == first and again[1] != first
+            r = h.result(120)
+            assert len(r.labels) == len(F_SLOW)
+            assert ex.stats()["lost"] == 0
+        finally:
+            ex.shutdown()

@@ -90,12 +90,13 @@ def dask_solve(vertices, faces, options: dict, initial, topic: str, want_progres
 
 class _Solve:
     __slots__ = ("handle", "future", "progress", "cancel_name", "started", "time_limit",
-                 "forwarded", "id")
+                 "forwarded", "id", "workers")
 
     def __init__(self, handle, progress, cancel_name, time_limit, solve_id):
         self.handle, self.progress, self.cancel_name = handle, progress, cancel_name
         self.future = None
         self.started: Optional[float] = None  # when a worker started it (its latest attempt)
+        self.workers: list = []               # the workers that started it, in order
         self.time_limit = time_limit
         self.forwarded = False
         self.id = solve_id
@@ -177,6 +178,11 @@ class DaskExecutor(SolveExecutor):
         quick next to the solve and their inputs are here already."""
         return fn(*args)
 
+    def running_on(self) -> dict:
+        """{solve id: the workers that started it, in order} of the solves not answered yet."""
+        with self._lock:
+            return {sid: list(s.workers) for sid, s in self._solves.items()}
+
     def stats(self) -> dict:
         with self._lock:
             running = len(self._solves)
@@ -217,6 +223,7 @@ class DaskExecutor(SolveExecutor):
             return
         if msg.get("started"):
             s.started = time.monotonic()
+            s.workers.append(str(msg.get("worker", "")))
         elif s.progress is not None:
             s.progress(msg.get("progress") or {})
 
