@@ -153,6 +153,10 @@ def discretize(vertices, faces, *, progress: Optional[Callable] = None, cancel=N
     tolerance (and the deviation within max_deviation when given).
     """
     opts = parse_options(options, **kwargs)
+    if opts.polygons:  # planar quads and n-gons: their own face model (polypipeline.py)
+        from .polypipeline import discretize_polygons
+        return discretize_polygons(vertices, faces, progress=progress, cancel=cancel,
+                                   max_faces=max_faces, options=opts)
     t0 = time.perf_counter()
     vm = validate_mesh(vertices, faces, quads=quads, max_faces=max_faces)
     warnings = list(vm.warnings)

@@ -1,0 +1,167 @@
+"""Planar polygon panels through every door: CLI (OBJ and .3dm), REST, the real compute_rhino3d
+client on a live server, Hops, and the fabrication files."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import rhino3dm
+
+from equiclass import discretize
+from equiclass.cli import EXIT_NOT_CONVERGED, EXIT_OK, main
+from equiclass.core import polygon_examples as E
+from equiclass.io import rhino as R
+from equiclass.io.meshfile import read_mesh, write_mesh
+
+FAST = {"tolerance": 0.1, "max_classes": 8, "time_limit": 30}
+
+
+def _quads(n=6):
+    return E.quad_grid(n, n, "dome", angle=25, size=1000.0)
+
+
+def _write_obj(path, V, F):
+    lines = [f"v {x!r} {y!r} {z!r}" for x, y, z in np.asarray(V).tolist()]
+    lines += ["f " + " ".join(str(i + 1) for i in f) for f in F]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_python_entry_point_dispatches_on_polygons():
+    V, F = _quads()
+    r = discretize(V, F, polygons=True, **FAST)
+    assert r.sides is not None and r.polygons() == [list(f) for f in F]
+    t = discretize(V, np.asarray(F), **FAST)          # without the option: today's behaviour
+    assert t.sides is None and np.asarray(t.faces).shape == (2 * len(F), 3)
+
+
+def test_cli_obj_keeps_quads(tmp_path):
+    V, F = E.mixed_grid(5, 5, "wavy", size=1000.0)
+    src = tmp_path / "roof.obj"
+    _write_obj(src, V, F)
+    out, js = tmp_path / "out.obj", tmp_path / "r.json"
+    code = main(["discretize", str(src), "--polygons", "-o", str(out), "--json", str(js), "-q",
+                 "--tolerance", "0.1", "--time-limit", "30"])
+    assert code in (EXIT_OK, EXIT_NOT_CONVERGED)
+    d = json.loads(js.read_text())
+    assert d["faces"] == [list(f) for f in F]
+    assert [len(p) for p in d["panels"]] == [len(f) for f in F]
+    assert {c["sides"] for c in d["classes"]} == {3, 4}
+    assert d["stats"]["converged"] == (code == EXIT_OK)
+    V2, F2, _ = read_mesh(out)
+    assert [[i for i in f if i >= 0] for f in F2.tolist()] == [list(f) for f in F]
+    assert np.allclose(V2, d["vertices"])
+    # the same file without --polygons: split into triangles, as before
+    js2 = tmp_path / "t.json"
+    main(["discretize", str(src), "--json", str(js2), "-q", "--tolerance", "0.5"])
+    assert all(len(f) == 3 for f in json.loads(js2.read_text())["faces"])
+
+
+def test_3dm_round_trip_keeps_quads(tmp_path):
+    V, F = _quads()
+    model = rhino3dm.File3dm()
+    model.Objects.AddMesh(R.polygons_to_mesh(V, F))
+    src, out = tmp_path / "in.3dm", tmp_path / "out.3dm"
+    model.Write(str(src), 7)
+    code = main(["discretize", str(src), "--polygons", "-o", str(out), "-q", "--tolerance", "0.1"])
+    assert code in (EXIT_OK, EXIT_NOT_CONVERGED)
+    back = rhino3dm.File3dm.Read(str(out))
+    meshes = [o for o in back.Objects if isinstance(o.Geometry, rhino3dm.Mesh)
+              and o.Geometry.GetUserString("equiclass.classes")]
+    assert len(meshes) == 1
+    g = meshes[0].Geometry
+    tuples = R.mesh_face_tuples(g)
+    assert len(tuples) == len(F) and np.all(tuples[:, 2] != tuples[:, 3])    # all quads
+    classes = json.loads(g.GetUserString("equiclass.classes"))
+    assert all(c["sides"] == 4 and len(c["outline"]) == 4 for c in classes)
+    vp = R.mesh_to_polygons(g)
+    assert vp.polygons() == [list(f) for f in F]
+    curves = [o.Geometry for o in back.Objects if isinstance(o.Geometry, rhino3dm.PolylineCurve)
+              and o.Geometry.GetUserString("sides")]
+    assert curves and all(c.IsClosed and c.PointCount == 5 for c in curves)
+
+
+def test_rhino_mesh_with_ngons_round_trips():
+    V, F = E.hex_mesh(2)
+    g = rhino3dm.CommonObject.Decode(R.polygons_to_mesh(V, F).Encode())
+    assert R.mesh_to_polygons(g).polygons() == [list(f) for f in F]
+
+
+@pytest.fixture(scope="module")
+def app():
+    from equiclass.app import create_app
+    a = create_app({"EQUICLASS_HOPS_TIME_BUDGET": 30.0})
+    yield a
+    a.extensions["equiclass"].shutdown()
+
+
+def test_rest_polygons(app):
+    V, F = E.mixed_grid(4, 4, "wavy", size=1000.0)
+    c = app.test_client()
+    r = c.post("/api/v1/discretize", json={"vertices": V.tolist(), "faces": F,
+                                           "options": dict(FAST, polygons=True)})
+    assert r.status_code == 200, r.get_json()
+    d = r.get_json()
+    assert d["faces"] == [list(f) for f in F] and "max_planarity" in d["stats"]
+    bad = c.post("/api/v1/discretize", json={"vertices": [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]],
+                                             "faces": [[0, 1, 2, 3]], "options": {"polygons": True}})
+    assert bad.status_code == 422
+    assert bad.get_json()["error"]["mesh"]["problem"] == "non_simple"
+    assert bad.get_json()["error"]["mesh"]["indices"] == [0]
+
+
+def test_hops_polygons_input(app):
+    from hops_emulator import HopsEmulator, flask_transport
+    V, F = _quads()
+    h = HopsEmulator(flask_transport(app.test_client()), "http://localhost:8750/discretize")
+    r = h.solve({"Mesh": R.polygons_to_mesh(V, F), "Tolerance": 0.1, "MaxClasses": 8,
+                 "Polygons": True})
+    assert r.status == 200, r.errors
+    mesh = r.single("Mesh")
+    t = R.mesh_face_tuples(mesh)
+    assert len(t) == len(F) and np.all(t[:, 2] != t[:, 3])
+    outlines = r.values("Outlines")
+    assert outlines and all(c.IsClosed and c.PointCount == 5 for c in outlines)
+    assert len(r.values("Labels")) == len(F) and sum(r.values("Counts")) == len(F)
+    panels = r.single("Panels")
+    assert len(panels.Faces) == len(F)
+
+
+def test_compute_rhino3d_client_keeps_quads(app):
+    import compute_rhino3d.Util as cu
+    from hops_emulator import LiveServer
+    s = LiveServer(app)
+    old = cu.url
+    try:
+        cu.url = s.url + "/"
+        V, F = _quads()
+        res = cu.ComputeFetch("equiclass/discretize", [R.polygons_to_mesh(V, F), dict(FAST, polygons=True)])
+        assert "error" not in res, res
+        out = cu.DecodeToCommonObject(res["mesh"])
+        t = R.mesh_face_tuples(out)
+        assert len(t) == len(F) and np.all(t[:, 2] != t[:, 3])
+        assert len(res["labels"]) == len(F)
+    finally:
+        cu.url = old
+        s.close()
+
+
+def test_fabrication_files_for_polygons(tmp_path):
+    from equiclass.fab import write_fabrication
+    from equiclass.fab.polygons import nest_polygons, parts_overlap
+    V, F = E.mixed_grid(5, 5, "wavy", size=3000.0)
+    r = discretize(V, F, polygons=True, tolerance=0.1, time_limit=30)
+    rep = write_fabrication(r, tmp_path / "fab", kerf=3, margin=20, spacing=5)
+    assert (tmp_path / "fab" / "cutlist.csv").is_file() and rep["sheets"] >= 1
+    cl = json.loads((tmp_path / "fab" / "cutlist.json").read_text())
+    for row in cl["classes"]:
+        assert len(row["edge_lengths"]) == len(row["angles"]) == row["sides"]
+        assert abs(sum(row["angles"]) - 180 * (row["sides"] - 2)) < 1e-6
+    assert cl["totals"]["quantity"] == len(F)
+    assert any(p.suffix == ".dxf" for p in (tmp_path / "fab" / "sheets").iterdir())
+    layout = nest_polygons(r, sheet=(3210, 6000), kerf=3, margin=20, spacing=5)
+    assert len(layout.parts) == len(F) and not parts_overlap(layout)
+    for p in layout.parts:
+        assert p.outline.min() >= 20 - 1e-9
+        assert p.outline[:, 0].max() <= 3210 - 20 + 1e-9 and p.outline[:, 1].max() <= 6000 - 20 + 1e-9
+    assert 0 < layout.yield_ <= 1
