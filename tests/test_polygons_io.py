@@ -51,6 +51,10 @@ def test_cli_obj_keeps_quads(tmp_path):
     V2, F2, _ = read_mesh(out)
     assert [[i for i in f if i >= 0] for f in F2.tolist()] == [list(f) for f in F]
     assert np.allclose(V2, d["vertices"])
+    png = tmp_path / "p.png"
+    assert main(["discretize", str(src), "--polygons", "--json", str(tmp_path / "r2.json"), "-q",
+                 "--preview", str(png), "--tolerance", "0.5"]) in (EXIT_OK, EXIT_NOT_CONVERGED)
+    assert png.stat().st_size > 1000
     # the same file without --polygons: split into triangles, as before
     js2 = tmp_path / "t.json"
     main(["discretize", str(src), "--json", str(js2), "-q", "--tolerance", "0.5"])

@@ -22,7 +22,9 @@ def draw_preview(result, path: Path, title: str = "") -> Path:
     colors = cmap((lab % 20) / 20.0 if k <= 20 else lab / k)
     fig = plt.figure(figsize=(12, 5.5))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
-    ax.add_collection3d(Poly3DCollection(V[F], facecolors=colors, edgecolors=(0, 0, 0, 0.25),
+    polys = [V[f[:n]] for f, n in zip(F, result.sides)] if getattr(result, "sides", None) is not None \
+        else V[F]   # polygon panels: faces of variable length
+    ax.add_collection3d(Poly3DCollection(polys, facecolors=colors, edgecolors=(0, 0, 0, 0.25),
                                          linewidths=0.2))
     lo, hi = V.min(0), V.max(0)
     c, r = (lo + hi) / 2, (hi - lo).max() / 2
