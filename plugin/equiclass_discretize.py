@@ -140,13 +140,14 @@ def _prompt(getter, current, on_option=None):
 
 
 def ask_options(doc, server):
-    """Tolerance (% of the diagonal) with the options Oriented / AbsTolerance / Server, then the
-    initial number of classes with MaxClasses / Labels / Nesting.  Returns (options dict, what to
+    """Tolerance (% of the diagonal) with the options Oriented / Polygons / AbsTolerance / Server,
+    then the initial number of classes with MaxClasses / Labels / Nesting.  Returns (options dict, what to
     bake dict, server address), or None when cancelled."""
     tol = _setting(doc, "tolerance", 0.05, float)
     classes = _setting(doc, "classes", 1, int)
     max_classes = OptionInteger(_setting(doc, "max_classes", 200, int), 1, 100000)
     oriented = OptionToggle(_setting(doc, "oriented", "False", str) == "True", "No", "Yes")
+    polygons = OptionToggle(_setting(doc, "polygons", "False", str) == "True", "No", "Yes")
     abs_tol = OptionDouble(_setting(doc, "tolerance_abs", 0.0, float), 0.0, 1e12)
     labels = OptionToggle(_setting(doc, "labels", "True", str) == "True", "No", "Yes")
     nesting = OptionToggle(_setting(doc, "nesting", "True", str) == "True", "No", "Yes")
@@ -159,6 +160,7 @@ def ask_options(doc, server):
     gn.SetLowerLimit(0.0, True)
     gn.AcceptNothing(True)
     gn.AddOptionToggle("Oriented", oriented)
+    gn.AddOptionToggle("Polygons", polygons)
     gn.AddOptionDouble("AbsTolerance", abs_tol)
     server_option = gn.AddOption("Server")
 
@@ -196,6 +198,9 @@ def ask_options(doc, server):
     options = {"tolerance": float(tol), "classes": int(classes),
                "max_classes": max(int(max_classes.CurrentValue), int(classes)),
                "oriented": bool(oriented.CurrentValue)}
+    if polygons.CurrentValue:  # keep quads as planar quad panels (docs/polygons.md)
+        options["polygons"] = True
+    _remember(doc, "polygons", bool(polygons.CurrentValue))
     if abs_tol.CurrentValue > 0:
         options["tolerance_abs"] = float(abs_tol.CurrentValue)
     for key in ("tolerance", "classes", "max_classes", "oriented"):
@@ -539,7 +544,7 @@ def RunCommand():
     failures = 0
     for obj, base in zip(objects, bases):
         mesh = obj.Geometry.DuplicateMesh()
-        if mesh.Faces.QuadCount > 0:
+        if mesh.Faces.QuadCount > 0 and not options.get("polygons"):
             mesh.Faces.ConvertQuadsToTriangles()
             _say("equiclass: {0}: split the quads into triangles".format(base))
         options.pop("fixed", None)
