@@ -143,3 +143,16 @@ def test_clustering_alone_is_never_beaten_by_a_worse_answer():
     V[:, 2] = 0.0
     r = equiclass.discretize(V, F, tolerance=0.01)
     assert r.converged and r.stats["classes"] <= 2
+
+
+def test_a_warm_start_never_overrides_the_new_options(dome_result):
+    """The same mesh with other options is not 'the same request': max_classes, oriented and
+    the rest hold for the warm-started run as for a cold one."""
+    V, F, r = dome_result
+    assert r.stats["classes"] > 1
+    w = equiclass.discretize(V, F, tolerance=0.1, max_classes=1, initial=r)
+    assert w.stats["classes"] <= 1
+    check_result(V, F, w, tol_pct=0.1)
+    o = equiclass.discretize(V, F, tolerance=0.1, oriented=True, initial=r)
+    assert o.stats["oriented"] is True and o.stats["iterations"] > 0
+    check_result(V, F, o, tol_pct=0.1, oriented=True)

@@ -28,6 +28,12 @@ from .options import Options
 from .solve import GlobalSolver, SolveTerms, SurfaceProjector, adaptive_pull, rotate_toward
 
 
+#: past this many vertices grown closeness weights are rounded to powers of two, so the system
+#: is refactored only when a weight doubles (the factorization dominates an iteration there);
+#: below it they are not: rounding was measured to cost classes (BubbleShell 57 -> 65-69)
+QUANTIZE_WEIGHTS_ABOVE = 30_000
+
+
 class Cancelled(Exception):
     """Raised when the caller's cancel event is set during a run."""
 
@@ -115,7 +121,7 @@ class Engine:
                 self.progress = None
 
 
-def evaluate(X, F, b, oriented, custom, labels=None, hint=None):
+def evaluate(X, F, b, oriented, custom, labels=None, hint=None, eps=None):
     """Assign faces to their nearest class (unless ``labels`` are given), then the per-face max gap
     of the best rigid placement (0 for custom panels).
 
@@ -126,7 +132,15 @@ def evaluate(X, F, b, oriented, custom, labels=None, hint=None):
     code = None
     if labels is None:
         labels, _, code = assign(a, b, oriented, hint)
-    gap, _, _ = pair_gap(a, b[labels], oriented)
+        # the gap of the least-squares placement is an upper bound of the panel gap (the best
+        # correspondence for the max distance can only be better); only the faces it puts over
+        # the tolerance need the placement over every correspondence
+        gap = np.abs(place(a, b[labels], code) - a).max(1)
+        over = np.flatnonzero(gap > (0.0 if eps is None else eps))
+        if len(over):
+            gap[over] = pair_gap(a[over], b[labels[over]], oriented)[0]
+    else:
+        gap, _, _ = pair_gap(a, b[labels], oriented)
     return labels, np.where(custom, 0.0, gap), frames, code
 
 
@@ -207,7 +221,8 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
                            anchor_weight=eng.anchor_weight, anchor=eng.V0)
         X = eng.solver.solve(X, targets, terms, pv, pc, tb)
         # 4. measure: gap of the best placement of each face's nearest class
-        lab, gap, (c, e1, e2, a), code = evaluate(X, F, b, oriented, custom, hint=lab)
+        lab, gap, (c, e1, e2, a), code = evaluate(X, F, b, oriented, custom, hint=lab,
+                                                  eps=eng.eps)
         lab = np.where(custom, 0, lab)
         d2v, pv, _ = eng.proj.closest(X)
         dev = np.sqrt(np.maximum(d2v, 0))
@@ -264,8 +279,12 @@ def _adapt_weights(eng: Engine, dev: np.ndarray, tilt: np.ndarray) -> None:
             w = np.maximum(w, wt * eng.vertex_weight)
             aw = eng.anchor_weight
             eng.anchor_weight = np.minimum(np.maximum(aw, np.where(wt > 0, np.maximum(2 * aw, 0.5), 0)),
-                                           1e3)
-    eng.vertex_weight = np.minimum(np.maximum(eng.vertex_weight, w), 1e4)
+                                           2.0 ** 10)
+    # weights move in powers of two: the system matrix (and its factorization) changes only when
+    # a weight doubles, not at every iteration
+    if len(dev) > QUANTIZE_WEIGHTS_ABOVE:
+        w = np.where(w > 1, 2.0 ** np.floor(np.log2(np.maximum(w, 1.0))), 0.0)
+    eng.vertex_weight = np.minimum(np.maximum(eng.vertex_weight, w), 2.0 ** 14)
 
 
 def n_to_add(gap: np.ndarray, eps: float, k: int, max_classes: int) -> int:

@@ -113,8 +113,8 @@ def _warm_state(eng: Engine, initial, warnings) -> Optional[State]:
         return None
     classes = list(initial.classes)
     rep = [c for c in classes if not getattr(c, "custom", False)]
-    if not rep:
-        return None
+    if not rep or len(rep) > eng.opts.max_classes:
+        return None   # nothing to reuse, or more classes than now allowed: from the start
     b = outline_coords(np.asarray([np.asarray(c.outline, float) for c in rep]))
     ids = {c.id: i for i, c in enumerate(rep)}
     lab0 = np.asarray(initial.labels, np.int64)
@@ -128,11 +128,20 @@ def _warm_state(eng: Engine, initial, warnings) -> Optional[State]:
     return measure(eng, State(X.copy(), b, labels, custom, np.inf, 0.0))
 
 
-def _same_tolerance(eng: Engine, initial) -> bool:
+#: options that do not change the answer of a converged run (how long it may take)
+_RUN_ONLY = ("time_limit", "max_iterations")
+
+
+def _same_request(eng: Engine, initial) -> bool:
+    """The previous result was solved, and converged, with these very options (time budgets
+    aside): it is the answer again."""
     st = getattr(initial, "stats", None) or {}
-    t = st.get("tolerance")
-    return t is not None and abs(float(t) - eng.eps) <= 1e-12 * max(eng.eps, 1e-300) \
-        and bool(st.get("converged")) and bool(st.get("oriented", False)) == eng.opts.oriented
+    prev = st.get("options")
+    if not isinstance(prev, dict) or not st.get("converged"):
+        return False
+    now = eng.opts.to_dict()
+    return all(prev.get(k) == v for k, v in now.items() if k not in _RUN_ONLY) \
+        and set(prev) == set(now)
 
 
 def discretize(vertices, faces, *, progress: Optional[Callable] = None, cancel=None,
@@ -172,7 +181,7 @@ def discretize(vertices, faces, *, progress: Optional[Callable] = None, cancel=N
     eng.record(start.k, start.max_gap, 0.0)
     warm = _warm_state(eng, initial, warnings) if initial is not None else None
     out = schedule.run(eng, start, warm, warm_same_tolerance=warm is not None and
-                       _same_tolerance(eng, initial))
+                       _same_request(eng, initial))
     warnings += out.warnings
     return _result(eng, out, warnings)
 
@@ -258,6 +267,7 @@ def _result(eng: Engine, out: "schedule.Outcome", warnings: list) -> Result:
         "passes": out.passes, "kept": {"pass": out.kept, "iteration": kept_it},
         "classes_without_moving_at_least": int(out.estimate) if out.estimate is not None else None,
         "oriented": opts.oriented,
+        "options": opts.to_dict(),
     }
     return Result(vertices=X, faces=F, labels=final_labels, classes=classes, panels=panels,
                   mirrored=mirrored, gaps=gaps, deviation=dev, stats=stats, warnings=warnings,
