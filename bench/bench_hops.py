@@ -8,9 +8,10 @@ and the throughput of concurrent Hops clients (``--throughput``).
 ``--throughput`` starts ``equiclass serve`` in its own process (so that the clients do not share
 its interpreter), sends Hops solves of a 676-face roof (26 x 13 cells) from 1 and from 8 client
 threads for --seconds each, every request with its own tolerance (no cache hits), and prints
-solves/s, latency and errors per client count, and the ratio to one client.  ``--compare`` runs
-the same with another interpreter (e.g. an older equiclass installed in another venv), printed
-beside, with the ratio new/old.
+solves/s, latency, errors and CPU seconds per solve per client count, and the ratio to one
+client.  ``--compare`` runs the same against the server of another interpreter (e.g. an older
+equiclass installed in another venv), printed beside, with the ratio new/old.  The phases
+alternate in --rounds rounds so that a changing background load falls on every row alike.
 
 Starts the server on waitress at a free 127.0.0.1 port, sends each mesh as Hops does (one
 ``POST /solve``), and prints one row per mesh:
@@ -223,85 +224,136 @@ def start_server(python: str, workers: int, threads: int = 16) -> tuple:
     return proc, url
 
 
-def throughput(python: str, clients_list, seconds: float, workers) -> list:
-    """[{clients, solves, errors, seconds, rate, p50, p90}] for one server."""
+def _cpu_seconds(pid: int) -> float:
+    """utime + stime of a process and its live children (Linux /proc; nan elsewhere)."""
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    pids = [pid]
+    try:
+        for t in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{t}/children") as f:
+                pids += [int(x) for x in f.read().split()]
+    except OSError:
+        return float("nan")
+    total = 0.0
+    for p in pids:
+        try:
+            with open(f"/proc/{p}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / tick
+        except (OSError, IndexError, ValueError):
+            pass
+    return total
+
+
+def throughput(pythons: list, clients_list, seconds: float, workers, rounds: int = 3) -> list:
+    """For each interpreter, [{clients, solves, errors, seconds, rate, p50, p90, solve, server,
+    cpu}] -- the servers run side by side and the phases (1 client, 8 clients; this server, the
+    other) alternate in ``rounds`` rounds, so that every row sees the same background load."""
     import threading
     V, F = roof()
-    proc, base = start_server(python, workers)
-    rows = []
+    servers = []
     try:
-        def send(method, u, body, headers):
-            req = urllib.request.Request(u, data=body, headers=headers, method=method)
+        for i, py in enumerate(pythons):
+            servers.append(start_server(py, workers if i == 0 else None))
+        return _throughput(servers, V, F, clients_list, seconds, rounds)
+    finally:
+        for proc, _ in servers:
+            proc.terminate()
             try:
-                with urllib.request.urlopen(req, timeout=300) as r:
-                    timing.t = r.headers.get("Server-Timing", "")
-                    return r.status, r.headers.get("Content-Type", ""), r.read()
-            except urllib.error.HTTPError as e:
-                timing.t = ""
-                return e.code, e.headers.get("Content-Type", ""), e.read()
-        timing = threading.local()
+                proc.wait(10)
+            except Exception:
+                proc.kill()
+
+
+def _throughput(servers, V, F, clients_list, seconds, rounds) -> list:
+    import threading
+    timing = threading.local()
+
+    def send(method, u, body, headers):
+        req = urllib.request.Request(u, data=body, headers=headers, method=method)
+        try:
+            with urllib.request.urlopen(req, timeout=300) as r:
+                timing.t = r.headers.get("Server-Timing", "")
+                return r.status, r.headers.get("Content-Type", ""), r.read()
+        except urllib.error.HTTPError as e:
+            timing.t = ""
+            return e.code, e.headers.get("Content-Type", ""), e.read()
+
+    lock = threading.Lock()
+    counter = iter(range(10**9))
+    setups = []
+    for proc, base in servers:
         h = HopsEmulator(send, base + "/discretize")
         h.connect()
-        mesh = rhino_mesh(V, F)
-        template = json.dumps(h.build_request({"Mesh": mesh, "Tolerance": 0.123456,
+        template = json.dumps(h.build_request({"Mesh": rhino_mesh(V, F), "Tolerance": 0.123456,
                                                "MaxClasses": 60}), separators=(",", ":"))
         assert "0.123456" in template
-        counter = iter(range(10**9))
-        lock = threading.Lock()
+        setups.append((proc, h, template))
 
-        def body() -> bytes:
-            with lock:
-                i = next(counter)
-            # a distinct tolerance per request: no cache hits
-            return template.replace("0.123456", f"{0.25 + 1e-4 * i:.6f}").encode()
+    def body(template) -> bytes:
+        with lock:
+            i = next(counter)
+        # a distinct tolerance per request: no cache hits
+        return template.replace("0.123456", f"{0.25 + 1e-4 * i:.6f}").encode()
 
-        send("POST", h.solve_url(), body(), {"Content-Type": "application/json"})  # warm up
+    for proc, h, template in setups:  # warm up
+        send("POST", h.solve_url(), body(template), {"Content-Type": "application/json"})
+    acc = [{n: {"lat": [], "errors": 0, "wall": 0.0, "solve": [], "server": [], "cpu": 0.0}
+            for n in clients_list} for _ in setups]
+    phase = seconds / rounds
+    for _ in range(rounds):
         for n in clients_list:
-            lat, errors, solve_s, other_s = [], [], [], []
-            stop = time.perf_counter() + seconds
+            for k, (proc, h, template) in enumerate(setups):
+                a = acc[k][n]
+                stop = time.perf_counter() + phase
 
-            def client():
-                while time.perf_counter() < stop:
-                    t0 = time.perf_counter()
-                    status, _, raw = send("POST", h.solve_url(), body(),
-                                          {"Content-Type": "application/json"})
-                    dt = time.perf_counter() - t0
-                    tm = server_timing(getattr(timing, "t", ""))
-                    with lock:
-                        if status == 200 and not json.loads(raw).get("errors"):
-                            lat.append(dt)
-                            if "solve" in tm:
-                                solve_s.append(tm["solve"])
-                                other_s.append(tm.get("decode", 0.0) + tm.get("encode", 0.0))
-                        else:
-                            errors.append(status)
-            t0 = time.perf_counter()
-            ts = [threading.Thread(target=client) for _ in range(n)]
-            for t in ts:
-                t.start()
-            for t in ts:
-                t.join()
-            wall = time.perf_counter() - t0
-            lat.sort()
-            rows.append({"clients": n, "solves": len(lat), "errors": len(errors),
-                         "seconds": wall, "rate": len(lat) / wall,
+                def client():
+                    while time.perf_counter() < stop:
+                        t0 = time.perf_counter()
+                        status, _, raw = send("POST", h.solve_url(), body(template),
+                                              {"Content-Type": "application/json"})
+                        dt = time.perf_counter() - t0
+                        tm = server_timing(getattr(timing, "t", ""))
+                        with lock:
+                            if status == 200 and not json.loads(raw).get("errors"):
+                                a["lat"].append(dt)
+                                if "solve" in tm:
+                                    a["solve"].append(tm["solve"])
+                                    a["server"].append(tm.get("decode", 0.0) + tm.get("encode", 0.0))
+                            else:
+                                a["errors"] += 1
+                cpu0 = _cpu_seconds(proc.pid)
+                t0 = time.perf_counter()
+                ts = [threading.Thread(target=client) for _ in range(n)]
+                for t in ts:
+                    t.start()
+                for t in ts:
+                    t.join()
+                a["wall"] += time.perf_counter() - t0
+                a["cpu"] += _cpu_seconds(proc.pid) - cpu0
+    out = []
+    for k in range(len(setups)):
+        rows = []
+        for n in clients_list:
+            a = acc[k][n]
+            lat = sorted(a["lat"])
+            rows.append({"clients": n, "solves": len(lat), "errors": a["errors"],
+                         "seconds": a["wall"], "rate": len(lat) / a["wall"],
                          "p50": lat[len(lat) // 2] if lat else float("nan"),
                          "p90": lat[int(0.9 * (len(lat) - 1))] if lat else float("nan"),
-                         "solve": float(np.mean(solve_s)) if solve_s else float("nan"),
-                         "server": float(np.mean(other_s)) if other_s else float("nan")})
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except Exception:
-            proc.kill()
-    return rows
+                         "solve": float(np.mean(a["solve"])) if a["solve"] else float("nan"),
+                         "server": float(np.mean(a["server"])) if a["server"] else float("nan"),
+                         "cpu": a["cpu"] / len(lat) if lat else float("nan")})
+        out.append(rows)
+    return out
 
 
 def print_throughput(rows: list, old: Optional[list] = None) -> None:
     one = rows[0]["rate"] if rows and rows[0]["rate"] else float("nan")
+    print("solve s / dec+enc s: mean of the server's Server-Timing (solve includes waiting for a "
+          "solver); CPU s/solve: the server's and its solver processes' CPU time per answer")
     head = f"{'clients':>7}  {'solves':>6}  {'errors':>6}  {'solves/s':>8}  {'vs 1':>5}  " \
-           f"{'p50 s':>6}  {'p90 s':>6}  {'solve s':>7}  {'dec+enc s':>9}"
+           f"{'p50 s':>6}  {'p90 s':>6}  {'solve s':>7}  {'dec+enc s':>9}  {'CPU s/solve':>11}"
     if old:
         head += f"  {'old solves/s':>12}  {'old vs 1':>8}  {'new/old':>7}"
     print(head)
@@ -309,7 +361,7 @@ def print_throughput(rows: list, old: Optional[list] = None) -> None:
     for i, r in enumerate(rows):
         line = (f"{r['clients']:>7d}  {r['solves']:>6d}  {r['errors']:>6d}  {r['rate']:>8.2f}  "
                 f"{r['rate'] / one:>5.2f}  {r['p50']:>6.2f}  {r['p90']:>6.2f}  "
-                f"{r['solve']:>7.2f}  {r['server']:>9.2f}")
+                f"{r['solve']:>7.2f}  {r['server']:>9.2f}  {r['cpu']:>11.2f}")
         if old:
             o = old[i]
             line += (f"  {o['rate']:>12.2f}  {o['rate'] / old_one:>8.2f}  "
@@ -334,15 +386,17 @@ def main(argv=None) -> int:
     p.add_argument("--seconds", type=float, default=40.0, help="per client count (--throughput)")
     p.add_argument("--workers", type=int, default=None,
                    help="the server's --workers (default: its own default)")
+    p.add_argument("--rounds", type=int, default=3,
+                   help="the phases alternate this many times (--throughput)")
     p.add_argument("--compare", metavar="PYTHON", default=None,
                    help="also measure the server of this interpreter (e.g. an older version)")
     a = p.parse_args(argv)
     if a.throughput:
         print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}, "
               f"{os.cpu_count()} cores; roof of {len(roof()[1])} faces, {a.seconds:g} s per row")
-        rows = throughput(sys.executable, a.clients, a.seconds, a.workers)
-        old = throughput(a.compare, a.clients, a.seconds, None) if a.compare else None
-        print_throughput(rows, old)
+        res = throughput([sys.executable] + ([a.compare] if a.compare else []), a.clients,
+                         a.seconds, a.workers, a.rounds)
+        print_throughput(res[0], res[1] if a.compare else None)
         print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
         return 0
     mesh_list = ([(f"grid {n}", *grid(n)) for n in a.faces] if a.generated
