@@ -210,6 +210,7 @@ class Session:
         client.subscribe_topic(topic, on_event)
         pending = list(payload)
         running: dict = {}           # future -> key
+        resent: dict = {}            # key -> times sent again after other files' crashes
 
         def failed(k: str, reason: str) -> dict:
             return {"file": payload[k]["display"], "output": payload[k]["output_rel"],
@@ -230,7 +231,8 @@ class Session:
                                              "name", "quads", "grace")}}
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", UserWarning)  # "large graph": the file's bytes
-                fut = client.submit(remote_work, remote, key=f"equiclass-batch-{run_id}-{k}",
+                fut = client.submit(remote_work, remote,
+                                    key=f"equiclass-batch-{run_id}-{k}-{resent.get(k, 0)}",
                                     pure=False)
             running[fut] = k
             fut.add_done_callback(lambda _f: wake.set())
@@ -278,6 +280,14 @@ class Session:
                 for fut in [f for f in running if f.done()]:
                     k = running.pop(fut)
                     started.pop(k, None)
+                    if self._collateral(fut, attempts.get(k, []), distributed) and \
+                            resent.get(k, 0) < 2:
+                        # the scheduler gave up on the file because workers holding it died,
+                        # but it did not run on each of them: another file killed them; again
+                        resent[k] = resent.get(k, 0) + 1
+                        fut.release()
+                        pending.insert(0, k)
+                        continue
                     row = self._row(fut, k, failed, _reason, distributed)
                     if attempts.get(k):  # where it ran (a worker that died shows up here)
                         row["workers"] = list(attempts[k])
@@ -301,6 +311,22 @@ class Session:
                 client.unsubscribe_topic(topic)
             except Exception:  # noqa: BLE001
                 pass
+
+    @staticmethod
+    def _collateral(fut, workers: list, distributed) -> bool:
+        """Whether ``fut`` failed with KilledWorker without having started on as many workers
+        as died with it: it was waiting on workers that another file brought down (Dask counts
+        every task a dying worker held)."""
+        if fut.status != "error":
+            return False
+        try:
+            exc = fut.exception()
+        except Exception:  # noqa: BLE001
+            return False
+        if not isinstance(exc, distributed.KilledWorker):
+            return False
+        deaths = int(getattr(exc, "allowed_failures", 0) or 0) + 1
+        return len(workers) < deaths
 
     @staticmethod
     def _row(fut, k: str, failed: Callable, reason_of: Callable, distributed) -> dict:
