@@ -169,3 +169,9 @@ def test_fabrication_files_for_polygons(tmp_path):
         assert p.outline.min() >= 20 - 1e-9
         assert p.outline[:, 0].max() <= 3210 - 20 + 1e-9 and p.outline[:, 1].max() <= 6000 - 20 + 1e-9
     assert 0 < layout.yield_ <= 1
+    for p in layout.parts:                             # every part is its class outline, moved
+        o = np.asarray(r.classes[p.class_id].outline)
+        dist = lambda P: np.linalg.norm(P[:, None] - P[None], axis=2)  # noqa: E731
+        assert np.allclose(dist(p.outline), dist(o), atol=1e-6)
+        area = lambda P: (P[:, 0] * np.roll(P[:, 1], -1) - np.roll(P[:, 0], -1) * P[:, 1]).sum()  # noqa: E731
+        assert np.sign(area(p.outline)) == (-1 if p.mirrored else 1) * np.sign(area(o))

@@ -6,8 +6,10 @@ runs from corner i to corner i + 1 (the class's ``edge_lengths``).  Every face's
 its vertices is corner A (the least-squares placement of the certificate), so the part marked "A" goes
 in the right way round.
 
-Nesting: each part, turned so that one of its edges lies along x (the turn with the smallest bounding
-box, tried also a quarter turn further), is reserved its bounding box grown by the kerf and the spacing;
+Nesting: each part (or, for triangles, two copies on a common side, the second turned 180 degrees and
+``max(kerf, spacing)`` away: a parallelogram), turned so that one of its edges lies along x (the turn
+with the smallest bounding box, tried also a quarter turn further), is reserved its bounding box grown
+by the kerf and the spacing;
 the boxes are packed on the sheets' usable area (the sheet less the margin) by rectpack's MaxRects
 packer on an integer grid whose rounding only ever makes boxes bigger and sheets smaller.  Disjoint
 boxes make disjoint parts, at least ``max(kerf, spacing)`` apart.  The yield (part area over the area
@@ -192,6 +194,35 @@ def _best_turn(o: np.ndarray) -> np.ndarray:
     return best
 
 
+def _triangle_pair(o: np.ndarray, gap: float):
+    """Two copies of triangle ``o`` (3, 2) on a common side, the second turned 180 degrees about
+    the side's midpoint and moved ``gap`` away from the first across it, turned and moved as
+    :func:`_best_turn` does for the pair's smallest bounding box over the three sides.
+    Returns (first, second) (3, 2) each, or None."""
+    best, key = None, None
+    for i in range(3):
+        a, b = o[i], o[(i + 1) % 3]
+        e = b - a
+        nrm = np.array([e[1], -e[0]]) / max(np.hypot(*e), 1e-300)
+        if np.dot(o[(i + 2) % 3] - a, nrm) > 0:
+            nrm = -nrm                                   # away from the first copy
+        o2 = a + b - o + gap * nrm
+        both = np.vstack([o, o2])
+        for j in range(3):
+            d = o[(j + 1) % 3] - o[j]
+            t = -math.atan2(d[1], d[0])
+            for extra in (0.0, math.pi / 2):
+                c, s_ = math.cos(t + extra), math.sin(t + extra)
+                R = np.array([[c, s_], [-s_, c]])
+                pb = both @ R
+                ext = pb.max(0) - pb.min(0)
+                k = (round(float(ext[0] * ext[1]), 12), float(ext[1]))
+                if key is None or k < key:
+                    m = pb.min(0)
+                    best, key = (o @ R - m, o2 @ R - m), k
+    return best
+
+
 def nest_polygons(result, sheet=DEFAULT_SHEET, kerf: float = 0.0, margin: float = 0.0,
                   spacing: float = 0.0, units: str = "mm", one_sided: bool = True,
                   labels: Optional[List[PolygonLabel]] = None, method: str = "best") -> Layout:
@@ -212,53 +243,80 @@ def nest_polygons(result, sheet=DEFAULT_SHEET, kerf: float = 0.0, margin: float 
         raise NestingError(f"the margin {margin:g} leaves nothing of the {W:g} x {H:g} sheet")
     q = max(W, H) / 200000.0                               # the integer grid
     bw, bh = int(math.floor((uw + gap) / q)), int(math.floor((uh + gap) / q))
-    shapes = {}
-    parts_in = []
+    # units to pack: single parts, or two copies of a triangle standing on a common side, the
+    # second turned 180 degrees (a parallelogram, a rectangle for a right triangle), ``gap`` apart
+    singles, pairs = {}, {}
+    groups: Dict[tuple, list] = {}
     for lab in labels:
-        key = (lab.class_id, bool(one_sided and lab.mirrored))
-        if key not in shapes:
-            o = np.asarray(result.classes[lab.class_id].outline, float)
-            if key[1]:
-                o = o * [1.0, -1.0]
-            shapes[key] = _best_turn(o)
-        p = shapes[key]
-        ext = p.max(0)
+        groups.setdefault((lab.class_id, bool(one_sided and lab.mirrored)), []).append(lab)
+    work = []
+    for key, labs in groups.items():
+        o = np.asarray(result.classes[key[0]].outline, float)
+        if key[1]:
+            o = o * [1.0, -1.0]
+        single = _best_turn(o)
+        singles[key] = single
+        pair = _triangle_pair(o, gap) if len(o) == 3 and len(labs) >= 2 else None
+        area1 = float(np.prod(single.max(0) + gap))
+        if pair is not None and np.prod(pair[0].max(0).clip(0) + gap) >= 2 * area1:
+            pair = None                                   # pairing would not save room
+        k = 0
+        while k < len(labs):
+            if pair is not None and k + 1 < len(labs):
+                work.append(([labs[k], labs[k + 1]], list(pair)))
+                k += 2
+            else:
+                work.append(([labs[k]], [single]))
+                k += 1
+    packed = []
+    for labs, shapes in work:
+        ext = np.max([sh.max(0) for sh in shapes], axis=0)
         w, h = int(math.ceil((ext[0] + gap) / q)), int(math.ceil((ext[1] + gap) / q))
-        fits = (w <= bw and h <= bh) or (h <= bw and w <= bh)
-        if not fits:
-            raise NestingError(f"panel {lab.text} ({ext[0]:.6g} x {ext[1]:.6g} {units}) does not fit "
-                               f"on the {W:g} x {H:g} sheet with margin {margin:g}")
-        parts_in.append((lab, p, w, h))
+        if not ((w <= bw and h <= bh) or (h <= bw and w <= bh)):
+            if len(labs) > 1:                            # a pair too big: pack the two alone
+                one = singles[(labs[0].class_id, bool(one_sided and labs[0].mirrored))]
+                e1 = one.max(0)
+                w1, h1 = int(math.ceil((e1[0] + gap) / q)), int(math.ceil((e1[1] + gap) / q))
+                packed += [([lab], [one], w1, h1) for lab in labs]
+                if (w1 <= bw and h1 <= bh) or (h1 <= bw and w1 <= bh):
+                    continue
+                ext = e1
+            raise NestingError(f"panel {labs[0].text} ({ext[0]:.6g} x {ext[1]:.6g} {units}) does "
+                               f"not fit on the {W:g} x {H:g} sheet with margin {margin:g}")
+        packed.append((labs, shapes, w, h))
     packer = rectpack.newPacker(mode=rectpack.PackingMode.Offline, bin_algo=rectpack.PackingBin.BFF,
                                 pack_algo=rectpack.MaxRectsBssf, sort_algo=rectpack.SORT_AREA,
                                 rotation=True)
-    for i, (_, _, w, h) in enumerate(parts_in):
+    for i, (_, _, w, h) in enumerate(packed):
         packer.add_rect(w, h, rid=i)
     packer.add_bin(bw, bh, count=float("inf"))
     packer.pack()
     placed = {}
     for b, x, y, w, h, rid in packer.rect_list():
         placed[rid] = (b, x, y, w, h)
-    if len(placed) != len(parts_in):  # pragma: no cover - every part fits a bin by the check above
+    if len(placed) != len(packed):  # pragma: no cover - every unit fits a bin by the check above
         raise NestingError("the packer left parts out")
     n_sheets = 1 + max((v[0] for v in placed.values()), default=-1)
     sheets = [SheetLayout(index=i, width=W, height=H) for i in range(n_sheets)]
     parts: List[PlacedPart] = []
     box = []                                               # reserved area of each part
-    for rid in range(len(parts_in)):
-        lab, p, w, h = parts_in[rid]
+    for rid in range(len(packed)):
+        labs, shapes, w, h = packed[rid]
         b, x, y, pw, ph = placed[rid]
-        pts = p
-        if (pw, ph) != (w, h):                            # turned a quarter by the packer
-            pts = np.column_stack([p[:, 1], -p[:, 0]])
-            pts = pts - pts.min(0)
-        pts = pts + [margin + x * q, margin + y * q]
-        part = PolygonPart(face=lab.face, class_id=lab.class_id, label=lab.text,
-                           mirrored=bool(lab.mirrored), sheet=b, strip=-1, outline=pts)
-        sheets[b].parts.append(len(parts))
-        sheets[b].part_area += part.area
-        parts.append(part)
-        box.append(pw * ph * q * q)
+        turned = (pw, ph) != (w, h)                       # a quarter turn by the packer
+        lo = np.min([sh.min(0) for sh in shapes], axis=0)
+        if turned:
+            allp = np.vstack([np.column_stack([sh[:, 1], -sh[:, 0]]) for sh in shapes])
+            lo = allp.min(0)
+        for lab, sh in zip(labs, shapes):
+            pts = np.column_stack([sh[:, 1], -sh[:, 0]]) if turned else sh
+            pts = pts - lo + [margin + x * q, margin + y * q]
+            part = PolygonPart(face=lab.face, class_id=lab.class_id, label=lab.text,
+                               mirrored=bool(lab.mirrored), sheet=b, strip=-1, outline=pts)
+            sheets[b].parts.append(len(parts))
+            sheets[b].part_area += part.area
+            parts.append(part)
+            box.append(pw * ph * q * q / len(labs))
     # as for triangle strips: "strip_area" is the area reserved for the class's parts (their boxes),
     # each sheet's area shared among the classes in proportion to it
     on_sheet = np.zeros(n_sheets)
