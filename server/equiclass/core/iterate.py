@@ -22,7 +22,8 @@ from typing import Callable, Optional
 import numpy as np
 
 from .assign import ClassIndex, pair_gap
-from .clustering import assign, fit_canonical, kmeans, seed_clusters
+from .clustering import (assign, distance_to_classes_for_labels, fit_canonical, kmeans,
+                         seed_clusters)
 from .congruence import distance_to_classes, face_frames, normal_form, outline_coords, place, to_3d
 from .options import Options
 from .solve import GlobalSolver, SolveTerms, SurfaceProjector, adaptive_pull, rotate_toward
@@ -32,6 +33,11 @@ from .solve import GlobalSolver, SolveTerms, SurfaceProjector, adaptive_pull, ro
 #: is refactored only when a weight doubles (the factorization dominates an iteration there);
 #: below it they are not: rounding was measured to cost classes (BubbleShell 57 -> 65-69)
 QUANTIZE_WEIGHTS_ABOVE = 30_000
+#: reassign every face after the canonical triangles are refitted, as well as after the solve
+#: (off saves one nearest-class search per iteration with class counts within +-1 on five
+#: reference meshes, but the counts became less stable under a x1000 rescaling: 5 vs 7 on the
+#: dome; kept on)
+REASSIGN_AFTER_FIT = True
 
 
 class Cancelled(Exception):
@@ -190,7 +196,13 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
         # 1. one Lloyd pass of eq. (2): refit the canonical triangles, reassign
         if keep.any():
             b = fit_canonical(a[keep], lab[keep], b, oriented, steps=1)
-            lk, _, ck = assign(a[keep], b, oriented, lab[keep])
+            if REASSIGN_AFTER_FIT:
+                lk, _, ck = assign(a[keep], b, oriented, lab[keep])
+            else:
+                # the labels are those of the measurement just before (step 4 of the previous
+                # iteration, or the entry assignment): only the correspondences change
+                lk = lab[keep]
+                _, ck = distance_to_classes_for_labels(a[keep], b, lk, oriented)
             used = np.unique(lk)
             if len(used) < len(b):  # a class lost all its faces
                 remap = -np.ones(len(b), np.int64)

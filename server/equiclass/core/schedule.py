@@ -144,7 +144,7 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
             if snap.k >= st.k - 1:
                 break
             d = P.start("restart")
-            alt, ok = iterate(eng, snap, max(30, 2 * (eng.iterations - snap.iteration)),
+            alt, ok = iterate(eng, snap, max(20, eng.iterations - snap.iteration),
                               max_classes=st.k - 1, patience=5 + 2 * i)
             P.end(d, alt, ok)
             if ok and alt.k < st.k:
