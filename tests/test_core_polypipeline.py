@@ -64,12 +64,13 @@ def test_too_far_from_planar_says_so():
     _check_certified(r, F)
 
 
-def test_planar_classes_need_no_motion():
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_planar_classes_need_no_motion(k):
     """A mesh made of k planar polygon classes returns <= k classes, ~zero gap, no vertex moved."""
-    V, F = E.planar_classes_mesh(k=2)
+    V, F = E.planar_classes_mesh(k=k)
     r = discretize_polygons(V, F, tolerance=0.05, time_limit=60)
     assert r.stats["converged"]
-    assert r.stats["classes"] <= 2
+    assert r.stats["classes"] <= k
     assert r.stats["max_gap"] <= 1e-9 * r.stats["bbox_diagonal"]
     assert np.abs(r.vertices - V).max() <= 1e-12
     _check_certified(r, F)
