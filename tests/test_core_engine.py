@@ -156,3 +156,12 @@ def test_a_warm_start_never_overrides_the_new_options(dome_result):
     o = equiclass.discretize(V, F, tolerance=0.1, oriented=True, initial=r)
     assert o.stats["oriented"] is True and o.stats["iterations"] > 0
     check_result(V, F, o, tol_pct=0.1, oriented=True)
+
+
+@pytest.mark.parametrize("opts", [{"tolerance": 5e-324}, {"tolerance_abs": 1e-300},
+                                  {"max_deviation_abs": 1e-320}])
+def test_a_tolerance_below_double_precision_is_an_options_error(opts):
+    V, F = examples.paraboloid_dome(4)
+    with pytest.raises(equiclass.OptionsError, match="too small"):
+        equiclass.discretize(V, F, **opts)
+

@@ -28,6 +28,10 @@ from .options import Options, OptionsError, parse_options
 from .result import CanonicalClass, Result
 from .solve import GlobalSolver, SurfaceProjector, corner_vertices
 
+#: vertex closeness at the start, relative to ``closeness``: loose, raised per vertex as it nears its
+#: deviation target (iterate._adapt_weights), so the deviation budget is spent where it buys classes
+VERTEX_CLOSENESS_START = 1.0
+
 #: the normal-change limit (degrees) when ``max_tilt`` is off
 DEFAULT_NORMAL_LIMIT = 10.0
 
@@ -38,6 +42,9 @@ def _snap_fixed(fixed, V, warnings) -> np.ndarray:
     if isinstance(fixed[0], tuple):
         pts = np.asarray(fixed, float)
         d, idx = cKDTree(V).query(pts)
+        if not np.all(np.isfinite(d)) or (len(idx) and int(np.max(idx)) >= len(V)):
+            raise OptionsError(["fixed points could not be snapped to a vertex (coordinates out "
+                                "of range for this model)"])
         far = d > 1e-6 * max(bbox_diagonal(V), 1e-300)
         if far.any():
             warnings.append(f"snapped {int(far.sum())} fixed points to their nearest vertices "
@@ -75,6 +82,13 @@ def _setup(V0, F, opts: Options, progress, cancel, t0, warnings) -> Engine:
     diag = bbox_diagonal(V0[used])
     eps = opts.tolerance_length(diag)
     dev_limit = opts.deviation_length(diag)
+    if not (np.isfinite(eps) and eps > 1e-12 * max(diag, 1e-300)):
+        raise OptionsError([f"tolerance is too small for this model: {eps:.3g} model units, "
+                            f"below 1e-12 of the bounding-box diagonal ({diag:.6g}); no "
+                            "computation in double precision can certify it"])
+    if dev_limit is not None and not (np.isfinite(dev_limit) and dev_limit > 1e-12 * max(diag, 1e-300)):
+        raise OptionsError([f"max_deviation is too small for this model ({dev_limit:.3g} model "
+                            "units)"])
     dev_target = dev_limit if dev_limit is not None else 2.0 * eps
     # A vertex that leaves the surface by more than a tenth of its edges tilts its faces by more
     # than ~10 degrees, whatever the global target: cap the target by the local edge length.
@@ -92,7 +106,8 @@ def _setup(V0, F, opts: Options, progress, cancel, t0, warnings) -> Engine:
                   normal_limit=opts.max_tilt if opts.max_tilt > 0 else DEFAULT_NORMAL_LIMIT,
                   proj=proj, solver=GlobalSolver(n, F, face_areas(V0, F)), free=~pinned,
                   boundary=boundary, t0=t0, deadline=t0 + opts.time_limit, progress=progress,
-                  cancel=cancel, vertex_weight=np.ones(n), anchor_weight=np.zeros(n),
+                  cancel=cancel, vertex_weight=np.full(n, VERTEX_CLOSENESS_START),
+                  anchor_weight=np.zeros(n),
                   n0=face_normals(V0, F))
 
 
