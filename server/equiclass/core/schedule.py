@@ -13,8 +13,7 @@ history, the preview plot and the Hops report can show which state was kept):
             optimizer must beat it, so the climb is capped one class below it.
   climb     The paper's loop (section 4) from ``start``: iterate, add classes when progress stalls.
             Several classes are added at once while many faces are over the tolerance, one at a
-            time near it.  With a warm start the climb starts from the previous result instead
-            of from one class.  When ``max_classes`` is reached and the gap stays above the
+            time near it.  When ``max_classes`` is reached and the gap stays above the
             tolerance the climb ends, and the result says why, with the numbers.
   restart   (``restarts`` > 0) From the climb's state at about 60% of its final class count, a
             more patient climb capped at one class fewer; kept only when it reaches the tolerance
@@ -28,6 +27,10 @@ history, the preview plot and the Hops report can show which state was kept):
             re-optimization that stops as soon as it is clearly failing; a removal is kept when
             the tolerance holds.  The paper only adds classes.
   custom    (``max_custom`` > 0) Spend the one-off panel budget on the smallest classes.
+
+A warm start (``initial=``, a slider step in Grasshopper) starts the climb from the previous
+result instead of from one class, skips the baseline and the restart, and ends its merge pass at
+the first failed removal: it answers a step of the tolerance, not a new design.
   guard     The returned state keeps every limit (normal change, ``max_deviation``): states that
             break one are never kept, and when no admissible state reached the tolerance the best
             admissible one is returned (the undisturbed mesh at worst), not converged.
@@ -48,7 +51,7 @@ from .iterate import (Engine, State, classes_without_moving_lower_bound, cluster
 #: outer iterations a class removal may take before it counts as failed
 MERGE_TRIAL_ITERATIONS = 12
 #: iterations without 3% progress before the climb adds classes
-CLIMB_PATIENCE = 3
+CLIMB_PATIENCE = 4
 #: clustering alone is tried first while faces x classes stays below this (a few seconds at most)
 BASELINE_MAX_WORK = 4e6
 #: the undisturbed surface is preferred when the optimizer needs this share of its classes
@@ -104,7 +107,7 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
     # baseline: clustering alone, first, when it is cheap ------------------------------------
     # (faces x classes bounded): it caps the climb, and is kept when the climb cannot beat it
     base = None
-    if out.estimate <= opts.max_classes and (warm is None or not eng.reached(warm)):
+    if out.estimate <= opts.max_classes and warm is None:
         base = clustering_only(V0, F, eng.eps, opts.oriented, max_classes=opts.max_classes,
                                deadline=eng.t0 + min(0.25 * opts.time_limit, 30.0),
                                max_work=BASELINE_MAX_WORK, check=eng.check_cancel)
@@ -135,7 +138,7 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
         P.end(d, st, reached, note)
 
     # restart from a good state ----------------------------------------------------------------
-    if reached and opts.restarts and st.k > 2 and snapshots:
+    if reached and opts.restarts and st.k > 2 and snapshots and warm is None:
         for i in range(opts.restarts):
             if eng.out_of_time() or st.k <= 2:
                 break
@@ -168,7 +171,8 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
     if reached and opts.merge and st.k > 1:
         d = P.start("merge")
         k_before = st.k
-        st = _merge_pass(eng, st)
+        # a warm start re-solves a slider step: one failed removal ends its merge pass
+        st = _merge_pass(eng, st, max_failures=1 if warm is not None else opts.merge_trials)
         P.end(d, st, True, f"{k_before - st.k} classes removed")
         if st.k < k_before:
             kept = "merge"
@@ -220,14 +224,14 @@ def _merge_order(eng: Engine, st: State) -> list:
     return [int(j) for j in np.argsort(score, kind="stable") if score[j] < 4.0 * eng.eps]
 
 
-def _merge_pass(eng: Engine, st: State) -> State:
+def _merge_pass(eng: Engine, st: State, max_failures: int) -> State:
     """Try to remove classes (most promising first), re-optimize briefly, keep each removal while
     the tolerance holds; stop after ``merge_trials`` failures.  A trial stops as soon as the
     tolerance holds (often after one or two iterations) or as soon as it is clearly failing.
     (Removing several classes per trial was measured slower: failed batches cost more than the
     single removals they replace.)"""
     failed: list = []
-    while st.k > 1 and not eng.out_of_time() and len(failed) < eng.opts.merge_trials:
+    while st.k > 1 and not eng.out_of_time() and len(failed) < max_failures:
         cand = [j for j in _merge_order(eng, st)
                 if not any(np.allclose(st.b[j], f, atol=1e-3 * eng.eps) for f in failed)]
         if not cand:
