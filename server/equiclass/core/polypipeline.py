@@ -30,7 +30,7 @@ from scipy.spatial import cKDTree
 from . import polygons as P
 from .mesh import bbox_diagonal, fan_triangles, polygon_half_edges, validate_polygons
 from .options import Options, OptionsError, parse_options
-from .pipeline import Cancelled
+from .pipeline import Cancelled, _snap_fixed  # one snapping rule for both face models
 from .polysolve import PolygonSolver, SolveTerms
 from .result import CanonicalClass, Result
 from .solve import SurfaceProjector, adaptive_pull, corner_vertices, rotate_toward
@@ -513,25 +513,6 @@ def _local_edge_length(V, F, sides) -> np.ndarray:
     s = np.bincount(he.reshape(-1), weights=np.repeat(ln, 2), minlength=len(V))
     c = np.bincount(he.reshape(-1), minlength=len(V))
     return np.where(c > 0, s / np.maximum(c, 1), np.inf)
-
-
-def _snap_fixed(fixed, V, warnings) -> np.ndarray:
-    if not fixed:
-        return np.zeros(0, np.int64)
-    if isinstance(fixed[0], tuple):
-        pts = np.asarray(fixed, float)
-        d, idx = cKDTree(V).query(pts)
-        far = d > 1e-6 * max(bbox_diagonal(V), 1e-300)
-        if far.any():
-            warnings.append(f"snapped {int(far.sum())} fixed points to their nearest vertices "
-                            f"(max distance {d.max():.6g})")
-        return np.unique(idx).astype(np.int64)
-    idx = np.asarray(fixed, np.int64)
-    if idx.size and idx.max() >= len(V):
-        bad = idx[idx >= len(V)]
-        raise OptionsError([f"fixed vertex indices must be < {len(V)} (the vertex count), got "
-                            f"{bad[:10].tolist()}"])
-    return np.unique(idx)
 
 
 def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None, cancel=None,
