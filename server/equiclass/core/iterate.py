@@ -86,6 +86,10 @@ class Engine:
     history: list = field(default_factory=list)
     iterations: int = 0
     pass_name: str = "climb"
+    #: the classes of the smallest-gap state that broke a limit (normal change, deviation): the
+    #: guard refits them on the undisturbed surface when no admissible state reached the tolerance
+    rejected_b: Optional[np.ndarray] = None
+    rejected_gap: float = np.inf
 
     def check_cancel(self):
         c = self.cancel
@@ -246,6 +250,8 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
                     eng.iterations)
         if eng.better(cur, best):
             best = cur
+        if not eng.admissible(cur) and cur.max_gap < eng.rejected_gap:
+            eng.rejected_b, eng.rejected_gap = cur.b, cur.max_gap
         if stop_at_tol and eng.reached(cur):
             return cur, True
         recent.append(max_gap)

@@ -250,7 +250,9 @@ def _result(eng: Engine, out: "schedule.Outcome", warnings: list) -> Result:
             est = out.estimate
             need = (f"at least {est}" if est < max(4 * opts.max_classes, 50)
                     else f"more than {est}")
-            best_gap = min((p["max_gap"] for p in climbed), default=max_gap)
+            first = min((p["first_iteration"] for p in climbed), default=0)
+            best_gap = min((h[2] for h in eng.history if h[0] >= first and h[1] >= opts.max_classes),
+                           default=max_gap)
             warnings.append(
                 f"at {eps * pct:.4g}% this triangulation needs {need} classes without moving a "
                 f"vertex, and with {opts.max_classes} classes (max_classes) the optimizer's best "

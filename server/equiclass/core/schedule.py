@@ -132,7 +132,8 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
                               max_classes=climb_cap, on_add=lambda s: snapshots.append(s))
         kept = "climb"
         note = ""
-        if not reached and st.k >= climb_cap:
+        top = max((h[1] for h in eng.history if h[0] >= d["first_iteration"]), default=st.k)
+        if not reached and max(top, st.k) >= climb_cap:
             note = ("max_classes reached" if climb_cap == opts.max_classes
                     else "as many classes as clustering alone")
         P.end(d, st, reached, note)
@@ -191,6 +192,12 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
         st = kmeans_state(eng, V0.copy(), st.b, st.custom)
         kept = "undisturbed"
         reached = eng.reached(st)
+    if not reached and eng.rejected_b is not None:
+        # every state that came closer broke a limit: their classes on the undisturbed surface
+        # are still a better answer than the best admissible state
+        alt = kmeans_state(eng, V0.copy(), eng.rejected_b, none)
+        if alt.max_gap < st.max_gap:
+            st, kept, reached = alt, "undisturbed", eng.reached(alt)
     out.state, out.reached, out.kept, out.fell_back = st, reached, kept, fell_back
     out.passes = P.items
     if fell_back:
