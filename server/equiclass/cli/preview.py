@@ -59,7 +59,7 @@ def draw_preview(result, path: Path, title: str = "") -> Path:
     ax3 = ax2.twinx()
     ax3.step(h[:, 0], h[:, 1], where="post", color="tab:orange", alpha=0.6, label="classes")
     ax3.set_ylabel("classes")
-    ax2.legend(loc="upper right")
+    ax2.legend(loc="lower left", fontsize=8)
     ax2.set_title(f"certified max gap {s['max_gap_percent']:.4f}%  "
                   f"({'converged' if s['converged'] else 'NOT converged'})")
     fig.tight_layout()
