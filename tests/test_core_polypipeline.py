@@ -127,3 +127,11 @@ def test_validation_repairs_winding_and_keeps_quads():
     assert any("reversed the winding" in w for w in vp.warnings)
     vp = validate_polygons(V, np.array([[0, 1, 4, 3, -1], [1, 2, 5, -1, -1]]))
     assert vp.sides.tolist() == [4, 3]
+
+
+def test_a_tolerance_below_double_precision_is_an_options_error_for_polygons():
+    """The same refusal as for triangles (one rule, core.pipeline.model_lengths)."""
+    import equiclass
+    V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    with pytest.raises(equiclass.OptionsError, match="too small"):
+        equiclass.discretize(V, [[0, 1, 2, 3]], polygons=True, tolerance=5e-324)

@@ -44,6 +44,15 @@ class Cancelled(Exception):
     """Raised when the caller's cancel event is set during a run."""
 
 
+def raise_if_cancelled(cancel) -> None:
+    """Raise Cancelled when ``cancel`` (a threading.Event-like object, or a callable returning
+    True) says so."""
+    if cancel is None:
+        return
+    if (cancel() if callable(cancel) and not hasattr(cancel, "is_set") else cancel.is_set()):
+        raise Cancelled("cancelled")
+
+
 @dataclass
 class State:
     """A candidate answer: positions, classes, labels, and what was measured on them."""
@@ -92,11 +101,7 @@ class Engine:
     rejected_gap: float = np.inf
 
     def check_cancel(self):
-        c = self.cancel
-        if c is None:
-            return
-        if (c() if callable(c) and not hasattr(c, "is_set") else c.is_set()):
-            raise Cancelled("cancelled")
+        raise_if_cancelled(self.cancel)
 
     def out_of_time(self) -> bool:
         return time.perf_counter() > self.deadline or self.iterations >= self.opts.max_iterations

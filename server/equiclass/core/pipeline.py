@@ -75,11 +75,9 @@ def certify(X: np.ndarray, F: np.ndarray, b: np.ndarray, custom: np.ndarray, ori
     return best_lab, panels, best_gap, mirrored
 
 
-def _setup(V0, F, opts: Options, progress, cancel, t0, warnings) -> Engine:
-    n, m = len(V0), len(F)
-    used = np.zeros(n, bool)
-    used[F.reshape(-1)] = True
-    diag = bbox_diagonal(V0[used])
+def model_lengths(opts: Options, diag: float):
+    """The tolerance and the enforced deviation (None when not given) in model units, refusing
+    values below what double precision can certify for a model of this size (OptionsError)."""
     eps = opts.tolerance_length(diag)
     dev_limit = opts.deviation_length(diag)
     if not (np.isfinite(eps) and eps > 1e-12 * max(diag, 1e-300)):
@@ -89,19 +87,34 @@ def _setup(V0, F, opts: Options, progress, cancel, t0, warnings) -> Engine:
     if dev_limit is not None and not (np.isfinite(dev_limit) and dev_limit > 1e-12 * max(diag, 1e-300)):
         raise OptionsError([f"max_deviation is too small for this model ({dev_limit:.3g} model "
                             "units)"])
-    dev_target = dev_limit if dev_limit is not None else 2.0 * eps
-    # A vertex that leaves the surface by more than a tenth of its edges tilts its faces by more
-    # than ~10 degrees, whatever the global target: cap the target by the local edge length.
-    dev_target = np.minimum(dev_target, 0.1 * _local_edge_length(V0, F))
-    proj = SurfaceProjector(V0, F)
-    pinned = np.zeros(n, bool)
+    return eps, dev_limit
+
+
+def pinned_and_boundary(V0, used, proj: SurfaceProjector, opts: Options, warnings):
+    """Vertices that do not move (unreferenced, ``fixed``, boundary corners) and the free boundary
+    vertices held to the original boundary polylines.  Returns pinned (n,) bool, boundary (b,)."""
+    pinned = np.zeros(len(V0), bool)
     pinned[~used] = True
     pinned[_snap_fixed(list(opts.fixed), V0, warnings)] = True
     bverts = np.unique(np.concatenate([np.asarray(lp, np.int64) for lp in proj.loops])) \
         if proj.loops else np.zeros(0, np.int64)
     if opts.pin_corners and len(bverts):
         pinned[corner_vertices(V0, proj.loops)] = True
-    boundary = bverts[~pinned[bverts]]
+    return pinned, bverts[~pinned[bverts]]
+
+
+def _setup(V0, F, opts: Options, progress, cancel, t0, warnings) -> Engine:
+    n, m = len(V0), len(F)
+    used = np.zeros(n, bool)
+    used[F.reshape(-1)] = True
+    diag = bbox_diagonal(V0[used])
+    eps, dev_limit = model_lengths(opts, diag)
+    dev_target = dev_limit if dev_limit is not None else 2.0 * eps
+    # A vertex that leaves the surface by more than a tenth of its edges tilts its faces by more
+    # than ~10 degrees, whatever the global target: cap the target by the local edge length.
+    dev_target = np.minimum(dev_target, 0.1 * _local_edge_length(V0, F))
+    proj = SurfaceProjector(V0, F)
+    pinned, boundary = pinned_and_boundary(V0, used, proj, opts, warnings)
     return Engine(V0=V0, F=F, opts=opts, eps=eps, dev_limit=dev_limit, dev_target=dev_target,
                   normal_limit=opts.max_tilt if opts.max_tilt > 0 else DEFAULT_NORMAL_LIMIT,
                   proj=proj, solver=GlobalSolver(n, F, face_areas(V0, F)), free=~pinned,

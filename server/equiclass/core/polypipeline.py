@@ -25,15 +25,15 @@ from dataclasses import dataclass, field
 from typing import Callable, Optional
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from . import polygons as P
 from .mesh import bbox_diagonal, fan_triangles, polygon_half_edges, validate_polygons
 from .options import Options, OptionsError, parse_options
-from .pipeline import Cancelled, _snap_fixed  # one snapping rule for both face models
+from .iterate import raise_if_cancelled
+from .pipeline import Cancelled, model_lengths, pinned_and_boundary  # shared with triangles
 from .polysolve import PolygonSolver, SolveTerms
 from .result import CanonicalClass, Result
-from .solve import SurfaceProjector, adaptive_pull, corner_vertices, rotate_toward
+from .solve import SurfaceProjector, adaptive_pull, rotate_toward
 
 
 # ---------------------------------------------------------------- faces grouped by sides
@@ -294,11 +294,7 @@ class _Run:
     iterations: int = 0
 
     def check_cancel(self):
-        c = self.cancel
-        if c is None:
-            return
-        if (c() if callable(c) and not hasattr(c, "is_set") else c.is_set()):
-            raise Cancelled("cancelled")
+        raise_if_cancelled(self.cancel)
 
     def out_of_time(self) -> bool:
         return time.perf_counter() > self.deadline or self.iterations >= self.opts.max_iterations
@@ -539,8 +535,7 @@ def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None,
     used = np.zeros(n, bool)
     used[F[F >= 0]] = True
     diag = bbox_diagonal(V0[used])
-    eps = opts.tolerance_length(diag)
-    dev_limit = opts.deviation_length(diag)
+    eps, dev_limit = model_lengths(opts, diag)
     dev_target = dev_limit if dev_limit is not None else 2.0 * eps
     if dev_limit is None:
         # a non-planar face cannot become planar without its vertices leaving the surface by
@@ -554,14 +549,7 @@ def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None,
 
     tris, _ = fan_triangles(F, sides)
     proj = SurfaceProjector(V0, tris)
-    pinned = np.zeros(n, bool)
-    pinned[~used] = True
-    pinned[_snap_fixed(list(opts.fixed), V0, warnings)] = True
-    bverts = np.unique(np.concatenate([np.asarray(lp, np.int64) for lp in proj.loops])) \
-        if proj.loops else np.zeros(0, np.int64)
-    if opts.pin_corners and len(bverts):
-        pinned[corner_vertices(V0, proj.loops)] = True
-    boundary = bverts[~pinned[bverts]]
+    pinned, boundary = pinned_and_boundary(V0, used, proj, opts, warnings)
     areas = np.zeros(m)
     for k, idx in mesh.groups.items():
         areas[idx] = P.polygon_areas(V0[F[idx, :k]])
