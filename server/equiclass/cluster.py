@@ -316,13 +316,18 @@ class Session:
     def _collateral(fut, workers: list, distributed) -> bool:
         """Whether ``fut`` failed with KilledWorker without having started on as many workers
         as died with it: it was waiting on workers that another file brought down (Dask counts
-        every task a dying worker held)."""
+        every task a dying worker held).  A file whose result was lost with the worker that held
+        it (status "lost", or an error without an exception) is collateral too."""
+        if fut.status == "lost":
+            return True
         if fut.status != "error":
             return False
         try:
             exc = fut.exception()
         except Exception:  # noqa: BLE001
             return False
+        if exc is None:
+            return True
         if not isinstance(exc, distributed.KilledWorker):
             return False
         deaths = int(getattr(exc, "allowed_failures", 0) or 0) + 1
