@@ -407,7 +407,8 @@ def test_same_input_same_result_bit_identical():
 # caps, progress and cancellation
 
 def test_time_limit_respected_and_reported():
-    V, F = examples.wavy_sheet(16)                  # 512 faces, all different
+    # 3200 faces, all different: one class per face is out of reach in a second
+    V, F = examples.wavy_sheet(40)
     t0 = time.perf_counter()
     r = equiclass.discretize(V, F, tolerance=1e-5, time_limit=1.0, max_classes=5000)
     took = time.perf_counter() - t0

@@ -24,6 +24,7 @@ from typing import Optional
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import kernels as _K
 from .congruence import PERMS, distance_to_classes
 
 #: up to this many classes every pair is evaluated (the tree costs more than it saves)
@@ -54,13 +55,25 @@ def _products(a: np.ndarray, b: np.ndarray):
     return rr, ii, ir, ri
 
 
+def _c(z: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(z, dtype=np.complex128)
+
+
 def pair_distance(a: np.ndarray, b: np.ndarray, oriented: bool):
     """D and best correspondence code of face a_i against class b_i, for paired rows.
 
     a, b : (p, 3) complex centred.  Returns D (p,) float and code (p,) int64 (see congruence).
-    This is the one kernel every D of the assignment is computed with (explicit sums of the
-    nine vertex products: no reductions over short axes).
+    This is the one kernel every D of the assignment is computed with: compiled
+    (``kernels.pair_distance_k``) when numba is there, else ``pair_distance_np``.
     """
+    if _K.AVAILABLE:
+        return _K.pair_distance_k(_c(a), _c(b), bool(oriented))
+    return pair_distance_np(a, b, oriented)
+
+
+def pair_distance_np(a: np.ndarray, b: np.ndarray, oriented: bool):
+    """The numpy form of ``pair_distance`` (explicit sums of the nine vertex products: no
+    reductions over short axes)."""
     nperm = 3 if oriented else 6
     rr, ii, ir, ri = _products(a, b)
     g0, g1, g2 = _GATHER[0, :nperm], _GATHER[1, :nperm], _GATHER[2, :nperm]
@@ -94,10 +107,19 @@ def pair_distance(a: np.ndarray, b: np.ndarray, oriented: bool):
 def pair_gap(a: np.ndarray, b: np.ndarray, oriented: bool):
     """Panel gap of face a_i with class b_i, for paired rows: over the allowed correspondences,
     the least-squares rigid placement with the smallest max vertex distance (ties: the lower
-    correspondence code, as ``congruence.best_placement``, of which this is the vectorized form).
+    correspondence code, as ``congruence.best_placement``).
 
     Returns gap (p,), the sum of squared vertex distances of that placement (p,) and its code (p,).
+    Compiled (``kernels.pair_gap_k``) when numba is there, else ``pair_gap_np``.
     """
+    if _K.AVAILABLE:
+        return _K.pair_gap_k(_c(a), _c(b), bool(oriented))
+    return pair_gap_np(a, b, oriented)
+
+
+def pair_gap_np(a: np.ndarray, b: np.ndarray, oriented: bool):
+    """The numpy form of ``pair_gap`` (vectorized over pairs and correspondences; the chosen
+    placement's distances are measured directly)."""
     nperm = 3 if oriented else 6
     rr, ii, ir, ri = _products(a, b)
     a2 = a.real ** 2 + a.imag ** 2                              # (p, 3)
@@ -162,12 +184,22 @@ def _first_per_row(rows: np.ndarray, *keys: np.ndarray) -> np.ndarray:
 class ClassIndex:
     """The canonical triangles of one iteration, ready for exact nearest-class queries."""
 
-    def __init__(self, b: np.ndarray, oriented: bool):
+    def __init__(self, b: np.ndarray, oriented: bool, compiled: Optional[bool] = None):
+        """``compiled``: use the compiled searches of ``kernels`` (default: when numba is
+        there); False forces the numpy k-d tree form (the tests compare the two)."""
         self.b = np.asarray(b, complex)
         self.oriented = bool(oriented)
         self.k = len(self.b)
         self.s = side_lengths(self.b) if self.k else np.zeros((0, 3))
-        self.tree = cKDTree(self.s) if self.k > BRUTE_MAX_CLASSES else None
+        use = _K.AVAILABLE if compiled is None else (bool(compiled) and _K.AVAILABLE)
+        self.compiled = use and self.k > 0
+        if self.compiled:
+            # the compiled searches scan the classes sorted by their largest side
+            self.b = _c(self.b)
+            self.keys, self.order = _K.class_keys(self.b)
+            self.tree = None
+        else:
+            self.tree = cKDTree(self.s) if self.k > BRUTE_MAX_CLASSES else None
         self.pairs_evaluated = 0  # how many exact D were computed (for the bench)
 
     # -- least-squares D (the assignment) -------------------------------------------------------
@@ -180,6 +212,13 @@ class ClassIndex:
         m = len(a)
         if m == 0 or self.k == 0:
             return np.zeros(m, np.int64), np.zeros(m), np.zeros(m, np.int64)
+        if self.compiled:
+            h = np.full(m, -1, np.int64) if hint is None else \
+                np.ascontiguousarray(hint, dtype=np.int64)
+            lab, D, code, n = _K.nearest_k(_c(a), self.b, self.keys, self.order, h,
+                                           self.oriented)
+            self.pairs_evaluated += int(n)
+            return lab, D, code
         if self.tree is None:
             # few classes: the dense faces x classes matrix (BLAS) is cheapest
             D, code = distance_to_classes(a, self.b, self.oriented, with_code=True)
@@ -266,6 +305,9 @@ class ClassIndex:
         m = len(a)
         if m == 0 or self.k == 0:
             return np.zeros(m, np.int64), np.zeros(m), np.zeros(m, np.int64)
+        if self.compiled:
+            lab, _, _ = self.nearest(a, hint)
+            return _K.smallest_gap_k(_c(a), self.b, self.keys, self.order, lab, self.oriented)
         if self.tree is None:
             rows = np.repeat(np.arange(m), self.k)
             cols = np.tile(np.arange(self.k), m)
@@ -289,6 +331,9 @@ class ClassIndex:
         if self.k < 2:
             return np.full(m, np.inf)
         labels = np.asarray(labels, np.int64)
+        if self.compiled:
+            return _K.second_nearest_k(_c(a), self.b, self.keys, self.order,
+                                       np.ascontiguousarray(labels), self.oriented)
         if self.tree is None:
             rows = np.repeat(np.arange(m), self.k)
             cols = np.tile(np.arange(self.k), m)

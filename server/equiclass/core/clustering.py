@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .assign import ClassIndex
+from . import kernels as _K
+from .assign import ClassIndex, pair_distance
 from .congruence import PERMS, normal_form, outline_coords
 
 
@@ -49,20 +50,42 @@ def fit_canonical(a: np.ndarray, labels: np.ndarray, b: np.ndarray, oriented: bo
     k = len(b)
     b = b.copy()
     w = np.ones(len(a)) if weights is None else np.asarray(weights, float)
+    if _K.AVAILABLE:
+        a = np.ascontiguousarray(a, dtype=np.complex128)
+        labels = np.ascontiguousarray(labels, dtype=np.int64)
+        w = np.ascontiguousarray(w, dtype=np.float64)
     for _ in range(steps):
-        D, code = distance_to_classes_for_labels(a, b, labels, oriented)
-        est = _aligned_members(a, b[labels], code)
-        acc = np.zeros((k, 3), complex)
-        np.add.at(acc, labels, est * w[:, None])
-        cnt = np.bincount(labels, weights=w, minlength=k)
+        if _K.AVAILABLE:
+            acc, cnt = _K.fit_step_k(a, labels, np.ascontiguousarray(b, dtype=np.complex128), w,
+                                     bool(oriented))
+        else:
+            acc, cnt = fit_step_np(a, labels, b, w, oriented)
         has = cnt > 0
         b[has] = acc[has] / cnt[has, None]
         b = outline_coords(normal_form(b, oriented))
     return b
 
 
+def fit_step_np(a, labels, b, w, oriented):
+    """One Procrustes accumulation in numpy (the reference of ``kernels.fit_step_k``): per class
+    the weighted sums of its members brought into its frame, and the weights."""
+    k = len(b)
+    D, code = distance_to_classes_for_labels_np(a, b, labels, oriented)
+    est = _aligned_members(a, b[labels], code)
+    acc = np.zeros((k, 3), complex)
+    np.add.at(acc, labels, est * w[:, None])
+    return acc, np.bincount(labels, weights=w, minlength=k)
+
+
 def distance_to_classes_for_labels(a, b, labels, oriented):
     """D and best code of each face against its own class only.  Returns (m,), (m,)."""
+    if _K.AVAILABLE:
+        return pair_distance(a, b[labels], oriented)
+    return distance_to_classes_for_labels_np(a, b, labels, oriented)
+
+
+def distance_to_classes_for_labels_np(a, b, labels, oriented):
+    """The numpy form of ``distance_to_classes_for_labels``."""
     nperm = 3 if oriented else 6
     bl = b[labels][:, PERMS[:nperm]]  # (m, p, 3)
     rot = np.abs(np.einsum("ml,mpl->mp", a, np.conj(bl)))

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import kernels as _K
+
 PERMS = np.array([[0, 1, 2], [1, 2, 0], [2, 0, 1], [0, 2, 1], [2, 1, 0], [1, 0, 2]], dtype=np.int64)
 ALL_CODES = np.arange(12)
 ORIENTED_CODES = np.array([0, 2, 4])
@@ -34,6 +36,17 @@ def face_frames(tris: np.ndarray):
     tris : (m, 3, 3) float
     Returns centroid (m, 3), e1 (m, 3), e2 (m, 3), a (m, 3) complex (centred 2D coordinates).
     """
+    tris = np.asarray(tris, float)
+    if _K.AVAILABLE and tris.ndim == 3 and tris.shape[1:] == (3, 3):
+        m = len(tris)
+        c, e1, e2, _, a = _K.frames_k(np.ascontiguousarray(tris.reshape(-1, 3)),
+                                      np.arange(3 * m, dtype=np.int64).reshape(m, 3))
+        return c, e1, e2, a
+    return face_frames_np(tris)
+
+
+def face_frames_np(tris: np.ndarray):
+    """The numpy form of ``face_frames`` (the reference of ``kernels.frames_k``)."""
     tris = np.asarray(tris, float)
     c = tris.mean(axis=1)
     d1 = tris[:, 1] - tris[:, 0]

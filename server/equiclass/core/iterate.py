@@ -21,12 +21,13 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from . import kernels as K
 from .assign import ClassIndex, pair_gap
 from .clustering import (assign, distance_to_classes_for_labels, fit_canonical, kmeans,
                          seed_clusters)
 from .congruence import distance_to_classes, face_frames, normal_form, outline_coords, place, to_3d
 from .options import Options
-from .solve import GlobalSolver, SolveTerms, SurfaceProjector, adaptive_pull, rotate_toward
+from .solve import GlobalSolver, SolveTerms, SurfaceProjector, placed_targets
 
 
 #: past this many vertices grown closeness weights are rounded to powers of two, so the system
@@ -99,6 +100,20 @@ class Engine:
     #: guard refits them on the undisturbed surface when no admissible state reached the tolerance
     rejected_b: Optional[np.ndarray] = None
     rejected_gap: float = np.inf
+    #: the closeness weight of the running pass (None: ``opts.closeness``); a looser pass lowers
+    #: it, and vertices that near their deviation target are still held as hard as at
+    #: ``opts.closeness`` (``_adapt_weights``)
+    closeness: Optional[float] = None
+
+    @property
+    def dev_budget(self) -> float:
+        """The deviation a result may use: ``max_deviation`` when given, else twice the
+        tolerance (the bench's 'budget' column is max deviation / this)."""
+        return self.dev_limit if self.dev_limit is not None else 2.0 * self.eps
+
+    @property
+    def alpha(self) -> float:
+        return self.opts.closeness if self.closeness is None else self.closeness
 
     def check_cancel(self):
         raise_if_cancelled(self.cancel)
@@ -147,6 +162,9 @@ def evaluate(X, F, b, oriented, custom, labels=None, hint=None, eps=None):
     code = None
     if labels is None:
         labels, _, code = assign(a, b, oriented, hint)
+        if K.AVAILABLE:   # compiled: the exact gap of every face costs less than the bound
+            gap = pair_gap(a, b[labels], oriented)[0]
+            return labels, np.where(custom, 0.0, gap), frames, code
         # the gap of the least-squares placement is an upper bound of the panel gap (the best
         # correspondence for the max distance can only be better); only the faces it puts over
         # the tolerance need the placement over every correspondence
@@ -221,22 +239,15 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
             code = np.zeros(len(F), np.int64)
             lab[keep], code[keep] = lk, ck
         # 2. placement (eq. 1) + rotation toward the original normal (section 3.2)
-        q = a.copy()
-        q[keep] = place(a[keep], b[lab[keep]], code[keep])
-        targets = to_3d(q, c, e1, e2)
+        # (the reported normal change is against the face's own original normal: the adaptive
+        # pull turns a face there when it has turned away from it, else toward the closest
+        # point's normal)
         _, pc, nc = eng.proj.closest(c)
-        m_i = np.cross(e1, e2)
-        if opts.adaptive_pull:
-            # the reported normal change is against the face's own original normal: pull there
-            # when the face has turned away from it, else toward the closest point's normal
-            own = (m_i * eng.n0).sum(1) < (m_i * nc).sum(1)
-            nt = np.where(own[:, None], eng.n0, nc)
-            targets = rotate_toward(targets, m_i, nt, adaptive_pull(m_i, nt, opts.normal_pull))
-        else:
-            targets = rotate_toward(targets, m_i, nc, opts.normal_pull)
+        targets = placed_targets(a, b, lab, code, keep, c, e1, e2, eng.n0, nc, opts.normal_pull,
+                                 opts.adaptive_pull)
         # 3. global solve
         tb = eng.proj.closest_on_boundary(X[eng.boundary]) if len(eng.boundary) else None
-        terms = SolveTerms(free=eng.free, boundary=eng.boundary, alpha=opts.closeness,
+        terms = SolveTerms(free=eng.free, boundary=eng.boundary, alpha=eng.alpha,
                            beta=opts.boundary, vertex_weight=eng.vertex_weight,
                            face_weight=np.where(custom, 0.0, 1.0),
                            anchor_weight=eng.anchor_weight, anchor=eng.V0)
@@ -292,8 +303,11 @@ def _adapt_weights(eng: Engine, dev: np.ndarray, tilt: np.ndarray) -> None:
     while staying on the surface).  Weights only grow within a run of passes."""
     opts = eng.opts
     F = eng.F
+    # weights are relative to the running pass's closeness: in a looser pass (eng.closeness
+    # below opts.closeness) a vertex that nears its target is held as hard as at opts.closeness
+    r = opts.closeness / eng.alpha if eng.alpha > 0 else 1.0
     over = dev / (0.5 * eng.dev_target)
-    w = np.where(over > 1, over ** 2, 0)
+    w = np.where(over > 1, r * over ** 2, 0)
     if opts.max_tilt > 0:
         bad = tilt > opts.max_tilt
         if bad.any():
@@ -301,13 +315,13 @@ def _adapt_weights(eng: Engine, dev: np.ndarray, tilt: np.ndarray) -> None:
             np.maximum.at(wt, F[bad].reshape(-1), np.repeat(2.0 * tilt[bad] / opts.max_tilt, 3))
             w = np.maximum(w, wt * eng.vertex_weight)
             aw = eng.anchor_weight
-            eng.anchor_weight = np.minimum(np.maximum(aw, np.where(wt > 0, np.maximum(2 * aw, 0.5), 0)),
-                                           2.0 ** 10)
+            eng.anchor_weight = np.minimum(np.maximum(aw, np.where(wt > 0, np.maximum(2 * aw, 0.5 * r), 0)),
+                                           r * 2.0 ** 10)
     # weights move in powers of two: the system matrix (and its factorization) changes only when
     # a weight doubles, not at every iteration
     if len(dev) > QUANTIZE_WEIGHTS_ABOVE:
         w = np.where(w > 1, 2.0 ** np.floor(np.log2(np.maximum(w, 1.0))), 0.0)
-    eng.vertex_weight = np.minimum(np.maximum(eng.vertex_weight, w), 2.0 ** 14)
+    eng.vertex_weight = np.minimum(np.maximum(eng.vertex_weight, w), r * 2.0 ** 14)
 
 
 def n_to_add(gap: np.ndarray, eps: float, k: int, max_classes: int) -> int:

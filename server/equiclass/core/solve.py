@@ -182,6 +182,42 @@ class GlobalSolver:
         return Xn
 
 
+def placed_targets(a, b, lab, code, keep, c, e1, e2, n0, nc, pull: float, adaptive: bool):
+    """Steps 2 of the outer iteration: every kept face's canonical triangle placed on it by the
+    best rigid motion (eq. 1; other faces keep their own shape), in 3D, then rotated about its
+    centroid toward a target normal (section 3.2): with ``adaptive`` the face's own original
+    normal when it has turned away from it, else the closest original point's normal, by the
+    fraction ``adaptive_pull`` gives; otherwise the closest point's normal by ``pull``.
+
+    a (m, 3) complex face coordinates in the frames (c, e1, e2); b (k, 3) classes; lab, code (m,)
+    class and correspondence; keep (m,) bool; n0 (m, 3) original normals, nc (m, 3) normals at
+    the closest points of the centroids.  Returns (m, 3, 3)."""
+    from . import kernels as K
+    if K.AVAILABLE:
+        m_i = np.cross(e1, e2)
+        cx = np.ascontiguousarray
+        return K.targets_k(cx(a, dtype=np.complex128), cx(b, dtype=np.complex128),
+                           cx(lab, dtype=np.int64), cx(code, dtype=np.int64),
+                           cx(keep, dtype=np.bool_), cx(c, dtype=float), cx(e1, dtype=float),
+                           cx(e2, dtype=float), cx(m_i, dtype=float), cx(n0, dtype=float),
+                           cx(nc, dtype=float), float(pull), bool(adaptive), 4.0, 10.0)
+    return placed_targets_np(a, b, lab, code, keep, c, e1, e2, n0, nc, pull, adaptive)
+
+
+def placed_targets_np(a, b, lab, code, keep, c, e1, e2, n0, nc, pull, adaptive):
+    """The numpy form of ``placed_targets`` (the reference of ``kernels.targets_k``)."""
+    from .congruence import place, to_3d
+    m_i = np.cross(e1, e2)
+    q = np.asarray(a, complex).copy()
+    q[keep] = place(a[keep], b[lab[keep]], code[keep])
+    targets = to_3d(q, c, e1, e2)
+    if adaptive:
+        own = (m_i * n0).sum(1) < (m_i * nc).sum(1)
+        nt = np.where(own[:, None], n0, nc)
+        return rotate_toward(targets, m_i, nt, adaptive_pull(m_i, nt, pull))
+    return rotate_toward(targets, m_i, nc, pull)
+
+
 def rotate_toward(tris: np.ndarray, m: np.ndarray, n: np.ndarray, fraction: float) -> np.ndarray:
     """Rotate each triangle about its centroid by ``fraction`` of the angle from normal m to n
     (section 3.2, "rotate the transformed canonical polygon about the axis m x n").

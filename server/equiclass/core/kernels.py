@@ -1,0 +1,565 @@
+"""Compiled kernels of the triangle engine (numba), with the numpy code as their reference.
+
+The numpy forms in ``assign``, ``clustering`` and ``congruence`` are vectorized over faces, but at
+the sizes of real meshes (1k-10k faces, 10-200 classes) most of their time is spent creating small
+temporary arrays, not computing.  The kernels here do the same arithmetic one face at a time:
+
+  pair_distance(a, b, oriented)            D and code of paired rows (face i, class i)
+  pair_gap(a, b, oriented)                 the panel gap of paired rows
+  nearest(a, b, s_b, order, hint, ...)     exact nearest class by D (branch and bound)
+  smallest_gap(a, b, s_b, order, lab, ...) exact smallest-gap class (certification)
+  second_nearest(a, b, s_b, order, lab)    D to the nearest class other than the face's own
+  fit_step(a, labels, b, oriented)         one generalized-Procrustes accumulation
+  frames(X, F)                             the faces' local 2D frames
+  targets(a, b, lab, code, ...)            placed canonical triangles, turned toward a normal
+
+The searches use the two bounds of ``assign`` (|sort e_A - sort e_B|^2 <= 3 D and
+|sort e_A - sort e_B|_inf <= 2 gap) over the classes sorted by their largest side: a face scans
+outward from its own largest side and stops when that coordinate alone leaves the ball, whose
+radius shrinks with the best class found so far.  Ties go to the lower class index, as in the
+numpy form, so the answers are those of brute force (``tests/test_core_kernels.py``).
+
+numba is a dependency; when it cannot be imported (a platform without wheels) or
+``EQUICLASS_NO_COMPILE=1`` is set, ``AVAILABLE`` is False and the callers use the numpy forms.
+Compiled code is cached on disk (``cache=True``): the first run on a machine compiles for a few
+seconds, later processes load it in milliseconds.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+AVAILABLE = False
+if os.environ.get("EQUICLASS_NO_COMPILE", "").strip() not in ("1", "true", "yes"):
+    try:  # pragma: no branch
+        import numba as _nb
+        AVAILABLE = True
+    except Exception:  # no wheel for this platform: the numpy forms are used
+        AVAILABLE = False
+
+# the correspondences of ``congruence.PERMS`` (cyclic ones first, then reversed)
+_PERMS = np.array([[0, 1, 2], [1, 2, 0], [2, 0, 1], [0, 2, 1], [2, 1, 0], [1, 0, 2]], dtype=np.int64)
+
+#: the same slack and rounding allowances as ``assign``
+SLACK = 1e-9
+ROUND = 1e-12
+
+
+if AVAILABLE:
+    njit = _nb.njit(cache=True, nogil=True, error_model="numpy")
+
+    @njit
+    def _d_one(a, i, b, j, nperm):
+        """D and code of face a[i] against class b[j] (the interleaved rot/ref order of the
+        numpy pair kernel: the first maximum wins)."""
+        best = -1.0
+        code = 0
+        for p in range(nperm):
+            sr = 0.0
+            si = 0.0
+            fr = 0.0
+            fi = 0.0
+            for l in range(3):
+                x = a[i, l]
+                y = b[j, _PERMS[p, l]]
+                # a conj(y) and a y
+                sr += x.real * y.real + x.imag * y.imag
+                si += x.imag * y.real - x.real * y.imag
+                fr += x.real * y.real - x.imag * y.imag
+                fi += x.imag * y.real + x.real * y.imag
+            rot = sr * sr + si * si
+            if rot > best:
+                best = rot
+                code = 2 * p
+            if nperm == 6:
+                ref = fr * fr + fi * fi
+                if ref > best:
+                    best = ref
+                    code = 2 * p + 1
+        base = 0.0
+        for l in range(3):
+            x = a[i, l]
+            y = b[j, l]
+            base += x.real * x.real + x.imag * x.imag + y.real * y.real + y.imag * y.imag
+        d = base - 2.0 * np.sqrt(best)
+        if d < 0.0:
+            d = 0.0
+        return d, code
+
+    @njit
+    def _gap_one(a, i, b, j, nperm):
+        """Panel gap of face a[i] with class b[j]: over the allowed correspondences, the
+        least-squares rigid placement with the smallest max vertex distance (ties: the lower
+        code).  Returns gap, sum of squared distances, code."""
+        best_g = np.inf
+        best_d = np.inf
+        best_c = 0
+        nref = 2 if nperm == 6 else 1
+        for p in range(nperm):
+            for refl in range(nref):
+                sr = 0.0
+                si = 0.0
+                for l in range(3):
+                    x = a[i, l]
+                    y = b[j, _PERMS[p, l]]
+                    yr = y.real
+                    yi = -y.imag if refl == 1 else y.imag
+                    sr += x.real * yr + x.imag * yi
+                    si += x.imag * yr - x.real * yi
+                ns = np.sqrt(sr * sr + si * si)
+                if ns > 0.0:
+                    cr = sr / ns
+                    ci = si / ns
+                else:
+                    cr = 1.0
+                    ci = 0.0
+                g = 0.0
+                d = 0.0
+                for l in range(3):
+                    x = a[i, l]
+                    y = b[j, _PERMS[p, l]]
+                    yr = y.real
+                    yi = -y.imag if refl == 1 else y.imag
+                    qr = cr * yr - ci * yi
+                    qi = cr * yi + ci * yr
+                    dr = qr - x.real
+                    di = qi - x.imag
+                    e = dr * dr + di * di
+                    d += e
+                    if e > g:
+                        g = e
+                if g < best_g:
+                    best_g = g
+                    best_d = d
+                    best_c = 2 * p + refl
+        return np.sqrt(best_g), best_d, best_c
+
+    @njit
+    def _sides(a, i, out):
+        s0 = abs(a[i, 1] - a[i, 0])
+        s1 = abs(a[i, 2] - a[i, 1])
+        s2 = abs(a[i, 0] - a[i, 2])
+        # sort three values
+        if s0 > s1:
+            s0, s1 = s1, s0
+        if s1 > s2:
+            s1, s2 = s2, s1
+        if s0 > s1:
+            s0, s1 = s1, s0
+        out[0] = s0
+        out[1] = s1
+        out[2] = s2
+
+    @njit
+    def _start(skey, v):
+        """First position in the ascending keys skey with skey[pos] >= v."""
+        lo = 0
+        hi = len(skey)
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if skey[mid] < v:
+                lo = mid + 1
+            else:
+                hi = mid
+        return lo
+
+    @njit
+    def pair_distance_k(a, b, oriented):
+        m = a.shape[0]
+        nperm = 3 if oriented else 6
+        D = np.empty(m)
+        code = np.empty(m, np.int64)
+        for i in range(m):
+            D[i], code[i] = _d_one(a, i, b, i, nperm)
+        return D, code
+
+    @njit
+    def pair_gap_k(a, b, oriented):
+        m = a.shape[0]
+        nperm = 3 if oriented else 6
+        gap = np.empty(m)
+        d = np.empty(m)
+        code = np.empty(m, np.int64)
+        for i in range(m):
+            gap[i], d[i], code[i] = _gap_one(a, i, b, i, nperm)
+        return gap, d, code
+
+    @njit
+    def nearest_k(a, b, s_sorted, order, hint, oriented):
+        """Exact nearest class by D of every face.  s_sorted (k, 3): the classes' sorted side
+        lengths in the order ``order`` (ascending largest side); hint (m,) int (-1: none)."""
+        m = a.shape[0]
+        k = b.shape[0]
+        nperm = 3 if oriented else 6
+        lab = np.empty(m, np.int64)
+        D = np.empty(m)
+        code = np.empty(m, np.int64)
+        sa = np.empty(3)
+        key = s_sorted[:, 2].copy()
+        evaluated = 0
+        for i in range(m):
+            _sides(a, i, sa)
+            rnd = ROUND * (sa[0] * sa[0] + sa[1] * sa[1] + sa[2] * sa[2])
+            pos = _start(key, sa[2])
+            h = hint[i]
+            if h < 0 or h >= k:
+                # the class nearest in largest side starts the bound
+                h = order[pos] if pos < k else order[k - 1]
+            bd, bc = _d_one(a, i, b, h, nperm)
+            bj = h
+            evaluated += 1
+            lo = pos - 1
+            hi = pos
+            while True:
+                r2 = (3.0 * bd + rnd) * (1.0 + SLACK) ** 2
+                dl = sa[2] - key[lo] if lo >= 0 else np.inf
+                dh = key[hi] - sa[2] if hi < k else np.inf
+                if dl <= dh:
+                    if dl * dl > r2:
+                        break
+                    t = lo
+                    lo -= 1
+                else:
+                    if dh * dh > r2:
+                        break
+                    t = hi
+                    hi += 1
+                j = order[t]
+                if j == h:
+                    continue
+                e0 = sa[0] - s_sorted[t, 0]
+                e1 = sa[1] - s_sorted[t, 1]
+                e2 = sa[2] - s_sorted[t, 2]
+                if e0 * e0 + e1 * e1 + e2 * e2 > r2:
+                    continue
+                dj, cj = _d_one(a, i, b, j, nperm)
+                evaluated += 1
+                if dj < bd or (dj == bd and j < bj):
+                    bd = dj
+                    bc = cj
+                    bj = j
+            lab[i] = bj
+            D[i] = bd
+            code[i] = bc
+        return lab, D, code, evaluated
+
+    @njit
+    def smallest_gap_k(a, b, s_sorted, order, lab0, oriented):
+        """Exact smallest panel gap of every face over all classes (ties: smaller sum of squared
+        distances, then the lower class index), started from the classes lab0 (e.g. nearest by
+        D)."""
+        m = a.shape[0]
+        k = b.shape[0]
+        nperm = 3 if oriented else 6
+        lab = np.empty(m, np.int64)
+        gap = np.empty(m)
+        code = np.empty(m, np.int64)
+        sa = np.empty(3)
+        key = s_sorted[:, 2].copy()
+        for i in range(m):
+            _sides(a, i, sa)
+            rnd = ROUND * (sa[0] * sa[0] + sa[1] * sa[1] + sa[2] * sa[2])
+            h = lab0[i]
+            bg, bd, bc = _gap_one(a, i, b, h, nperm)
+            bj = h
+            pos = _start(key, sa[2])
+            lo = pos - 1
+            hi = pos
+            while True:
+                r = 2.0 * np.sqrt(bg * bg + rnd) * (1.0 + SLACK)
+                dl = sa[2] - key[lo] if lo >= 0 else np.inf
+                dh = key[hi] - sa[2] if hi < k else np.inf
+                if dl <= dh:
+                    if dl > r:
+                        break
+                    t = lo
+                    lo -= 1
+                else:
+                    if dh > r:
+                        break
+                    t = hi
+                    hi += 1
+                j = order[t]
+                if j == h:
+                    continue
+                if abs(sa[0] - s_sorted[t, 0]) > r or abs(sa[1] - s_sorted[t, 1]) > r:
+                    continue
+                gj, dj, cj = _gap_one(a, i, b, j, nperm)
+                if gj < bg or (gj == bg and (dj < bd or (dj == bd and j < bj))):
+                    bg = gj
+                    bd = dj
+                    bc = cj
+                    bj = j
+            lab[i] = bj
+            gap[i] = bg
+            code[i] = bc
+        return lab, gap, code
+
+    @njit
+    def second_nearest_k(a, b, s_sorted, order, labels, oriented):
+        """D of every face to its nearest class other than labels[i] (inf with one class)."""
+        m = a.shape[0]
+        k = b.shape[0]
+        nperm = 3 if oriented else 6
+        out = np.full(m, np.inf)
+        sa = np.empty(3)
+        key = s_sorted[:, 2].copy()
+        for i in range(m):
+            _sides(a, i, sa)
+            rnd = ROUND * (sa[0] * sa[0] + sa[1] * sa[1] + sa[2] * sa[2])
+            own = labels[i]
+            pos = _start(key, sa[2])
+            lo = pos - 1
+            hi = pos
+            bd = np.inf
+            while True:
+                r2 = (3.0 * bd + rnd) * (1.0 + SLACK) ** 2
+                dl = sa[2] - key[lo] if lo >= 0 else np.inf
+                dh = key[hi] - sa[2] if hi < k else np.inf
+                if dl <= dh:
+                    if dl == np.inf or dl * dl > r2:
+                        break
+                    t = lo
+                    lo -= 1
+                else:
+                    if dh * dh > r2:
+                        break
+                    t = hi
+                    hi += 1
+                j = order[t]
+                if j == own:
+                    continue
+                e0 = sa[0] - s_sorted[t, 0]
+                e1 = sa[1] - s_sorted[t, 1]
+                e2 = sa[2] - s_sorted[t, 2]
+                if e0 * e0 + e1 * e1 + e2 * e2 > r2:
+                    continue
+                dj, _ = _d_one(a, i, b, j, nperm)
+                if dj < bd:
+                    bd = dj
+            out[i] = bd
+        return out
+
+    @njit
+    def fit_step_k(a, labels, b, w, oriented):
+        """One generalized-Procrustes step: each member brought into its class's frame (best
+        correspondence, then the best rotation or reflection), weighted sums per class vertex.
+        Returns acc (k, 3) complex and the weights per class (k,)."""
+        m = a.shape[0]
+        k = b.shape[0]
+        nperm = 3 if oriented else 6
+        acc = np.zeros((k, 3), np.complex128)
+        cnt = np.zeros(k)
+        for i in range(m):
+            j = labels[i]
+            _, c = _d_one(a, i, b, j, nperm)
+            p = c // 2
+            refl = c % 2 == 1
+            sr = 0.0
+            si = 0.0
+            for l in range(3):
+                x = a[i, l]
+                y = b[j, _PERMS[p, l]]
+                yi = -y.imag if refl else y.imag
+                sr += x.real * y.real + x.imag * yi
+                si += x.imag * y.real - x.real * yi
+            ns = np.sqrt(sr * sr + si * si)
+            if ns > 0.0:
+                rr = complex(sr / ns, si / ns)
+            else:
+                rr = complex(1.0, 0.0)
+            wi = w[i]
+            for l in range(3):
+                if refl:
+                    est = rr * np.conj(a[i, l])
+                else:
+                    est = np.conj(rr) * a[i, l]
+                acc[j, _PERMS[p, l]] += wi * est
+            cnt[j] += wi
+        return acc, cnt
+
+
+def class_keys(b: np.ndarray):
+    """The classes' sorted side lengths in ascending order of the largest side, and that order."""
+    z = np.asarray(b, complex)
+    s = np.sort(np.abs(z[:, [1, 2, 0]] - z), axis=1)
+    order = np.argsort(s[:, 2], kind="stable").astype(np.int64)
+    return np.ascontiguousarray(s[order]), order
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel, e.g. in a server worker before its first
+    request."""
+    if not AVAILABLE:
+        return
+    rng = np.random.default_rng(0)
+    a = np.ascontiguousarray(rng.normal(size=(4, 3)) + 1j * rng.normal(size=(4, 3)))
+    a -= a.mean(1, keepdims=True)
+    b = a[:2].copy()
+    s, order = class_keys(b)
+    for oriented in (False, True):
+        pair_distance_k(a, a, oriented)
+        pair_gap_k(a, a, oriented)
+        lab, _, _, _ = nearest_k(a, b, s, order, np.full(4, -1, np.int64), oriented)
+        smallest_gap_k(a, b, s, order, lab, oriented)
+        second_nearest_k(a, b, s, order, lab, oriented)
+        fit_step_k(a, lab, b, np.ones(4), oriented)
+    X = rng.normal(size=(4, 3))
+    F = np.array([[0, 1, 2], [0, 2, 3]], np.int64)
+    c, e1, e2, nrm, fa = frames_k(X, F)
+    for adaptive in (False, True):
+        targets_k(fa, fa, np.array([0, 1]), np.array([0, 0]), np.array([True, False]), c, e1, e2,
+                  nrm, nrm, nrm, 0.1, adaptive, 4.0, 10.0)
+
+
+if AVAILABLE:
+    @njit
+    def frames_k(X, F):
+        """Local 2D frames of the faces of (X, F): centroid, e1, e2, unit normal (m, 3) each and
+        the centred complex coordinates a (m, 3) (``congruence.face_frames``)."""
+        m = F.shape[0]
+        c = np.empty((m, 3))
+        e1 = np.empty((m, 3))
+        e2 = np.empty((m, 3))
+        nn = np.empty((m, 3))
+        a = np.empty((m, 3), np.complex128)
+        for i in range(m):
+            p0 = X[F[i, 0]]
+            p1 = X[F[i, 1]]
+            p2 = X[F[i, 2]]
+            for k in range(3):
+                c[i, k] = (p0[k] + p1[k] + p2[k]) / 3.0
+            d1x = p1[0] - p0[0]
+            d1y = p1[1] - p0[1]
+            d1z = p1[2] - p0[2]
+            d2x = p2[0] - p0[0]
+            d2y = p2[1] - p0[1]
+            d2z = p2[2] - p0[2]
+            l1 = np.sqrt(d1x * d1x + d1y * d1y + d1z * d1z)
+            ux = d1x / l1
+            uy = d1y / l1
+            uz = d1z / l1
+            nx = d1y * d2z - d1z * d2y
+            ny = d1z * d2x - d1x * d2z
+            nz = d1x * d2y - d1y * d2x
+            ln = np.sqrt(nx * nx + ny * ny + nz * nz)
+            nx /= ln
+            ny /= ln
+            nz /= ln
+            vx = ny * uz - nz * uy
+            vy = nz * ux - nx * uz
+            vz = nx * uy - ny * ux
+            e1[i, 0] = ux
+            e1[i, 1] = uy
+            e1[i, 2] = uz
+            e2[i, 0] = vx
+            e2[i, 1] = vy
+            e2[i, 2] = vz
+            nn[i, 0] = nx
+            nn[i, 1] = ny
+            nn[i, 2] = nz
+            for l in range(3):
+                q = X[F[i, l]]
+                rx = q[0] - c[i, 0]
+                ry = q[1] - c[i, 1]
+                rz = q[2] - c[i, 2]
+                a[i, l] = complex(rx * ux + ry * uy + rz * uz, rx * vx + ry * vy + rz * vz)
+        return c, e1, e2, nn, a
+
+    @njit
+    def targets_k(a, b, lab, code, keep, c, e1, e2, nrm, n0, nc, base, adaptive, start_deg,
+                  full_deg):
+        """The placed canonical triangles in 3D (eq. 1), rotated about their centroids toward a
+        target normal (section 3.2): ``solve.placed_targets``.  Returns (m, 3, 3)."""
+        m = a.shape[0]
+        out = np.empty((m, 3, 3))
+        q = np.empty(3, np.complex128)
+        for i in range(m):
+            if keep[i]:
+                j = lab[i]
+                p = code[i] // 2
+                refl = code[i] % 2 == 1
+                sr = 0.0
+                si = 0.0
+                for l in range(3):
+                    y = b[j, _PERMS[p, l]]
+                    yi = -y.imag if refl else y.imag
+                    x = a[i, l]
+                    sr += x.real * y.real + x.imag * yi
+                    si += x.imag * y.real - x.real * yi
+                ns = np.sqrt(sr * sr + si * si)
+                if ns > 0.0:
+                    cr = sr / ns
+                    ci = si / ns
+                else:
+                    cr = 1.0
+                    ci = 0.0
+                for l in range(3):
+                    y = b[j, _PERMS[p, l]]
+                    yi = -y.imag if refl else y.imag
+                    q[l] = complex(cr * y.real - ci * yi, cr * yi + ci * y.real)
+            else:
+                for l in range(3):
+                    q[l] = a[i, l]
+            mx = nrm[i, 0]
+            my = nrm[i, 1]
+            mz = nrm[i, 2]
+            if adaptive:
+                own = mx * n0[i, 0] + my * n0[i, 1] + mz * n0[i, 2] < \
+                    mx * nc[i, 0] + my * nc[i, 1] + mz * nc[i, 2]
+                t = n0[i] if own else nc[i]
+            else:
+                t = nc[i]
+            dot = mx * t[0] + my * t[1] + mz * t[2]
+            if dot > 1.0:
+                dot = 1.0
+            elif dot < -1.0:
+                dot = -1.0
+            frac = base
+            if adaptive:
+                ang = np.degrees(np.arccos(dot))
+                ramp = (ang - start_deg) / (full_deg - start_deg)
+                if ramp < 0.0:
+                    ramp = 0.0
+                elif ramp > 1.0:
+                    ramp = 1.0
+                frac = base + (1.0 - base) * ramp
+            ax = my * t[2] - mz * t[1]
+            ay = mz * t[0] - mx * t[2]
+            az = mx * t[1] - my * t[0]
+            s = np.sqrt(ax * ax + ay * ay + az * az)
+            theta = np.arctan2(s, dot) * frac
+            if s > 1e-15:
+                kx = ax / s
+                ky = ay / s
+                kz = az / s
+            else:
+                kx = 0.0
+                ky = 0.0
+                kz = 0.0
+            ct = np.cos(theta)
+            st = np.sin(theta)
+            # the placed triangle in 3D, its centroid, then Rodrigues about it
+            px = np.empty(3)
+            py = np.empty(3)
+            pz = np.empty(3)
+            for l in range(3):
+                px[l] = c[i, 0] + q[l].real * e1[i, 0] + q[l].imag * e2[i, 0]
+                py[l] = c[i, 1] + q[l].real * e1[i, 1] + q[l].imag * e2[i, 1]
+                pz[l] = c[i, 2] + q[l].real * e1[i, 2] + q[l].imag * e2[i, 2]
+            cx = (px[0] + px[1] + px[2]) / 3.0
+            cy = (py[0] + py[1] + py[2]) / 3.0
+            cz = (pz[0] + pz[1] + pz[2]) / 3.0
+            for l in range(3):
+                vx = px[l] - cx
+                vy = py[l] - cy
+                vz = pz[l] - cz
+                kvx = ky * vz - kz * vy
+                kvy = kz * vx - kx * vz
+                kvz = kx * vy - ky * vx
+                kdv = kx * vx + ky * vy + kz * vz
+                out[i, l, 0] = cx + vx * ct + kvx * st + kx * kdv * (1.0 - ct)
+                out[i, l, 1] = cy + vy * ct + kvy * st + ky * kdv * (1.0 - ct)
+                out[i, l, 2] = cz + vz * ct + kvz * st + kz * kdv * (1.0 - ct)
+        return out

@@ -1,0 +1,142 @@
+"""The compiled kernels compute what their numpy forms compute, and the engine without them
+(no numba, or EQUICLASS_NO_COMPILE=1) still gives a certified answer."""
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from equiclass.core import assign as A
+from equiclass.core import clustering as C
+from equiclass.core import kernels as K
+from equiclass.core import solve as S
+from equiclass.core.congruence import face_frames_np, planar_coords
+
+pytestmark = pytest.mark.skipif(not K.AVAILABLE, reason="numba is not installed")
+
+
+def _tris(rng, m):
+    return planar_coords(rng.normal(size=(m, 3, 3)))
+
+
+def _classes(rng, k, near=None):
+    b = planar_coords(rng.normal(size=(k, 3, 2)) * rng.uniform(0.5, 1.5))
+    if near is not None and len(near):
+        j = rng.integers(0, len(near), size=min(len(near), 8))
+        b = np.concatenate([b, near[j] * np.exp(1j * rng.uniform(0, 6.3)) + 1e-4 * rng.normal()])
+    return b
+
+
+@settings(max_examples=50, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), m=st.integers(1, 200), oriented=st.booleans())
+def test_pair_kernels_equal_numpy(seed, m, oriented):
+    rng = np.random.default_rng(seed)
+    a, b = _tris(rng, m), _tris(rng, m)
+    D, code = A.pair_distance(a, b, oriented)
+    D0, code0 = A.pair_distance_np(a, b, oriented)
+    np.testing.assert_allclose(D, D0, rtol=1e-9, atol=1e-12)
+    # the code may differ only where two correspondences tie to rounding
+    assert (code == code0).mean() > 0.99 or m < 100
+    gap, d, gcode = A.pair_gap(a, b, oriented)
+    gap0, d0, _ = A.pair_gap_np(a, b, oriented)
+    np.testing.assert_allclose(gap, gap0, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(d, d0, rtol=1e-9, atol=1e-12)
+    if oriented:
+        assert set(np.unique(gcode)) <= {0, 2, 4} and set(np.unique(code)) <= {0, 2, 4}
+    # a triangle against itself, moved rigidly and relabelled: D and gap 0
+    rot = a * np.exp(1j * rng.uniform(0, 6.3, size=(m, 1)))
+    Dz, _ = A.pair_distance(rot[:, [1, 2, 0]], a, oriented)
+    gz, _, _ = A.pair_gap(rot[:, [1, 2, 0]], a, oriented)
+    scale = (np.abs(a) ** 2).sum(1)
+    assert np.all(Dz <= 1e-10 * scale) and np.all(gz <= 1e-6 * np.sqrt(scale))
+
+
+@settings(max_examples=50, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), m=st.integers(1, 250), k=st.integers(1, 80),
+       oriented=st.booleans(), near=st.booleans(), with_hint=st.booleans())
+def test_compiled_searches_equal_the_tree_searches(seed, m, k, oriented, near, with_hint):
+    rng = np.random.default_rng(seed)
+    a = _tris(rng, m)
+    b = _classes(rng, k, a if near else None)
+    hint = rng.integers(-1, len(b) + 2, size=m) if with_hint else None
+    fast, tree = A.ClassIndex(b, oriented), A.ClassIndex(b, oriented, compiled=False)
+    assert fast.compiled and not tree.compiled
+    lab, D, code = fast.nearest(a, hint)
+    lab0, D0, code0 = tree.nearest(a, hint)
+    np.testing.assert_allclose(D, D0, rtol=1e-9, atol=1e-12)
+    # equal labels, except where two classes are equally near to rounding
+    diff = lab != lab0
+    if diff.any():
+        Dm = A.pair_distance_np(a[diff], b[lab[diff]], oriented)[0]
+        Dm0 = A.pair_distance_np(a[diff], b[lab0[diff]], oriented)[0]
+        np.testing.assert_allclose(Dm, Dm0, rtol=1e-9, atol=1e-12)
+    g, gg, _ = fast.smallest_gap(a)
+    g0, gg0, _ = tree.smallest_gap(a)
+    np.testing.assert_allclose(gg, gg0, rtol=1e-9, atol=1e-12)
+    if len(b) > 1:
+        np.testing.assert_allclose(fast.second_nearest_D(a, lab0), tree.second_nearest_D(a, lab0),
+                                   rtol=1e-9, atol=1e-12)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), m=st.integers(1, 200), k=st.integers(1, 12),
+       oriented=st.booleans())
+def test_fit_step_equals_numpy(seed, m, k, oriented):
+    rng = np.random.default_rng(seed)
+    a = _tris(rng, m)
+    b = _classes(rng, k)
+    lab = rng.integers(0, k, size=m)
+    w = rng.uniform(0.1, 2.0, size=m)
+    acc, cnt = K.fit_step_k(a, lab, b, w, oriented)
+    acc0, cnt0 = C.fit_step_np(a, lab, b, w, oriented)
+    np.testing.assert_allclose(cnt, cnt0)
+    np.testing.assert_allclose(acc, acc0, rtol=1e-9, atol=1e-9)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), m=st.integers(1, 200), adaptive=st.booleans(),
+       pull=st.sampled_from([0.0, 0.1, 0.5]))
+def test_frames_and_targets_equal_numpy(seed, m, adaptive, pull):
+    rng = np.random.default_rng(seed)
+    T = rng.normal(size=(m, 3, 3))
+    c, e1, e2, nrm, a = K.frames_k(T.reshape(-1, 3), np.arange(3 * m).reshape(m, 3))
+    c0, e10, e20, a0 = face_frames_np(T)
+    for x, y in ((c, c0), (e1, e10), (e2, e20), (a, a0)):
+        np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(nrm, np.cross(e10, e20), atol=1e-9)
+    b = _classes(rng, 5)
+    lab = rng.integers(0, 5, size=m)
+    code = rng.integers(0, 12, size=m)
+    keep = rng.random(m) < 0.8
+    n0 = rng.normal(size=(m, 3))
+    n0 /= np.linalg.norm(n0, axis=1, keepdims=True)
+    nc = nrm + 0.2 * rng.normal(size=(m, 3))
+    nc /= np.linalg.norm(nc, axis=1, keepdims=True)
+    t = S.placed_targets(a, b, lab, code, keep, c, e1, e2, n0, nc, pull, adaptive)
+    t0 = S.placed_targets_np(a0, b, lab, code, keep, c0, e10, e20, n0, nc, pull, adaptive)
+    np.testing.assert_allclose(t, t0, rtol=1e-8, atol=1e-8)
+
+
+def test_the_engine_without_compiled_kernels_is_certified_and_close():
+    """The numpy fallback (a platform without numba wheels) is a full engine, not a stub."""
+    code = (
+        "import json, equiclass\n"
+        "from equiclass.core import kernels, examples\n"
+        "V, F = examples.paraboloid_dome(12)\n"
+        "r = equiclass.discretize(V, F, tolerance=0.1)\n"
+        "print(json.dumps([kernels.AVAILABLE, r.stats['converged'], r.stats['classes'],"
+        " r.stats['max_gap_percent']]))\n")
+    out = {}
+    for flag in ("0", "1"):
+        env = dict(os.environ, EQUICLASS_NO_COMPILE=flag)
+        p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                           timeout=300)
+        assert p.returncode == 0, p.stderr
+        out[flag] = json.loads(p.stdout.strip().splitlines()[-1])
+    assert out["0"][0] is True and out["1"][0] is False
+    for flag in ("0", "1"):
+        assert out[flag][1] is True and out[flag][3] <= 0.1 + 1e-9
+    assert abs(out["0"][2] - out["1"][2]) <= 2
