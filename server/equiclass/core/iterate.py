@@ -7,8 +7,9 @@ One outer iteration:
      toward the original normal (section 3.2; ``adaptive_pull`` turns tilting faces back harder);
   3. one global sparse solve (``solve.GlobalSolver``) for new vertex positions;
   4. measure: max panel gap, deviation from the original, normal change; raise the closeness of
-     vertices that near their deviation target or whose faces tilt; when progress stalls, add
-     classes at the worst faces.
+     vertices that near their deviation target or whose faces tilt; near the tolerance, weigh
+     the faces still over it more in the next solve (the tolerance is a max, the solve a sum:
+     ``_focus``); when progress stalls, add classes at the worst faces.
 
 Which passes run, in which order and why, is ``schedule.py``; building the Result is
 ``pipeline.py``.  Everything here works on plain arrays.
@@ -39,6 +40,14 @@ QUANTIZE_WEIGHTS_ABOVE = 30_000
 #: reference meshes, but the counts became less stable under a x1000 rescaling: 5 vs 7 on the
 #: dome; kept on)
 REASSIGN_AFTER_FIT = True
+#: largest matching weight of a face over the tolerance (``_focus``; 1 = off).  Measured with
+#: the loose climb and the merge of both candidates (classes before -> after): tensile 11 -> 9,
+#: BubbleShell 60 -> 55, Taut 62 -> 56, spot 24 -> 20, dome 9 -> 8 (4 and 16 were worse on
+#: tensile: 10 and 12).  Off past QUANTIZE_WEIGHTS_ABOVE vertices, where a changed weight costs
+#: a refactorization.
+FOCUS_MAX = 8.0
+#: reweighting starts when at most this share of the faces is over the tolerance
+FOCUS_SHARE = 0.05
 
 
 class Cancelled(Exception):
@@ -212,6 +221,7 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
     best = st
     since_add = 0
     recent: list = []
+    focus = np.ones(len(F))   # per-face matching weights of the min-max step (FOCUS)
     c, e1, e2, a = face_frames(X[F])
     lab, _, code = assign(a, b, oriented, st.labels)
     d2v, pv, _ = eng.proj.closest(X)
@@ -249,7 +259,7 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
         tb = eng.proj.closest_on_boundary(X[eng.boundary]) if len(eng.boundary) else None
         terms = SolveTerms(free=eng.free, boundary=eng.boundary, alpha=eng.alpha,
                            beta=opts.boundary, vertex_weight=eng.vertex_weight,
-                           face_weight=np.where(custom, 0.0, 1.0),
+                           face_weight=np.where(custom, 0.0, focus),
                            anchor_weight=eng.anchor_weight, anchor=eng.V0)
         X = eng.solver.solve(X, targets, terms, pv, pc, tb)
         # 4. measure: gap of the best placement of each face's nearest class
@@ -261,6 +271,8 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
         tilt = normal_change(eng.n0, e1, e2)
         max_gap, max_dev, max_normal = float(gap.max()), float(dev.max()), float(tilt.max())
         _adapt_weights(eng, dev, tilt)
+        if FOCUS_MAX > 1 and len(X) <= QUANTIZE_WEIGHTS_ABOVE:
+            focus = _focus(focus, gap, eng.eps)
         eng.record(len(b), max_gap, max_dev)
         cur = State(X.copy(), b.copy(), lab.copy(), custom.copy(), max_gap, max_dev, max_normal,
                     eng.iterations)
@@ -294,6 +306,16 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
                 since_add = 0
                 recent = []
     return best, eng.reached(best)
+
+
+def _focus(w: np.ndarray, gap: np.ndarray, eps: float) -> np.ndarray:
+    """Min-max, not least squares (ours): the tolerance is a max over faces, the solve's energy
+    a sum.  Near the tolerance (few faces over it) the faces over it weigh twice as much at each
+    iteration (up to FOCUS_MAX), the others return to 1 (Lawson-style reweighting)."""
+    over = gap > eps
+    if over.mean() > FOCUS_SHARE:
+        return np.ones_like(w) if (w != 1).any() else w
+    return np.where(over, np.minimum(2.0 * w, FOCUS_MAX), np.maximum(1.0, 0.5 * w))
 
 
 def _adapt_weights(eng: Engine, dev: np.ndarray, tilt: np.ndarray) -> None:

@@ -19,21 +19,30 @@ history, the preview plot and the Hops report can show which state was kept):
             more patient climb capped at one class fewer; kept only when it reaches the tolerance
             with fewer classes (the count the paper's loop ends with depends on when classes are
             added).
-  fallback  When the climb did not reach the tolerance, or needs 85% or more of the baseline's
-            classes, the undisturbed surface with the baseline's classes goes on instead: merging
-            from it, with the whole deviation budget left, was measured to end with fewer classes
-            (Xochimilco: 53 against 59-62).
-  merge     Remove classes one at a time, most promising first; each trial is a short
-            re-optimization that stops as soon as it is clearly failing; a removal is kept when
-            the tolerance holds.  The paper only adds classes.
+  loose     When the kept state used less than half the deviation budget (``max_deviation``,
+            else twice the tolerance): the climb again from ``start``, with fresh weights, a
+            third of the closeness and the budget as a hard limit (a vertex that nears its
+            target is still held as hard as at full closeness), capped at one class fewer and
+            at 3x the first climb's iterations.  It replaces the climb's state when it reaches
+            the tolerance with fewer classes.  The deviation buys classes (inspired_mesh 10 -> 5,
+            Manta 25 -> 13, dome 9 -> 5), so where the surface may move further it moves.
+  baseline  When the optimizer did not reach the tolerance, or needs 75% or more of the
+            classes of clustering alone, the undisturbed surface with the baseline's classes is
+            a candidate too (merging from it, with the whole deviation budget left, was measured
+            to end with fewer classes: Xochimilco 58 against 60); from 85% on it is the only one.
+  merge     Every candidate, each with its own weights: remove classes one at a time, most
+            promising first; each trial is a short re-optimization that stops as soon as it is
+            clearly failing; a removal is kept when the tolerance holds.  The fewest classes
+            win (then the smaller deviation).  The paper only adds classes.
   custom    (``max_custom`` > 0) Spend the one-off panel budget on the smallest classes.
 
-A warm start (``initial=``, a slider step in Grasshopper) starts the climb from the previous
-result instead of from one class, skips the baseline and the restart, and ends its merge pass at
-the first failed removal: it answers a step of the tolerance, not a new design.
   guard     The returned state keeps every limit (normal change, ``max_deviation``): states that
             break one are never kept, and when no admissible state reached the tolerance the best
             admissible one is returned (the undisturbed mesh at worst), not converged.
+
+A warm start (``initial=``, a slider step in Grasshopper) starts the climb from the previous
+result instead of from one class, skips the baseline, the restart and the loose climb, and
+ends its merge pass at the first failed removal: it answers a step of the tolerance, not a new design.
 """
 from __future__ import annotations
 
@@ -56,6 +65,14 @@ CLIMB_PATIENCE = 4
 BASELINE_MAX_WORK = 4e6
 #: the undisturbed surface is preferred when the optimizer needs this share of its classes
 BASELINE_PREFERRED = 0.85
+#: the loose climb runs when the kept state used less than this share of the deviation budget
+LOOSE_BELOW = 0.5
+#: its closeness, relative to ``closeness``
+LOOSE_CLOSENESS = 0.3
+#: its iterations, relative to the first climb's
+LOOSE_ITERATIONS = 3.0
+#: clustering alone is merged too when the optimizer's state needs this share of its classes
+BASELINE_CONSIDER = 0.75
 
 
 @dataclass
@@ -124,6 +141,7 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
                        "max_gap": st.max_gap, "reached": True}]
         return out
     kept = "warm start" if warm is not None else "start"
+    climb_iterations = 0
     snapshots: list = []
     climb_cap = opts.max_classes if k_base is None else max(1, min(opts.max_classes, k_base - 1))
     if not reached and (k_base is None or k_base > 1):
@@ -137,6 +155,7 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
             note = ("max_classes reached" if climb_cap == opts.max_classes
                     else "as many classes as clustering alone")
         P.end(d, st, reached, note)
+        climb_iterations = d["iterations"]
 
     # restart from a good state ----------------------------------------------------------------
     if reached and opts.restarts and st.k > 2 and snapshots and warm is None:
@@ -154,29 +173,70 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
             if ok and alt.k < st.k:
                 st, kept = alt, "restart"
 
-    # the undisturbed surface when the optimizer did not beat clustering alone clearly ---------
-    # (within 15% of its classes: merging from the undisturbed surface, with the whole deviation
-    # budget left, was measured to end with fewer classes than merging from the optimized one)
-    fell_back = False
+    # loose: the climb again, spending the deviation budget ------------------------------------
+    main = _context(eng)
+    rejected = (eng.rejected_b, eng.rejected_gap)
+    cands = []      # (pass that produced it, state, engine context to merge it in)
+    if reached:
+        cands.append((kept, st, main))
+    if reached and warm is None and st.k > 2 and st.max_dev < LOOSE_BELOW * eng.dev_budget \
+            and not eng.out_of_time():
+        _set_context(eng, (np.ones_like(eng.vertex_weight), np.zeros_like(eng.anchor_weight),
+                           LOOSE_CLOSENESS * opts.closeness, eng.dev_budget))
+        d = P.start("loose")
+        alt, ok = iterate(eng, start, max(20, int(LOOSE_ITERATIONS * climb_iterations)),
+                          patience=CLIMB_PATIENCE, max_classes=st.k - 1)
+        P.end(d, alt, ok)
+        if ok and alt.k < st.k:
+            cands = [("loose", alt, _context(eng))]
+        _set_context(eng, main)
+
+    # clustering alone, merged too, when the optimizer did not beat it clearly ------------------
+    # (merging from the undisturbed surface, with the whole deviation budget left, was measured
+    # to end with fewer classes than merging from the optimized one: Xochimilco 58 against 60)
     k_opt, reached_opt = st.k, reached
-    if base is not None and (not reached or st.k >= BASELINE_PREFERRED * k_base):
+    if base is not None and (not cands or cands[0][1].k >= BASELINE_CONSIDER * k_base):
         b, lab, gap = base
-        st = State(V0.copy(), b, lab, none, float(gap.max()), 0.0, 0.0, eng.iterations)
-        reached, fell_back, kept = True, True, "baseline"
+        bst = State(V0.copy(), b, lab, none, float(gap.max()), 0.0, 0.0, eng.iterations)
+        eng.pass_name = "baseline"
+        eng.record(bst.k, bst.max_gap, 0.0)
         P.items.append({"pass": "baseline", "first_iteration": eng.iterations,
-                        "last_iteration": eng.iterations, "iterations": 0, "classes": st.k,
-                        "max_gap": st.max_gap, "reached": True,
+                        "last_iteration": eng.iterations, "iterations": 0, "classes": bst.k,
+                        "max_gap": bst.max_gap, "reached": True,
                         "note": "clustering alone, no vertex moved"})
+        # the optimizer's state is not merged when it needs nearly as many classes
+        if cands and cands[0][1].k >= BASELINE_PREFERRED * k_base:
+            cands = []
+        cands.insert(0, ("baseline", bst, main))
+        reached = True
 
     # merge -------------------------------------------------------------------------------------
-    if reached and opts.merge and st.k > 1:
-        d = P.start("merge")
-        k_before = st.k
-        # a warm start re-solves a slider step: one failed removal ends its merge pass
-        st = _merge_pass(eng, st, max_failures=1 if warm is not None else opts.merge_trials)
-        P.end(d, st, True, f"{k_before - st.k} classes removed")
-        if st.k < k_before:
-            kept = "merge"
+    # every candidate, each in its own engine context (weights, closeness, limit); the fewest
+    # classes wins (then the smaller deviation, then the first)
+    origin = kept
+    if reached and opts.merge and any(c[1].k > 1 for c in cands):
+        done = []
+        for name, cst, ctx in cands:
+            _set_context(eng, _copy(ctx))
+            first = name
+            if cst.k > 1 and not eng.out_of_time():
+                d = P.start("merge")
+                # a warm start re-solves a slider step: one failed removal ends its merge pass
+                m = _merge_pass(eng, cst, max_failures=1 if warm is not None else opts.merge_trials)
+                P.end(d, m, True, f"{cst.k - m.k} classes removed from the {name} state")
+                if m.k < cst.k:
+                    name, cst = "merge", m
+            done.append((cst.k, cst.max_dev, len(done), name, first, cst, _context(eng)))
+        *_, kept, origin, st, ctx = min(done, key=lambda c: c[:3])
+        cands = [(kept, st, ctx)]
+    elif cands:
+        origin = cands[0][0]
+    if cands:
+        kept, st, ctx = cands[0]
+        # the pass's weights and closeness go on (custom panels); the limit is the user's again
+        _set_context(eng, (ctx[0], ctx[1], ctx[2], main[3]))
+    fell_back = origin == "baseline"
+    eng.rejected_b, eng.rejected_gap = rejected
 
     # custom panels -----------------------------------------------------------------------------
     if reached and opts.max_custom > 0:
@@ -210,6 +270,20 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
             out.warnings.append(f"clustering alone reaches the tolerance with {k_base} classes "
                                 f"({got}), so no vertex was moved")
     return out
+
+
+def _context(eng: Engine) -> tuple:
+    """What a pass changes in the engine besides the iteration count: the per-vertex closeness
+    and anchor weights, the closeness of the pass and the deviation limit it keeps."""
+    return (eng.vertex_weight, eng.anchor_weight, eng.closeness, eng.dev_limit)
+
+
+def _copy(ctx: tuple) -> tuple:
+    return (ctx[0].copy(), ctx[1].copy(), ctx[2], ctx[3])
+
+
+def _set_context(eng: Engine, ctx: tuple) -> None:
+    eng.vertex_weight, eng.anchor_weight, eng.closeness, eng.dev_limit = ctx
 
 
 def _merge_order(eng: Engine, st: State) -> list:
