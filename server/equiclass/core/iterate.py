@@ -113,6 +113,8 @@ class Engine:
     #: it, and vertices that near their deviation target are still held as hard as at
     #: ``opts.closeness`` (``_adapt_weights``)
     closeness: Optional[float] = None
+    #: vertices past this share of their deviation target are held closer (``_adapt_weights``)
+    hold_from: float = 0.5
 
     @property
     def dev_budget(self) -> float:
@@ -224,7 +226,9 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
     focus = np.ones(len(F))   # per-face matching weights of the min-max step (FOCUS)
     c, e1, e2, a = face_frames(X[F])
     lab, _, code = assign(a, b, oriented, st.labels)
-    d2v, pv, _ = eng.proj.closest(X)
+    # tracked queries (vertices, centroids) walk from their previous closest faces; reported
+    # and certified deviations are measured exactly (``measure``, ``pipeline.certify``)
+    d2v, pv, _ = eng.proj.closest(X, track="vertices", exact=True)
     for it in range(n_iter):
         eng.check_cancel()
         if eng.out_of_time():
@@ -252,7 +256,7 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
         # (the reported normal change is against the face's own original normal: the adaptive
         # pull turns a face there when it has turned away from it, else toward the closest
         # point's normal)
-        _, pc, nc = eng.proj.closest(c)
+        _, pc, nc = eng.proj.closest(c, track="centroids")
         targets = placed_targets(a, b, lab, code, keep, c, e1, e2, eng.n0, nc, opts.normal_pull,
                                  opts.adaptive_pull)
         # 3. global solve
@@ -266,7 +270,7 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
         lab, gap, (c, e1, e2, a), code = evaluate(X, F, b, oriented, custom, hint=lab,
                                                   eps=eng.eps)
         lab = np.where(custom, 0, lab)
-        d2v, pv, _ = eng.proj.closest(X)
+        d2v, pv, _ = eng.proj.closest(X, track="vertices")
         dev = np.sqrt(np.maximum(d2v, 0))
         tilt = normal_change(eng.n0, e1, e2)
         max_gap, max_dev, max_normal = float(gap.max()), float(dev.max()), float(tilt.max())
@@ -319,8 +323,8 @@ def _focus(w: np.ndarray, gap: np.ndarray, eps: float) -> np.ndarray:
 
 
 def _adapt_weights(eng: Engine, dev: np.ndarray, tilt: np.ndarray) -> None:
-    """Bounded deviation and no jagged panels (ours): vertices past half their deviation target
-    are held closer to the surface; faces turned past max_tilt degrees hold their vertices closer
+    """Bounded deviation and no jagged panels (ours): vertices past ``hold_from`` (half) of their
+    deviation target are held closer to the surface; faces turned past max_tilt degrees hold their vertices closer
     and stop sliding (on a rough surface a vertex that slides onto other facets tilts its faces
     while staying on the surface).  Weights only grow within a run of passes."""
     opts = eng.opts
@@ -328,7 +332,7 @@ def _adapt_weights(eng: Engine, dev: np.ndarray, tilt: np.ndarray) -> None:
     # weights are relative to the running pass's closeness: in a looser pass (eng.closeness
     # below opts.closeness) a vertex that nears its target is held as hard as at opts.closeness
     r = opts.closeness / eng.alpha if eng.alpha > 0 else 1.0
-    over = dev / (0.5 * eng.dev_target)
+    over = dev / (eng.hold_from * eng.dev_target)
     w = np.where(over > 1, r * over ** 2, 0)
     if opts.max_tilt > 0:
         bad = tilt > opts.max_tilt

@@ -67,8 +67,11 @@ BASELINE_MAX_WORK = 4e6
 BASELINE_PREFERRED = 0.85
 #: the loose climb runs when the kept state used less than this share of the deviation budget
 LOOSE_BELOW = 0.5
-#: its closeness, relative to ``closeness``
-LOOSE_CLOSENESS = 0.3
+#: the loose climbs: closeness (relative to ``closeness``) and the share of the deviation target
+#: past which vertices are held closer (the climb: 1 and 0.5).  Two, because the count each ends
+#: with depends on its path (inspired_mesh 5 and 4, dome 5 and 6, Manta 13 and 15 classes); the
+#: second is capped at one class fewer than the best so far
+LOOSE = ((0.3, 0.5), (0.3, 0.7))
 #: its iterations, relative to the first climb's
 LOOSE_ITERATIONS = 3.0
 #: clustering alone is merged too when the optimizer's state needs this share of its classes
@@ -179,17 +182,20 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
     cands = []      # (pass that produced it, state, engine context to merge it in)
     if reached:
         cands.append((kept, st, main))
-    if reached and warm is None and st.k > 2 and st.max_dev < LOOSE_BELOW * eng.dev_budget \
-            and not eng.out_of_time():
-        _set_context(eng, (np.ones_like(eng.vertex_weight), np.zeros_like(eng.anchor_weight),
-                           LOOSE_CLOSENESS * opts.closeness, eng.dev_budget))
-        d = P.start("loose")
-        alt, ok = iterate(eng, start, max(20, int(LOOSE_ITERATIONS * climb_iterations)),
-                          patience=CLIMB_PATIENCE, max_classes=st.k - 1)
-        P.end(d, alt, ok)
-        if ok and alt.k < st.k:
-            cands = [("loose", alt, _context(eng))]
-        _set_context(eng, main)
+    if reached and warm is None and st.k > 2 and st.max_dev < LOOSE_BELOW * eng.dev_budget:
+        for closeness, hold_from in LOOSE:
+            best = cands[0][1]
+            if best.k <= 2 or eng.out_of_time():
+                break
+            _set_context(eng, (np.ones_like(eng.vertex_weight), np.zeros_like(eng.anchor_weight),
+                               closeness * opts.closeness, eng.dev_budget, hold_from))
+            d = P.start("loose")
+            alt, ok = iterate(eng, start, max(20, int(LOOSE_ITERATIONS * climb_iterations)),
+                              patience=CLIMB_PATIENCE, max_classes=best.k - 1)
+            P.end(d, alt, ok, f"closeness x{closeness:g}, held from {hold_from:g} of the target")
+            if ok and alt.k < best.k:
+                cands = [("loose", alt, _context(eng))]
+            _set_context(eng, main)
 
     # clustering alone, merged too, when the optimizer did not beat it clearly ------------------
     # (merging from the undisturbed surface, with the whole deviation budget left, was measured
@@ -234,7 +240,7 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
     if cands:
         kept, st, ctx = cands[0]
         # the pass's weights and closeness go on (custom panels); the limit is the user's again
-        _set_context(eng, (ctx[0], ctx[1], ctx[2], main[3]))
+        _set_context(eng, ctx[:3] + (main[3], ctx[4]))
     fell_back = origin == "baseline"
     eng.rejected_b, eng.rejected_gap = rejected
 
@@ -275,15 +281,15 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
 def _context(eng: Engine) -> tuple:
     """What a pass changes in the engine besides the iteration count: the per-vertex closeness
     and anchor weights, the closeness of the pass and the deviation limit it keeps."""
-    return (eng.vertex_weight, eng.anchor_weight, eng.closeness, eng.dev_limit)
+    return (eng.vertex_weight, eng.anchor_weight, eng.closeness, eng.dev_limit, eng.hold_from)
 
 
 def _copy(ctx: tuple) -> tuple:
-    return (ctx[0].copy(), ctx[1].copy(), ctx[2], ctx[3])
+    return (ctx[0].copy(), ctx[1].copy()) + ctx[2:]
 
 
 def _set_context(eng: Engine, ctx: tuple) -> None:
-    eng.vertex_weight, eng.anchor_weight, eng.closeness, eng.dev_limit = ctx
+    eng.vertex_weight, eng.anchor_weight, eng.closeness, eng.dev_limit, eng.hold_from = ctx
 
 
 def _merge_order(eng: Engine, st: State) -> list:
