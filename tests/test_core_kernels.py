@@ -140,3 +140,30 @@ def test_the_engine_without_compiled_kernels_is_certified_and_close():
     for flag in ("0", "1"):
         assert out[flag][1] is True and out[flag][3] <= 0.1 + 1e-9
     assert abs(out["0"][2] - out["1"][2]) <= 2
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(3, 14), amp=st.floats(0.0, 2.0),
+       move=st.sampled_from([1e-4, 1e-2, 0.2]))
+def test_tracked_closest_points_are_on_the_surface_and_exact_where_smooth(seed, n, amp, move):
+    from equiclass.core import examples
+    from equiclass.core.solve import SurfaceProjector
+    rng = np.random.default_rng(seed)
+    V, F = examples.wavy_sheet(n, size=10.0, amp=amp)
+    proj = SurfaceProjector(V, F)
+    P = V[F].mean(1)
+    proj.closest(P, track="c", exact=True)
+    Q = P + rng.normal(size=P.shape) * move
+    d2, C, nrm = proj.closest(Q, track="c")
+    d2t, Ct, nt = proj.closest(Q)
+    # every answer is a point of the surface: never closer than the exact closest point
+    back, _, _ = proj.closest(C)
+    assert np.all(back <= 1e-18 + 1e-12 * np.abs(C).max() ** 2)
+    assert np.all(d2 >= d2t - 1e-12)
+    np.testing.assert_allclose(d2, (np.linalg.norm(Q - C, axis=1)) ** 2, rtol=1e-9, atol=1e-15)
+    if move <= 1e-2:      # small motion on a smooth sheet: the walk finds the exact point
+        np.testing.assert_allclose(d2, d2t, rtol=1e-9, atol=1e-15)
+    # a walk that may not step answers from the tree
+    proj.WALK_STEPS = 0
+    d2z, _, _ = proj.closest(Q + 0.3, track="c")
+    np.testing.assert_allclose(d2z, proj.closest(Q + 0.3)[0], rtol=1e-9, atol=1e-15)

@@ -12,6 +12,7 @@ temporary arrays, not computing.  The kernels here do the same arithmetic one fa
   fit_step(a, labels, b, oriented)         one generalized-Procrustes accumulation
   frames(X, F)                             the faces' local 2D frames
   targets(a, b, lab, code, ...)            placed canonical triangles, turned toward a normal
+  closest_walk(V, F, ..., P, hint)         closest points on the surface from a previous answer
 
 The searches use the two bounds of ``assign`` (|sort e_A - sort e_B|^2 <= 3 D and
 |sort e_A - sort e_B|_inf <= 2 gap) over the classes sorted by their largest side: a face scans
@@ -408,6 +409,10 @@ def warm_up() -> None:
     X = rng.normal(size=(4, 3))
     F = np.array([[0, 1, 2], [0, 2, 3]], np.int64)
     c, e1, e2, nrm, fa = frames_k(X, F)
+    vf_ptr = np.array([0, 2, 3, 5, 6], np.int64)
+    vf_idx = np.array([0, 1, 0, 0, 1, 1], np.int64)
+    TT = np.array([[-1, -1, 1], [0, -1, -1]], np.int64)
+    closest_walk_k(X, F, vf_ptr, vf_idx, TT, X[:2] + 0.01, np.array([0, 1], np.int64), 8)
     for adaptive in (False, True):
         targets_k(fa, fa, np.array([0, 1]), np.array([0, 0]), np.array([True, False]), c, e1, e2,
                   nrm, nrm, nrm, 0.1, adaptive, 4.0, 10.0)
@@ -563,3 +568,153 @@ if AVAILABLE:
                 out[i, l, 1] = cy + vy * ct + kvy * st + ky * kdv * (1.0 - ct)
                 out[i, l, 2] = cz + vz * ct + kvz * st + kz * kdv * (1.0 - ct)
         return out
+
+
+if AVAILABLE:
+    @njit
+    def _pt_tri(p, V, F, f, out):
+        """Closest point of triangle f to p (the Voronoi-region tests of Ericson, Real-Time
+        Collision Detection, 5.1.5).  Writes the point into out and returns (squared distance,
+        feature): 0 the interior, 1..3 the vertex F[f, feature - 1], 4..6 the edge from
+        F[f, e] to F[f, e + 1] with e = feature - 4."""
+        ia = F[f, 0]
+        ib = F[f, 1]
+        ic = F[f, 2]
+        a0, a1, a2 = V[ia, 0], V[ia, 1], V[ia, 2]
+        b0, b1, b2 = V[ib, 0], V[ib, 1], V[ib, 2]
+        c0, c1, c2 = V[ic, 0], V[ic, 1], V[ic, 2]
+        p0, p1, p2 = p[0], p[1], p[2]
+        abx = b0 - a0
+        aby = b1 - a1
+        abz = b2 - a2
+        acx = c0 - a0
+        acy = c1 - a1
+        acz = c2 - a2
+        apx = p0 - a0
+        apy = p1 - a1
+        apz = p2 - a2
+        d1 = abx * apx + aby * apy + abz * apz
+        d2 = acx * apx + acy * apy + acz * apz
+        feat = 0
+        if d1 <= 0.0 and d2 <= 0.0:
+            out[0], out[1], out[2] = a0, a1, a2
+            feat = 1
+        else:
+            bpx = p0 - b0
+            bpy = p1 - b1
+            bpz = p2 - b2
+            d3 = abx * bpx + aby * bpy + abz * bpz
+            d4 = acx * bpx + acy * bpy + acz * bpz
+            if d3 >= 0.0 and d4 <= d3:
+                out[0], out[1], out[2] = b0, b1, b2
+                feat = 2
+            else:
+                vc = d1 * d4 - d3 * d2
+                if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0 and d1 - d3 > 0.0:
+                    v = d1 / (d1 - d3)
+                    out[0], out[1], out[2] = a0 + v * abx, a1 + v * aby, a2 + v * abz
+                    feat = 4          # edge a-b
+                else:
+                    cpx = p0 - c0
+                    cpy = p1 - c1
+                    cpz = p2 - c2
+                    d5 = abx * cpx + aby * cpy + abz * cpz
+                    d6 = acx * cpx + acy * cpy + acz * cpz
+                    if d6 >= 0.0 and d5 <= d6:
+                        out[0], out[1], out[2] = c0, c1, c2
+                        feat = 3
+                    else:
+                        vb = d5 * d2 - d1 * d6
+                        if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0 and d2 - d6 > 0.0:
+                            w = d2 / (d2 - d6)
+                            out[0], out[1], out[2] = a0 + w * acx, a1 + w * acy, a2 + w * acz
+                            feat = 6      # edge c-a
+                        else:
+                            va = d3 * d6 - d5 * d4
+                            if va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0 and \
+                                    (d4 - d3) + (d5 - d6) > 0.0:
+                                w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+                                out[0] = b0 + w * (c0 - b0)
+                                out[1] = b1 + w * (c1 - b1)
+                                out[2] = b2 + w * (c2 - b2)
+                                feat = 5  # edge b-c
+                            else:
+                                den = va + vb + vc
+                                if den != 0.0 and np.isfinite(den):
+                                    v = vb / den
+                                    w = vc / den
+                                    out[0] = a0 + abx * v + acx * w
+                                    out[1] = a1 + aby * v + acy * w
+                                    out[2] = a2 + abz * v + acz * w
+                                    feat = 0
+                                else:  # a degenerate triangle: its first vertex
+                                    out[0], out[1], out[2] = a0, a1, a2
+                                    feat = 1
+        dx = p0 - out[0]
+        dy = p1 - out[1]
+        dz = p2 - out[2]
+        return dx * dx + dy * dy + dz * dz, feat
+
+    @njit
+    def closest_walk_k(V, F, vf_ptr, vf_idx, TT, P, hint, max_steps):
+        """Closest points on the surface (V, F) by a walk from each query's previous closest
+        face: a face whose closest point is interior is compared with its three edge
+        neighbours, one whose closest point is an edge or a vertex with every face around that
+        feature's vertices; the walk moves to a strictly closer face until none is.  Every answer
+        is a point of the surface (its distance bounds the true one from above).  ok[i] is False
+        where the walk did not settle within max_steps (the caller asks the AABB tree)."""
+        q = P.shape[0]
+        d2 = np.empty(q)
+        C = np.empty((q, 3))
+        fi = np.empty(q, np.int64)
+        ok = np.ones(q, np.bool_)
+        cp = np.empty(3)
+        cg = np.empty(3)
+        for i in range(q):
+            p = P[i]
+            f = hint[i]
+            best, feat = _pt_tri(p, V, F, f, cp)
+            settled = False
+            for step in range(max_steps):
+                nf = f
+                nb = best
+                nfeat = feat
+                if feat == 0:
+                    for e in range(3):
+                        g = TT[f, e]
+                        if g < 0:
+                            continue
+                        dg, fg = _pt_tri(p, V, F, g, cg)
+                        if dg < nb:
+                            nb, nf, nfeat = dg, g, fg
+                            C[i, 0], C[i, 1], C[i, 2] = cg[0], cg[1], cg[2]
+                else:
+                    if feat <= 3:
+                        v0 = F[f, feat - 1]
+                        v1 = v0
+                    else:
+                        e = feat - 4
+                        v0 = F[f, e]
+                        v1 = F[f, (e + 1) % 3]
+                    for vv in range(2):
+                        v = v0 if vv == 0 else v1
+                        if vv == 1 and v1 == v0:
+                            break
+                        for t in range(vf_ptr[v], vf_ptr[v + 1]):
+                            g = vf_idx[t]
+                            if g == f:
+                                continue
+                            dg, fg = _pt_tri(p, V, F, g, cg)
+                            if dg < nb:
+                                nb, nf, nfeat = dg, g, fg
+                                C[i, 0], C[i, 1], C[i, 2] = cg[0], cg[1], cg[2]
+                if nf == f:
+                    settled = True
+                    break
+                f, best, feat = nf, nb, nfeat
+                cp[0], cp[1], cp[2] = C[i, 0], C[i, 1], C[i, 2]
+            C[i, 0], C[i, 1], C[i, 2] = cp[0], cp[1], cp[2]
+            d2[i] = best
+            fi[i] = f
+            ok[i] = settled
+        return d2, C, fi, ok

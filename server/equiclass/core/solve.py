@@ -48,23 +48,77 @@ class SurfaceProjector:
                 segs += [[lp[i], lp[(i + 1) % len(lp)]] for i in range(len(lp))]
         self.loops = loops
         self.segments = np.asarray(segs, np.int64).reshape(-1, 2)
+        self._tracks: dict = {}
+        self._adj = None
         self.btree = None
         if len(self.segments):
             self.btree = igl.AABB()
             self.btree.init(self.V, self.segments)
 
-    def closest(self, P: np.ndarray):
+    #: a tracked query's walk gives up after this many face steps (the AABB tree answers)
+    WALK_STEPS = 32
+
+    def closest(self, P: np.ndarray, track: Optional[str] = None, exact: bool = False):
         """Closest points on the original surface.  Returns d2 (q,), points (q, 3) and the unit
-        normals (q, 3) of the closest original triangles."""
+        normals (q, 3) of the closest original triangles.
+
+        Without ``track`` (every measurement that is reported or certified) the AABB tree gives
+        the exact answer.  With ``track`` (a name for a set of points that move a little between
+        calls: the vertices, the centroids of one outer iteration) and compiled kernels, each
+        point walks from its previous closest face over the mesh (``kernels.closest_walk_k``),
+        an order of magnitude cheaper; its answers are points of the surface, so the distances
+        bound the exact ones from above, and equal them where the surface is smooth at the scale
+        of the motion.  ``exact`` asks the tree and restarts the track there."""
+        from . import kernels as K
         P = np.ascontiguousarray(P, dtype=np.float64)
-        d2, fi, C = self.tree.squared_distance(self.V, self.F, P)
+        prev = self._tracks.get(track) if track is not None else None
+        if K.AVAILABLE and prev is not None and len(prev) == len(P) and not exact:
+            if self._adj is None:
+                self._adj = _adjacency(self.F, len(self.V))
+            vf_ptr, vf_idx, TT = self._adj
+            d2, C, fi, ok = K.closest_walk_k(self.V, self.F, vf_ptr, vf_idx, TT, P, prev,
+                                             self.WALK_STEPS)
+            if not ok.all():
+                bad = np.flatnonzero(~ok)
+                d2[bad], fi[bad], C[bad] = self._tree_query(P[bad])
+        else:
+            d2, fi, C = self._tree_query(P)
+        if track is not None:
+            self._tracks[track] = np.ascontiguousarray(fi, dtype=np.int64)
         return d2, C, self.fn[fi]
+
+    def _tree_query(self, P):
+        d2, fi, C = self.tree.squared_distance(self.V, self.F, P)
+        return d2, np.asarray(fi, np.int64).reshape(-1), C
 
     def closest_on_boundary(self, P: np.ndarray) -> np.ndarray:
         """(q, 3) closest points on the original boundary polylines (the paper's E_b foot point)."""
         P = np.ascontiguousarray(P, dtype=np.float64)
         _, _, C = self.btree.squared_distance(self.V, self.segments, P)
         return C
+
+
+def _adjacency(F: np.ndarray, n: int):
+    """Vertex -> faces (CSR) and the face across each edge (F[f, e], F[f, e+1]) (-1: none)."""
+    m = len(F)
+    flat = F.reshape(-1)
+    order = np.argsort(flat, kind="stable")
+    vf_idx = (order // 3).astype(np.int64)
+    vf_ptr = np.zeros(n + 1, np.int64)
+    np.cumsum(np.bincount(flat, minlength=n), out=vf_ptr[1:])
+    a = F.reshape(-1)
+    b = np.roll(F, -1, axis=1).reshape(-1)
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    key = lo.astype(np.int64) * n + hi
+    srt = np.argsort(key, kind="stable")
+    ks = key[srt]
+    TT = -np.ones(3 * m, np.int64)
+    same = np.flatnonzero(ks[1:] == ks[:-1])
+    # pairs of half-edges on one edge (a non-manifold edge links its consecutive half-edges)
+    h0, h1 = srt[same], srt[same + 1]
+    TT[h0] = h1 // 3
+    TT[h1] = np.where(TT[h1] < 0, h0 // 3, TT[h1])
+    return vf_ptr, vf_idx, TT.reshape(m, 3)
 
 
 def corner_vertices(vertices: np.ndarray, loops: list, angle_deg: float = 30.0) -> np.ndarray:
@@ -128,6 +182,12 @@ class GlobalSolver:
         self.factorizations = 0
 
     def _factor(self, terms: SolveTerms):
+        """Factor the system of ``terms`` unless it is the one already factored.
+
+        Between class additions only the diagonal changes (the per-vertex closeness and anchor
+        weights grow), so the off-diagonal part (edge matching and centroid closeness, which
+        depend on the face weights and alpha) is assembled once per face-weight set, restricted
+        to the free vertices, and each refactorization only writes the new diagonal into it."""
         aw = terms.anchor_weight
         key = (terms.alpha, terms.beta, terms.vertex_weight.tobytes(), terms.face_weight.tobytes(),
                None if aw is None else aw.tobytes(),
@@ -135,22 +195,37 @@ class GlobalSolver:
         if key == self._key:
             return
         n = self.n
-        wf = np.repeat(terms.face_weight, 3)
-        L = self.G.T @ sp.diags(wf) @ self.G
+        free = terms.free
+        skey = (terms.alpha, terms.face_weight.tobytes(), free.tobytes())
+        if skey != getattr(self, "_skey", None):
+            wf = np.repeat(terms.face_weight, 3)
+            wc = terms.alpha * self.area_w * (terms.face_weight > 0)
+            S = (self.G.T @ sp.diags(wf) @ self.G + self.Cavg.T @ sp.diags(wc) @ self.Cavg)
+            # every free vertex gets an explicit diagonal entry (1, taken off again below), so
+            # the diagonal can be rewritten in place
+            S = (S + sp.diags(np.ones(n))).tocsr()
+            Sff = S[free][:, free].tocsc()
+            Sff.sum_duplicates()
+            nf = Sff.shape[0]
+            cols = np.repeat(np.arange(nf), np.diff(Sff.indptr))
+            pos = np.flatnonzero(Sff.indices == cols)   # the diagonal entry of each column
+            assert len(pos) == nf
+            self._Sff, self._diag_pos = Sff, pos
+            self._sdiag = Sff.data[pos] - 1.0
+            self._Afc = S[free][:, ~free].tocsr()
+            self._wf, self._wc = wf, wc
+            self._skey = skey
         wv = terms.alpha * terms.vertex_weight
         wb = np.zeros(n)
         wb[terms.boundary] = terms.beta
-        wc = terms.alpha * self.area_w * (terms.face_weight > 0)
         wa = np.zeros(n) if aw is None else terms.alpha * aw
-        A = (L + sp.diags(wv + wb + wa) + self.Cavg.T @ sp.diags(wc) @ self.Cavg).tocsc()
-        free = terms.free
-        Aff = A[free][:, free].tocsc()
-        eps = 1e-10 * (Aff.diagonal().mean() if Aff.shape[0] else 1.0)
-        Aff = Aff + eps * sp.identity(Aff.shape[0], format="csc")
-        self._Afc = A[free][:, ~free].tocsr()
+        diag = self._sdiag + (wv + wb + wa)[free]
+        Aff = self._Sff.copy()
+        eps = 1e-10 * (diag.mean() if len(diag) else 1.0)
+        Aff.data[self._diag_pos] = diag + eps
         self._lu = spla.splu(Aff, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                              options=dict(SymmetricMode=True))
-        self._wf, self._wv, self._wc, self._wa = wf, wv, wc, wa
+        self._wv, self._wa = wv, wa
         self._key = key
         self.factorizations += 1
 
