@@ -29,6 +29,29 @@ import scipy.sparse.linalg as spla
 
 from .mesh import boundary_loops, face_normals
 
+try:  # LDL^T with numeric updates (qdldl wheels for Windows, macOS and Linux)
+    import qdldl as _qdldl
+except Exception:  # pragma: no cover - SuperLU then
+    _qdldl = None
+
+
+class _LDL:
+    """QDLDL factor of an SPD matrix given by its upper triangle; ``update`` refactors new
+    values of the same pattern (the symbolic analysis and ordering are kept)."""
+
+    def __init__(self, upper):
+        self._s = _qdldl.Solver(upper, upper=True)
+
+    def update(self, upper) -> None:
+        self._s.update(upper, upper=True)
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        b = np.asarray(b, float)
+        if b.ndim == 1:
+            return self._s.solve(b)
+        return np.column_stack([self._s.solve(np.ascontiguousarray(b[:, k]))
+                                for k in range(b.shape[1])])
+
 
 class SurfaceProjector:
     """Closest points and normals on the original surface and on its boundary polylines.
@@ -181,13 +204,61 @@ class GlobalSolver:
         self._lu = None
         self.factorizations = 0
 
+    def _plan(self, free: np.ndarray) -> None:
+        """The sparsity pattern of the system restricted to the free vertices, and where every
+        term lands in it, so that new weights are assembled by one weighted ``bincount``.
+
+        Terms: per half-edge (i, j) with its face's matching weight, +w at (i, i) and (j, j),
+        -w at (i, j) and (j, i); per face, its centroid closeness weight / 9 at every (u, v) of
+        its vertices; a zero at every diagonal entry, so the diagonal can always be written."""
+        n, F = self.n, self.faces
+        m = len(F)
+        fa = F.reshape(-1)
+        fb = np.roll(F, -1, axis=1).reshape(-1)
+        e = np.arange(3 * m)
+        fu = np.repeat(F, 3, axis=1).reshape(-1)      # (u, v) over the 9 pairs of each face
+        fv = np.tile(F, (1, 3)).reshape(-1)
+        rows = np.concatenate([fa, fb, fa, fb, fu, np.arange(n)])
+        cols = np.concatenate([fa, fb, fb, fa, fv, np.arange(n)])
+        coef = np.concatenate([np.ones(6 * m), -np.ones(6 * m), np.full(9 * m, 1.0 / 9.0),
+                               np.zeros(n)])
+        src = np.concatenate([e, e, e, e, 3 * m + np.repeat(np.arange(m), 9),
+                              np.full(n, 4 * m)])
+        nf = int(free.sum())
+        nn_ = n - nf
+        fidx = np.cumsum(free) - 1
+        nidx = np.cumsum(~free) - 1
+        ff = free[rows] & free[cols]
+        fc = free[rows] & ~free[cols]
+        kff = fidx[cols[ff]].astype(np.int64) * nf + fidx[rows[ff]]
+        ukeys, inv = np.unique(kff, return_inverse=True)
+        self._ff = (inv.reshape(-1), coef[ff], src[ff], len(ukeys))
+        self._ff_indices = (ukeys % nf).astype(np.int32)
+        self._ff_indptr = np.zeros(nf + 1, np.int32)
+        np.cumsum(np.bincount(ukeys // nf, minlength=nf), out=self._ff_indptr[1:])
+        d = np.arange(nf, dtype=np.int64)
+        self._diag_pos = np.searchsorted(ukeys, d * nf + d)
+        colof = np.repeat(np.arange(nf), np.diff(self._ff_indptr))
+        self._upper = self._ff_indices <= colof
+        self._up_indices = self._ff_indices[self._upper]
+        self._up_indptr = np.zeros(nf + 1, np.int32)
+        np.cumsum(np.bincount(colof[self._upper], minlength=nf), out=self._up_indptr[1:])
+        kfc = fidx[rows[fc]].astype(np.int64) * max(nn_, 1) + nidx[cols[fc]]
+        ukc, invc = np.unique(kfc, return_inverse=True)
+        self._fc = (invc.reshape(-1), coef[fc], src[fc], len(ukc))
+        self._fc_indices = (ukc % max(nn_, 1)).astype(np.int32)
+        self._fc_indptr = np.zeros(nf + 1, np.int32)
+        np.cumsum(np.bincount(ukc // max(nn_, 1), minlength=nf), out=self._fc_indptr[1:])
+        self._plan_key = free.tobytes()
+        self._nf, self._nn = nf, nn_
+        self._ldl = None
+
     def _factor(self, terms: SolveTerms):
         """Factor the system of ``terms`` unless it is the one already factored.
 
-        Between class additions only the diagonal changes (the per-vertex closeness and anchor
-        weights grow), so the off-diagonal part (edge matching and centroid closeness, which
-        depend on the face weights and alpha) is assembled once per face-weight set, restricted
-        to the free vertices, and each refactorization only writes the new diagonal into it."""
+        The pattern is fixed by the free vertices (``_plan``); new face weights (custom panels,
+        the min-max emphasis near the tolerance) or vertex weights (deviation, tilt) only change
+        the values, assembled by one ``bincount`` and refactored numerically."""
         aw = terms.anchor_weight
         key = (terms.alpha, terms.beta, terms.vertex_weight.tobytes(), terms.face_weight.tobytes(),
                None if aw is None else aw.tobytes(),
@@ -196,38 +267,50 @@ class GlobalSolver:
             return
         n = self.n
         free = terms.free
-        skey = (terms.alpha, terms.face_weight.tobytes(), free.tobytes())
+        if getattr(self, "_plan_key", None) != free.tobytes():
+            self._plan(free)
+        skey = (terms.alpha, terms.face_weight.tobytes())
         if skey != getattr(self, "_skey", None):
             wf = np.repeat(terms.face_weight, 3)
             wc = terms.alpha * self.area_w * (terms.face_weight > 0)
-            S = (self.G.T @ sp.diags(wf) @ self.G + self.Cavg.T @ sp.diags(wc) @ self.Cavg)
-            # every free vertex gets an explicit diagonal entry (1, taken off again below), so
-            # the diagonal can be rewritten in place
-            S = (S + sp.diags(np.ones(n))).tocsr()
-            Sff = S[free][:, free].tocsc()
-            Sff.sum_duplicates()
-            nf = Sff.shape[0]
-            cols = np.repeat(np.arange(nf), np.diff(Sff.indptr))
-            pos = np.flatnonzero(Sff.indices == cols)   # the diagonal entry of each column
-            assert len(pos) == nf
-            self._Sff, self._diag_pos = Sff, pos
-            self._sdiag = Sff.data[pos] - 1.0
-            self._Afc = S[free][:, ~free].tocsr()
+            w_all = np.concatenate([wf, wc, [0.0]])
+            inv, coef, src, nnz = self._ff
+            self._sdata = np.bincount(inv, weights=coef * w_all[src], minlength=nnz)
+            inv, coef, src, nnz = self._fc
+            self._Afc = sp.csr_matrix((np.bincount(inv, weights=coef * w_all[src], minlength=nnz),
+                                       self._fc_indices, self._fc_indptr),
+                                      shape=(self._nf, self._nn))
             self._wf, self._wc = wf, wc
             self._skey = skey
         wv = terms.alpha * terms.vertex_weight
         wb = np.zeros(n)
         wb[terms.boundary] = terms.beta
         wa = np.zeros(n) if aw is None else terms.alpha * aw
-        diag = self._sdiag + (wv + wb + wa)[free]
-        Aff = self._Sff.copy()
+        data = self._sdata.copy()
+        diag = data[self._diag_pos] + (wv + wb + wa)[free]
         eps = 1e-10 * (diag.mean() if len(diag) else 1.0)
-        Aff.data[self._diag_pos] = diag + eps
-        self._lu = spla.splu(Aff, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                             options=dict(SymmetricMode=True))
+        data[self._diag_pos] = diag + eps
+        self._lu = self._factorize(data)
         self._wv, self._wa = wv, wa
         self._key = key
         self.factorizations += 1
+
+    def _factorize(self, data: np.ndarray):
+        """A solver object with ``.solve(b (nf, 3))`` for the free system with values ``data``:
+        QDLDL (LDL^T with a fixed ordering: the pattern never changes, so a new set of weights
+        is a numeric update only) when it is installed, else SuperLU in symmetric mode."""
+        nf = self._nf
+        if _qdldl is not None and nf > 0 and not getattr(self, "_force_superlu", False):
+            up = sp.csc_matrix((data[self._upper], self._up_indices, self._up_indptr),
+                               shape=(nf, nf))
+            if self._ldl is None:
+                self._ldl = _LDL(up)
+            else:
+                self._ldl.update(up)
+            return self._ldl
+        A = sp.csc_matrix((data, self._ff_indices, self._ff_indptr), shape=(nf, nf))
+        return spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                         options=dict(SymmetricMode=True))
 
     def solve(self, X: np.ndarray, targets: np.ndarray, terms: SolveTerms,
               target_v: np.ndarray, target_c: np.ndarray, target_b: Optional[np.ndarray]) -> np.ndarray:
