@@ -46,8 +46,10 @@ REASSIGN_AFTER_FIT = True
 #: tensile: 10 and 12).  Off past QUANTIZE_WEIGHTS_ABOVE vertices, where a changed weight costs
 #: a refactorization.
 FOCUS_MAX = 8.0
-#: reweighting starts when at most this share of the faces is over the tolerance
+#: reweighting starts when at most this share of the faces, and at most this many faces, are
+#: over the tolerance
 FOCUS_SHARE = 0.05
+FOCUS_FACES = 200
 
 
 class Cancelled(Exception):
@@ -317,7 +319,7 @@ def _focus(w: np.ndarray, gap: np.ndarray, eps: float) -> np.ndarray:
     a sum.  Near the tolerance (few faces over it) the faces over it weigh twice as much at each
     iteration (up to FOCUS_MAX), the others return to 1 (Lawson-style reweighting)."""
     over = gap > eps
-    if over.mean() > FOCUS_SHARE:
+    if over.mean() > FOCUS_SHARE or over.sum() > FOCUS_FACES:
         return np.ones_like(w) if (w != 1).any() else w
     return np.where(over, np.minimum(2.0 * w, FOCUS_MAX), np.maximum(1.0, 0.5 * w))
 

@@ -15,17 +15,18 @@ history, the preview plot and the Hops report can show which state was kept):
             Several classes are added at once while many faces are over the tolerance, one at a
             time near it.  When ``max_classes`` is reached and the gap stays above the
             tolerance the climb ends, and the result says why, with the numbers.
-  restart   (``restarts`` > 0) From the climb's state at about 60% of its final class count, a
-            more patient climb capped at one class fewer; kept only when it reaches the tolerance
-            with fewer classes (the count the paper's loop ends with depends on when classes are
-            added).
-  loose     When the kept state used less than half the deviation budget (``max_deviation``,
-            else twice the tolerance): the climb again from ``start``, with fresh weights, a
-            third of the closeness and the budget as a hard limit (a vertex that nears its
-            target is still held as hard as at full closeness), capped at one class fewer and
-            at 3x the first climb's iterations.  It replaces the climb's state when it reaches
-            the tolerance with fewer classes.  The deviation buys classes (inspired_mesh 10 -> 5,
-            Manta 25 -> 13, dome 9 -> 5), so where the surface may move further it moves.
+  restart   (``restarts`` > 0, and the loose climbs do not run) From the climb's state at about
+            60% of its final class count, a more patient climb capped at one class fewer; kept
+            only when it reaches the tolerance with fewer classes (the count the paper's loop
+            ends with depends on when classes are added).
+  loose     When the climb's state used less than half the deviation budget (``max_deviation``,
+            else twice the tolerance), on meshes up to 30k vertices, instead of the restart: the climb again from ``start``,
+            twice (``LOOSE``), each with fresh weights, 0.3x the closeness and the budget as a
+            hard limit (a vertex that nears its target is still held as hard as at full
+            closeness), capped at one class fewer than the best so far and at 3x the first
+            climb's iterations.  The best replaces the climb's state when it reaches the
+            tolerance with fewer classes.  Deviation buys classes (inspired_mesh 8 -> 4, Manta
+            22 -> 13, dome 8 -> 5), so where the surface may move further it moves.
   baseline  When the optimizer did not reach the tolerance, or needs 75% or more of the
             classes of clustering alone, the undisturbed surface with the baseline's classes is
             a candidate too (merging from it, with the whole deviation budget left, was measured
@@ -54,8 +55,8 @@ import numpy as np
 from .assign import ClassIndex
 from .clustering import kmeans
 from .congruence import face_frames
-from .iterate import (Engine, State, classes_without_moving_lower_bound, clustering_only, iterate,
-                      measure)
+from .iterate import (QUANTIZE_WEIGHTS_ABOVE, Engine, State, classes_without_moving_lower_bound,
+                      clustering_only, iterate, measure)
 
 #: outer iterations a class removal may take before it counts as failed
 MERGE_TRIAL_ITERATIONS = 12
@@ -65,14 +66,18 @@ CLIMB_PATIENCE = 4
 BASELINE_MAX_WORK = 4e6
 #: the undisturbed surface is preferred when the optimizer needs this share of its classes
 BASELINE_PREFERRED = 0.85
-#: the loose climb runs when the kept state used less than this share of the deviation budget
+#: the loose climbs run when the climb's state used less than this share of the deviation
+#: budget, on meshes of at most LOOSE_MAX_VERTICES vertices (past it an iteration costs a second
+#: or more: the snapshot restart runs there instead)
 LOOSE_BELOW = 0.5
+LOOSE_MAX_VERTICES = QUANTIZE_WEIGHTS_ABOVE
 #: the loose climbs: closeness (relative to ``closeness``) and the share of the deviation target
 #: past which vertices are held closer (the climb: 1 and 0.5).  Two, because the count each ends
 #: with depends on its path (inspired_mesh 5 and 4, dome 5 and 6, Manta 13 and 15 classes); the
-#: second is capped at one class fewer than the best so far
+#: second is capped at one class fewer than the best so far.  (Closeness 0.1x: inspired 8 or 6
+#: classes, stuck over the tolerance at the budget; 0.5x: 5.)
 LOOSE = ((0.3, 0.5), (0.3, 0.7))
-#: its iterations, relative to the first climb's
+#: each loose climb's iterations at most, relative to the first climb's
 LOOSE_ITERATIONS = 3.0
 #: clustering alone is merged too when the optimizer's state needs this share of its classes
 BASELINE_CONSIDER = 0.75
@@ -160,8 +165,10 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
         P.end(d, st, reached, note)
         climb_iterations = d["iterations"]
 
-    # restart from a good state ----------------------------------------------------------------
-    if reached and opts.restarts and st.k > 2 and snapshots and warm is None:
+    # restart from a good state (unless the loose climbs, restarts with more freedom, run) ----
+    loose = reached and warm is None and st.k > 2 and st.max_dev < LOOSE_BELOW * eng.dev_budget \
+        and len(V0) <= LOOSE_MAX_VERTICES
+    if reached and opts.restarts and st.k > 2 and snapshots and warm is None and not loose:
         for i in range(opts.restarts):
             if eng.out_of_time() or st.k <= 2:
                 break
@@ -182,7 +189,7 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
     cands = []      # (pass that produced it, state, engine context to merge it in)
     if reached:
         cands.append((kept, st, main))
-    if reached and warm is None and st.k > 2 and st.max_dev < LOOSE_BELOW * eng.dev_budget:
+    if loose:
         for closeness, hold_from in LOOSE:
             best = cands[0][1]
             if best.k <= 2 or eng.out_of_time():
