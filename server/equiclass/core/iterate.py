@@ -207,13 +207,14 @@ def measure(eng: Engine, st: State) -> State:
 
 def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
             allow_add: bool = True, max_classes: Optional[int] = None,
-            abort_above: Optional[float] = None, patience: int = 3,
+            abort_above: Optional[float] = None, patience: int = 3, cap_wait: int = 20,
             stop_when: Optional[Callable[[State, int], bool]] = None,
             on_add: Optional[Callable[[State], None]] = None) -> tuple[State, bool]:
     """Run up to n_iter outer iterations from state st.  Returns (best state, reached).
 
     ``abort_above``: give up (a merge trial) when the gap is still above this after 3 iterations,
-    or has stopped falling.  ``stop_when(state, iteration)`` ends the loop early (the schedule's
+    or has stopped falling.  ``cap_wait``: iterations a stalled loop at ``max_classes`` goes on
+    before it gives up.  ``stop_when(state, iteration)`` ends the loop early (the schedule's
     diagnosis of a tolerance out of reach); ``on_add(state)`` sees the state before each
     class addition (the schedule keeps them as restart points)."""
     opts = eng.opts
@@ -300,7 +301,7 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
             stalled = recent[-1] > 0.97 * min(recent[:-patience + 1])
             if stalled or since_add > 30:
                 if len(b) >= max_classes:
-                    if since_add > 20:
+                    if since_add > cap_wait:
                         break
                     continue
                 if on_add is not None:

@@ -79,6 +79,9 @@ LOOSE_MAX_VERTICES = QUANTIZE_WEIGHTS_ABOVE
 LOOSE = ((0.3, 0.5), (0.3, 0.7))
 #: each loose climb's iterations at most, relative to the first climb's
 LOOSE_ITERATIONS = 3.0
+#: iterations a loose climb stalled at its cap goes on (the climb: 20); the merge pass after it
+#: finishes the job
+LOOSE_CAP_WAIT = 8
 #: clustering alone is merged too when the optimizer's state needs this share of its classes
 BASELINE_CONSIDER = 0.75
 
@@ -198,7 +201,8 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
                                closeness * opts.closeness, eng.dev_budget, hold_from))
             d = P.start("loose")
             alt, ok = iterate(eng, start, max(20, int(LOOSE_ITERATIONS * climb_iterations)),
-                              patience=CLIMB_PATIENCE, max_classes=best.k - 1)
+                              patience=CLIMB_PATIENCE, max_classes=best.k - 1,
+                              cap_wait=LOOSE_CAP_WAIT)
             P.end(d, alt, ok, f"closeness x{closeness:g}, held from {hold_from:g} of the target")
             if ok and alt.k < best.k:
                 cands = [("loose", alt, _context(eng))]
