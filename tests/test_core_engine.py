@@ -165,3 +165,51 @@ def test_a_tolerance_below_double_precision_is_an_options_error(opts):
     with pytest.raises(equiclass.OptionsError, match="too small"):
         equiclass.discretize(V, F, **opts)
 
+
+
+@pytest.fixture(scope="module")
+def loose_result():
+    """A dome whose climb uses under half the deviation budget: the loose climbs run."""
+    V, F = examples.paraboloid_dome(20)
+    return V, F, equiclass.discretize(V, F, tolerance=0.05)
+
+
+def test_the_loose_climbs_spend_the_deviation_budget_without_breaking_it(loose_result):
+    V, F, r = loose_result
+    s = r.stats
+    names = [p["pass"] for p in s["passes"]]
+    assert "loose" in names and "restart" not in names
+    climb = [p for p in s["passes"] if p["pass"] == "climb"][0]
+    assert r.converged and s["classes"] < climb["classes"]
+    assert s["max_deviation"] <= s["deviation_target"] * (1 + 1e-9)
+    check_result(V, F, r, tol_pct=0.05)
+
+
+def test_the_loose_climbs_keep_an_enforced_max_deviation():
+    V, F = examples.paraboloid_dome(20)
+    r = equiclass.discretize(V, F, tolerance=0.05, max_deviation=0.06)
+    assert r.converged
+    assert r.stats["max_deviation_percent"] <= 0.06 * (1 + 1e-9)
+    check_result(V, F, r, tol_pct=0.05)
+
+
+def test_the_kept_state_has_the_fewest_classes_of_every_pass_that_reached(loose_result):
+    V, F, r = loose_result
+    reached = [p["classes"] for p in r.stats["passes"] if p["reached"]]
+    assert reached and r.stats["classes"] <= min(reached)
+
+
+def test_same_answer_in_another_process(loose_result):
+    """Every pass (climb, loose climbs, merges of several candidates) is deterministic: a fresh
+    interpreter returns the very same vertices and classes."""
+    import hashlib
+    import subprocess
+    import sys
+    V, F, r = loose_result
+    code = ("import hashlib, equiclass; from equiclass.core import examples; "
+            "V, F = examples.paraboloid_dome(20); r = equiclass.discretize(V, F, tolerance=0.05); "
+            "print(hashlib.sha256(r.vertices.tobytes()).hexdigest(), r.stats['classes'])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    digest, k = out.stdout.split()
+    assert digest == hashlib.sha256(r.vertices.tobytes()).hexdigest()
+    assert int(k) == r.stats["classes"]
