@@ -16,7 +16,8 @@ clustering alone at the same tolerance (no vertex moved), certified max gap (% d
 deviation (% diag) and the deviation budget used (max deviation / deviation target), max change
 of a face normal (degrees), outer iterations and iterations per class, seconds (both engines and
 their ratio), peak memory (MB), converged, and the warm start of a tolerance step (the same mesh
-re-solved at 0.8x the tolerance from this result): seconds and ratio to a cold solve there.
+re-solved at 0.8x the tolerance from this result): seconds and ratio to a cold solve there, and the
+pass that produced the kept state (climb, restart, loose, baseline, merge, ...).
 """
 from __future__ import annotations
 
@@ -94,7 +95,7 @@ def run_case(name: str, warm: bool, baseline: bool) -> dict:
            "iterations": s["iterations"], "seconds": secs, "converged": s["converged"],
            "dev_used": s["max_deviation"] / s.get("deviation_target", 2.0 * s["tolerance"]),
            "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-           "warnings": r.warnings}
+           "kept": s.get("kept", {}).get("pass", "-"), "warnings": r.warnings}
     if warm:
         try:
             step = dict(opts, tolerance=0.8 * tol)
@@ -193,7 +194,7 @@ def main():
     head = (f"{'case':<12} {'faces':>6} {'tol%':>6} {'classes':>7} {'before':>6} {'clust.only':>10} "
             f"{'max gap%':>8} {'max dev%':>8} {'budget':>6} {'normal':>6} {'iters':>5} {'it/cls':>6} "
             f"{'sec':>7} {'before':>7} {'speedup':>7} {'MB':>5} {'conv':>4} {'warm s':>6} "
-            f"{'warm/cold':>9}")
+            f"{'warm/cold':>9} {'kept':<8}")
     print(head)
     print("-" * len(head))
     flags = (["--no-warm"] if args.no_warm else []) + (["--no-baseline"] if args.no_baseline else [])
@@ -219,7 +220,7 @@ def main():
               f"{r['iterations']:>5} {r['iterations'] / max(1, r['classes']):>6.1f} "
               f"{r['seconds']:>7.2f} {fmt(o.get('seconds'), '7.2f'):>7} {fmt(ratio, '6.1f'):>6}x "
               f"{r['peak_mb']:>5.0f} {'yes' if r['converged'] else 'NO':>4} "
-              f"{fmt(warm, '6.2f'):>6} {fmt(wr, '9.2f'):>9}", flush=True)
+              f"{fmt(warm, '6.2f'):>6} {fmt(wr, '9.2f'):>9} {r.get('kept', '-'):<8}", flush=True)
         if not r["converged"]:
             for w in r["warnings"][-2:]:
                 print(f"    {w[:160]}")
