@@ -135,3 +135,45 @@ def test_a_tolerance_below_double_precision_is_an_options_error_for_polygons():
     V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
     with pytest.raises(equiclass.OptionsError, match="too small"):
         equiclass.discretize(V, [[0, 1, 2, 3]], polygons=True, tolerance=5e-324)
+
+
+# ---------------------------------------------------------------- minimax face weights
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+from hypothesis.extra.numpy import arrays  # noqa: E402
+
+from equiclass.core import polypipeline as PP  # noqa: E402
+
+
+@settings(max_examples=60, deadline=None)
+@given(arrays(float, 12, elements=st.floats(0, 3)), arrays(float, 12, elements=st.floats(0, 2)),
+       arrays(float, 12, elements=st.floats(1, 30)))
+def test_minimax_weights_grow_only_where_the_shape_is_out(gap_r, planar_r, prev):
+    eps = 0.01
+    w = PP._minimax_weights(np.ones(12), gap_r * eps, eps, planar_r * eps)
+    assert np.all(w >= 1) and np.all(w <= PP.MINIMAX_CAP)
+    # a fresh face below MINIMAX_FROM of the tolerance, or too far from planar, is not weighted
+    quiet = (gap_r <= PP.MINIMAX_FROM) | (planar_r > PP.MINIMAX_PLANARITY_GATE)
+    assert np.all(w[quiet] == 1)
+    # at the tolerance a planar-enough face is matched 1 + MINIMAX_GAIN times harder
+    at = PP._minimax_weights(np.ones(1), np.array([eps]), eps, np.zeros(1))
+    assert at[0] == pytest.approx(1 + PP.MINIMAX_GAIN)
+    # more gap never means less weight; a weight decays at most by MINIMAX_DECAY per iteration
+    w2 = PP._minimax_weights(np.ones(12), (gap_r + 0.5) * eps, eps, planar_r * eps)
+    assert np.all(w2 >= w)
+    wd = PP._minimax_weights(prev, gap_r * eps, eps, planar_r * eps)
+    assert np.all(wd >= np.minimum(PP.MINIMAX_DECAY * prev, PP.MINIMAX_CAP) - 1e-12)
+
+
+def test_the_minimax_restart_is_kept_only_when_it_needs_fewer_classes():
+    # the bench saddle's twist to tolerance ratio (planarity defect about half the tolerance)
+    V, F = E.quad_grid(14, 14, "saddle", angle=25)
+    kw = dict(tolerance=0.08, merge=False, time_limit=120)
+    r0 = discretize_polygons(V, F, restarts=0, **kw)
+    r1 = discretize_polygons(V, F, restarts=1, **kw)
+    _check_certified(r0, F)
+    _check_certified(r1, F)
+    assert r0.stats["converged"] and r1.stats["converged"]
+    assert r1.stats["classes"] <= r0.stats["classes"]
+    assert r1.stats["max_deviation"] <= 3 * r1.stats["tolerance"]
+    assert r1.stats["max_normal_change_deg"] <= 10

@@ -14,7 +14,9 @@ iteration:
      polygon, closeness, boundary;
   4. measure the max panel gap (which contains each face's non-planarity) and the deviation; stop at
      the tolerance, add classes at the worst faces when progress stalls.
-After convergence: a merge pass removes classes while the tolerance holds; then every face is
+The restart re-runs the loop from the start with minimax face weights (faces near or over the
+tolerance matched harder in their plane, ``_minimax_weights``) and is kept when it needs fewer
+classes.  After convergence: a merge pass removes classes while the tolerance holds; then every face is
 certified from the final geometry (gap over all allowed correspondences, planarity defect).
 Of the triangle engine's options, ``max_custom`` is not used here.
 """
@@ -262,6 +264,29 @@ def clustering_only(V: np.ndarray, mesh: _Mesh, eps: float, oriented: bool = Fal
 
 # ---------------------------------------------------------------- the outer loop
 
+#: minimax face weights (ours): the solve is least squares, the tolerance a max over faces.  A face
+#: whose gap is past MINIMAX_FROM of the tolerance gets a matching weight growing to 1 + MINIMAX_GAIN
+#: at the tolerance (and on, capped at MINIMAX_CAP); weights decay by MINIMAX_DECAY per iteration
+#: when the face improves.  Only the in-plane part of the face's matching is weighted (the extra
+#: weight keeps the face's present non-planarity in its target): pulling single faces planar only
+#: pushes the twist onto their neighbours (on a grid that is not a conjugate net the twists of the
+#: faces around a vertex sum to what the surface imposes).  Faces whose own non-planarity is past
+#: MINIMAX_PLANARITY_GATE of the tolerance are not weighted: their shape is not what keeps them out.
+#: The climb runs without them, the restart with them (the first restart; a second one without):
+#: each alone is chaotic in the class count it ends with (saddle 9-13, dome 15-21 over the
+#: variants tried), the pair was never worse than the climb alone on the ten meshes measured
+#: (bench cases and five more: dome 27 -> 21, saddle 16 -> 11, jittered saddle 36 -> 14).
+MINIMAX_FROM, MINIMAX_GAIN, MINIMAX_DECAY, MINIMAX_CAP = 0.6, 4.0, 0.7, 20.0
+MINIMAX_PLANARITY_GATE = 0.7
+
+
+def _minimax_weights(fw: np.ndarray, gap: np.ndarray, eps: float, planar: np.ndarray) -> np.ndarray:
+    w = 1.0 + MINIMAX_GAIN * np.maximum(0.0, gap / eps - MINIMAX_FROM) / (1.0 - MINIMAX_FROM)
+    w = np.where(planar > MINIMAX_PLANARITY_GATE * eps, 1.0, w)
+    return np.clip(np.maximum(w, MINIMAX_DECAY * fw), 1.0, MINIMAX_CAP)
+
+
+
 @dataclass
 class _State:
     X: np.ndarray
@@ -290,6 +315,8 @@ class _Run:
     vertex_weight: np.ndarray
     anchor_weight: np.ndarray
     n0: np.ndarray
+    face_weight: Optional[np.ndarray] = None   # (m,) minimax matching weights
+    minimax: bool = False
     history: list = field(default_factory=list)
     iterations: int = 0
 
@@ -345,12 +372,22 @@ def _iterate(run: _Run, st: _State, n_iter: int, stop_at_tol: bool = True, allow
                 Tk = rotate_toward(Tk, m_i[idx], nt, adaptive_pull(m_i[idx], nt, opts.normal_pull))
             else:
                 Tk = rotate_toward(Tk, m_i[idx], nc[idx], opts.normal_pull)
+            if run.minimax:
+                # the extra weight matches the in-plane shape only (the face's present
+                # non-planarity, along the target's normal, is added to its target)
+                fw = run.face_weight[idx]
+                Xf = X[mesh.F[idx, :k]]
+                h = ((Xf - Xf.mean(1, keepdims=True)) * m_i[idx][:, None, :]).sum(-1)
+                nT = P.polygon_normals(Tk)
+                nT *= np.where((nT * m_i[idx]).sum(1) < 0, -1.0, 1.0)[:, None]
+                Tk = Tk + ((fw - 1) / fw)[:, None, None] * h[..., None] * nT[:, None, :]
             T[idx, :k] = Tk
         # 3. global solve
         tb = run.proj.closest_on_boundary(X[run.boundary]) if len(run.boundary) else None
         terms = SolveTerms(free=run.free, boundary=run.boundary, alpha=opts.closeness,
                            beta=opts.boundary, vertex_weight=run.vertex_weight,
-                           face_weight=np.ones(len(mesh.F)), anchor_weight=run.anchor_weight,
+                           face_weight=run.face_weight if run.minimax else np.ones(len(mesh.F)),
+                           anchor_weight=run.anchor_weight,
                            anchor=run.V0)
         X = run.solver.solve(X, T, terms, pv, pc, tb)
         # 4. measure
@@ -375,6 +412,8 @@ def _iterate(run: _Run, st: _State, n_iter: int, stop_at_tol: bool = True, allow
                 run.anchor_weight = np.minimum(np.maximum(
                     run.anchor_weight, np.where(wt > 0, np.maximum(2 * run.anchor_weight, 0.5), 0)), 1e3)
         run.vertex_weight = np.minimum(np.maximum(run.vertex_weight, w), 1e4)
+        if run.minimax:
+            run.face_weight = _minimax_weights(run.face_weight, gap, run.eps, _planarity(mesh, X))
         n_cls = _n_classes(B)
         run.history.append([run.iterations, n_cls, max_gap])
         if run.progress is not None:
@@ -418,19 +457,26 @@ def _iterate(run: _Run, st: _State, n_iter: int, stop_at_tol: bool = True, allow
 def _restarts(run: _Run, start: _State, best: _State, n: int) -> _State:
     """As the triangle engine: re-run from the start with a more patient schedule, capped at one
     class fewer than the best so far and at 1.5x the iterations the first run needed; keep it only
-    when it reaches the tolerance with fewer classes."""
+    when it reaches the tolerance with fewer classes.  The first restart runs with the minimax
+    face weights (``_minimax_weights``), a second one without; the merge pass then goes on with
+    the weighting of the state kept."""
     first_iters = max(20, run.iterations)
     weights, anchors = run.vertex_weight.copy(), run.anchor_weight.copy()
+    fweights, mode = run.face_weight.copy(), run.minimax
     for i in range(n):
         if _n_classes(best.B) <= len(run.mesh.groups) or run.out_of_time():
             break
         run.vertex_weight = np.ones_like(weights)
         run.anchor_weight = np.zeros_like(anchors)
+        run.face_weight = np.ones_like(fweights)
+        run.minimax = i % 2 == 0
         alt, ok = _iterate(run, start, int(1.5 * first_iters), max_classes=_n_classes(best.B) - 1,
                            patience=4 + 2 * (i + 1))
         if ok and _n_classes(alt.B) < _n_classes(best.B):
             best, weights, anchors = alt, run.vertex_weight.copy(), run.anchor_weight.copy()
+            fweights, mode = run.face_weight.copy(), run.minimax
     run.vertex_weight, run.anchor_weight = weights, anchors
+    run.face_weight, run.minimax = fweights, mode
     return best
 
 
@@ -556,7 +602,8 @@ def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None,
     run = _Run(V0=V0, mesh=mesh, opts=opts, eps=eps, dev_limit=dev_limit, dev_target=dev_target,
                proj=proj, solver=PolygonSolver(n, F, sides, areas), free=~pinned, boundary=boundary,
                t0=t0, deadline=t0 + opts.time_limit, progress=progress, cancel=cancel,
-               vertex_weight=np.ones(n), anchor_weight=np.zeros(n), n0=_normals(mesh, V0))
+               vertex_weight=np.ones(n), anchor_weight=np.zeros(n), n0=_normals(mesh, V0),
+               face_weight=np.ones(m))
 
     baseline = clustering_only(V0, mesh, eps, opts.oriented, max_classes=opts.max_classes,
                                deadline=t0 + min(0.25 * opts.time_limit, 30.0), max_work=2e6,
