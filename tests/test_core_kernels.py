@@ -167,3 +167,20 @@ def test_tracked_closest_points_are_on_the_surface_and_exact_where_smooth(seed, 
     proj.WALK_STEPS = 0
     d2z, _, _ = proj.closest(Q + 0.3, track="c")
     np.testing.assert_allclose(d2z, proj.closest(Q + 0.3)[0], rtol=1e-9, atol=1e-15)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), m=st.integers(1, 200), oriented=st.booleans(),
+       eps=st.sampled_from([0.0, 0.05, 0.3, 10.0]))
+def test_gap_of_code_is_exact_over_the_tolerance_and_bounded_under_it(seed, m, oriented, eps):
+    rng = np.random.default_rng(seed)
+    a = _tris(rng, m)
+    b = a * np.exp(1j * rng.uniform(0, 6.3, size=(m, 1))) + 0.1 * rng.normal(size=(m, 3))
+    b -= b.mean(1, keepdims=True)
+    _, code = A.pair_distance(a, b, oriented)
+    g = K.gap_of_code_k(a, b, code, eps, oriented)
+    exact, _, _ = A.pair_gap(a, b, oriented)
+    over = g > eps
+    np.testing.assert_allclose(g[over], exact[over], rtol=1e-12, atol=1e-15)
+    assert np.all(g >= exact - 1e-12)            # an upper bound everywhere
+    assert np.all((g <= eps) == (exact <= eps))  # the same verdict against the tolerance

@@ -16,6 +16,11 @@ by the same pair kernel, and ties go to the lowest class index, as ``np.argmin``
 Few classes (``BRUTE_MAX_CLASSES`` or fewer): the dense faces x classes matrix of
 ``congruence.distance_to_classes`` (BLAS), cheaper then than building and querying a tree; it
 agrees with the pair kernel to rounding.
+
+With numba (``kernels.AVAILABLE``) the same searches run compiled, one face at a time, over the
+classes sorted by their largest side (``kernels.nearest_k``, ``smallest_gap_k``,
+``second_nearest_k``): no tree, no temporary arrays; the numpy forms here stay as the fallback
+and as the reference the tests compare them with.
 """
 from __future__ import annotations
 

@@ -175,8 +175,10 @@ def evaluate(X, F, b, oriented, custom, labels=None, hint=None, eps=None):
     code = None
     if labels is None:
         labels, _, code = assign(a, b, oriented, hint)
-        if K.AVAILABLE:   # compiled: the exact gap of every face costs less than the bound
-            gap = pair_gap(a, b[labels], oriented)[0]
+        if K.AVAILABLE:   # compiled: the same upper bound, made exact over the tolerance
+            gap = K.gap_of_code_k(np.ascontiguousarray(a), np.ascontiguousarray(b[labels]),
+                                  np.ascontiguousarray(code, dtype=np.int64),
+                                  0.0 if eps is None else float(eps), bool(oriented))
             return labels, np.where(custom, 0.0, gap), frames, code
         # the gap of the least-squares placement is an upper bound of the panel gap (the best
         # correspondence for the max distance can only be better); only the faces it puts over

@@ -138,9 +138,12 @@ if AVAILABLE:
 
     @njit
     def _sides(a, i, out):
-        s0 = abs(a[i, 1] - a[i, 0])
-        s1 = abs(a[i, 2] - a[i, 1])
-        s2 = abs(a[i, 0] - a[i, 2])
+        z = a[i, 1] - a[i, 0]
+        s0 = np.sqrt(z.real * z.real + z.imag * z.imag)
+        z = a[i, 2] - a[i, 1]
+        s1 = np.sqrt(z.real * z.real + z.imag * z.imag)
+        z = a[i, 0] - a[i, 2]
+        s2 = np.sqrt(z.real * z.real + z.imag * z.imag)
         # sort three values
         if s0 > s1:
             s0, s1 = s1, s0
@@ -402,6 +405,7 @@ def warm_up() -> None:
     for oriented in (False, True):
         pair_distance_k(a, a, oriented)
         pair_gap_k(a, a, oriented)
+        gap_of_code_k(a, a, np.zeros(4, np.int64), 0.0, oriented)
         lab, _, _, _ = nearest_k(a, b, s, order, np.full(4, -1, np.int64), oriented)
         smallest_gap_k(a, b, s, order, lab, oriented)
         second_nearest_k(a, b, s, order, lab, oriented)
@@ -718,3 +722,47 @@ if AVAILABLE:
             fi[i] = f
             ok[i] = settled
         return d2, C, fi, ok
+
+
+if AVAILABLE:
+    @njit
+    def gap_of_code_k(a, b, code, eps, oriented):
+        """Panel gap of paired rows: the least-squares placement's (correspondence ``code``) when
+        it is within eps (the best placement can only be closer, so the face is within the
+        tolerance either way), the exact smallest over every correspondence otherwise."""
+        m = a.shape[0]
+        nperm = 3 if oriented else 6
+        gap = np.empty(m)
+        for i in range(m):
+            p = code[i] // 2
+            refl = code[i] % 2 == 1
+            sr = 0.0
+            si = 0.0
+            for l in range(3):
+                x = a[i, l]
+                y = b[i, _PERMS[p, l]]
+                yi = -y.imag if refl else y.imag
+                sr += x.real * y.real + x.imag * yi
+                si += x.imag * y.real - x.real * yi
+            ns = np.sqrt(sr * sr + si * si)
+            if ns > 0.0:
+                cr = sr / ns
+                ci = si / ns
+            else:
+                cr = 1.0
+                ci = 0.0
+            g = 0.0
+            for l in range(3):
+                x = a[i, l]
+                y = b[i, _PERMS[p, l]]
+                yi = -y.imag if refl else y.imag
+                dr = cr * y.real - ci * yi - x.real
+                di = cr * yi + ci * y.real - x.imag
+                e = dr * dr + di * di
+                if e > g:
+                    g = e
+            g = np.sqrt(g)
+            if g > eps:
+                g, _, _ = _gap_one(a, i, b, i, nperm)
+            gap[i] = g
+        return gap
