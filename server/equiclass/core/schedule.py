@@ -24,8 +24,8 @@ history, the preview plot and the Hops report can show which state was kept):
             twice (``LOOSE``), each with fresh weights, 0.3x the closeness and the budget as a
             hard limit (a vertex that nears its target is still held as hard as at full
             closeness), capped at one class fewer than the best so far and at 3x the first
-            climb's iterations.  The best replaces the climb's state when it reaches the
-            tolerance with fewer classes.  Deviation buys classes (inspired_mesh 8 -> 4, Manta
+            climb's iterations; the second runs only when the first found fewer classes.  The
+            best replaces the climb's state when it reaches the tolerance with fewer classes.  Deviation buys classes (inspired_mesh 8 -> 4, Manta
             22 -> 13, dome 8 -> 5), so where the surface may move further it moves.
   baseline  When the optimizer did not reach the tolerance, or needs 75% or more of the
             classes of clustering alone, the undisturbed surface with the baseline's classes is
@@ -193,10 +193,10 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
     if reached:
         cands.append((kept, st, main))
     if loose:
-        for closeness, hold_from in LOOSE:
+        for i, (closeness, hold_from) in enumerate(LOOSE):
             best = cands[0][1]
-            if best.k <= 2 or eng.out_of_time():
-                break
+            if best.k <= 2 or eng.out_of_time() or (i > 0 and cands[0][0] != "loose"):
+                break   # (the next one runs only where the first found fewer classes)
             _set_context(eng, (np.ones_like(eng.vertex_weight), np.zeros_like(eng.anchor_weight),
                                closeness * opts.closeness, eng.dev_budget, hold_from))
             d = P.start("loose")
@@ -211,7 +211,7 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
     # clustering alone, merged too, when the optimizer did not beat it clearly ------------------
     # (merging from the undisturbed surface, with the whole deviation budget left, was measured
     # to end with fewer classes than merging from the optimized one: Xochimilco 58 against 60)
-    k_opt, reached_opt = st.k, reached
+    k_opt, reached_opt = (cands[0][1].k, True) if cands else (st.k, False)
     if base is not None and (not cands or cands[0][1].k >= BASELINE_CONSIDER * k_base):
         b, lab, gap = base
         bst = State(V0.copy(), b, lab, none, float(gap.max()), 0.0, 0.0, eng.iterations)
