@@ -175,3 +175,100 @@ def test_fabrication_files_for_polygons(tmp_path):
         assert np.allclose(dist(p.outline), dist(o), atol=1e-6)
         area = lambda P: (P[:, 0] * np.roll(P[:, 1], -1) - np.roll(P[:, 0], -1) * P[:, 1]).sum()  # noqa: E731
         assert np.sign(area(p.outline)) == (-1 if p.mirrored else 1) * np.sign(area(o))
+
+
+# ---------------------------------------------------------------- faces as closed polylines
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+from equiclass.core.mesh import MeshError  # noqa: E402
+from equiclass.io.polylines import polylines_to_polygons, weld_loops  # noqa: E402
+
+
+def _loops(V, F, closed=True):
+    return [np.vstack([V[f], V[f[:1]]]) if closed else V[f] for f in F]
+
+
+def _curves(V, F):
+    return [rhino3dm.PolylineCurve([rhino3dm.Point3d(*p) for p in lp.tolist()])
+            for lp in _loops(V, F)]
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.sampled_from(["quad", "hex", "mixed"]), st.floats(0, 0.4), st.booleans(),
+       st.randoms(use_true_random=False))
+def test_welding_closed_polylines_recovers_the_mesh(kind, noise, closed, rnd):
+    V, F = {"quad": lambda: E.quad_grid(4, 3, "dome", size=100.0),
+            "hex": lambda: E.hex_mesh(2, "saddle", size=100.0),
+            "mixed": lambda: E.mixed_grid(4, 4, "wavy", size=100.0)}[kind]()
+    tol = 1e-3
+    rng = np.random.default_rng(rnd.randint(0, 2**31))
+    F = [list(np.roll(f, -int(rng.integers(len(f))))) for f in F]          # any start corner
+    loops = [lp + rng.uniform(-1, 1, lp.shape) * noise * tol / np.sqrt(3)  # within the weld
+             for lp in _loops(V, F, closed)]                               # distance
+    W, G = weld_loops(loops, tol)
+    assert len(G) == len(F) and [len(g) for g in G] == [len(f) for f in F]
+    # the same topology: a bijection of vertices maps every face onto its polyline's corners
+    perm = {}
+    for f, g in zip(F, G):
+        for a, b in zip(f, g):
+            assert perm.setdefault(b, a) == a
+    assert len(perm) == len(W) == len({i for f in F for i in f})
+    for b, a in perm.items():
+        assert np.linalg.norm(W[b] - V[a]) <= tol
+
+
+def test_polylines_refused_with_their_index():
+    V, F = E.quad_grid(3, 3, "dome", size=100.0)
+    loops = _loops(V, F)
+    with pytest.raises(MeshError) as e:                 # a bow-tie among good quads
+        polylines_to_polygons(loops[:4] + [loops[4][[0, 2, 1, 3, 0]]] + loops[5:])
+    assert e.value.problem == "non_simple" and e.value.indices == [4]
+    open_curve = rhino3dm.PolylineCurve([rhino3dm.Point3d(*p) for p in V[F[2]].tolist()])
+    with pytest.raises(MeshError) as e:
+        polylines_to_polygons(_curves(V, F)[:2] + [open_curve])
+    assert e.value.problem == "open_curve" and e.value.indices == [2]
+    arc = rhino3dm.NurbsCurve.CreateFromCircle(rhino3dm.Circle(5.0))
+    with pytest.raises(MeshError) as e:
+        polylines_to_polygons([arc] + _curves(V, F))
+    assert e.value.problem == "not_polyline" and e.value.indices == [0]
+    with pytest.raises(MeshError) as e:
+        polylines_to_polygons([V[:9]])                  # a 9-gon
+    assert e.value.problem == "polygon_size"
+
+
+def test_hops_polylines_component_on_a_live_server():
+    """The panels of a hexagon mesh as closed polylines in two branches (as a panelization tool
+    outputs them), through real HTTP: one polygon mesh with its hexagons, n-point outlines."""
+    from equiclass.app import create_app
+    from hops_emulator import HopsEmulator, LiveServer, http_transport
+    V, F = E.hex_mesh(3, "saddle", size=1000.0)
+    curves = _curves(V, F)
+    s = LiveServer(create_app({"EQUICLASS_HOPS_TIME_BUDGET": 30.0}))
+    try:
+        base = s.url + "/discretize_polylines"
+        h = HopsEmulator(http_transport(60.0), base)
+        d = h.connect()
+        assert d.access("Polylines") == "tree" and "Polygons" not in d.input_names
+        half = len(curves) // 2
+        r = h.solve({"Polylines": {(0,): curves[:half], (1,): curves[half:]}, "Tolerance": 0.1,
+                     "MaxClasses": 8})
+        assert r.status == 200, r.errors
+        vp = R.mesh_to_polygons(r.single("Mesh"))
+        assert [len(p) for p in vp.polygons()] == [6] * len(F)
+        got = np.asarray(vp.vertices)[np.asarray(vp.polygons())]     # face i is polyline i,
+        edge = np.linalg.norm(V[F[0][1]] - V[F[0][0]])              # corner j on corner j
+        assert np.abs(got - V[np.asarray(F)]).max() < 0.05 * edge
+        outlines = r.values("Outlines")
+        assert outlines and all(c.IsClosed and c.PointCount == 7 for c in outlines)
+        assert len(r.values("Labels")) == len(F) and sum(r.values("Counts")) == len(F)
+        # bad input: a clear 4xx naming the item, never a crash
+        bad = h.solve({"Polylines": curves[:3] + [rhino3dm.PolylineCurve(
+            [rhino3dm.Point3d(*p) for p in V[F[3]].tolist()])]})
+        assert bad.status == 422 and "item 3" in " ".join(bad.errors) and "open" in " ".join(bad.errors)
+        wrong = h.solve({"Polylines": [R.polygons_to_mesh(V, F)]})
+        assert wrong.status == 400 and "closed polyline" in " ".join(wrong.errors)
+        empty = h.solve({"Polylines": None})
+        assert empty.status == 400 and "no curves" in " ".join(empty.errors)
+    finally:
+        s.close()

@@ -85,7 +85,8 @@ def test_root_lists_the_component_for_the_function_manager(client):
     r = client.get("/")
     assert r.status_code == 200 and r.mimetype == "application/json"
     comps = r.get_json()
-    assert isinstance(comps, list) and [c["Uri"] for c in comps] == ["/discretize"]
+    assert isinstance(comps, list) and [c["Uri"] for c in comps] == ["/discretize",
+                                                                      "/discretize_polylines"]
 
 
 def test_unknown_component_description_is_json_with_errors(client):

@@ -120,7 +120,8 @@ def test_health_and_version(client):
     assert h["status"] == "ok" and "cache" in h
     v = _strict(client.get("/version"))
     import equiclass
-    assert v["version"] == equiclass.__version__ and v["components"] == ["discretize"]
+    assert v["version"] == equiclass.__version__ and \
+        v["components"] == ["discretize", "discretize_polylines"]
 
 
 # --------------------------------------------------------------------------------------------

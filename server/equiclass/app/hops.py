@@ -86,6 +86,7 @@ class InputParam:
     option: Optional[str] = None  # the options-schema name this input feeds
     required: bool = True
     many: bool = False            # list access
+    tree: bool = False            # tree access: every branch in one request
     default: Any = None
     minimum: Any = None
     maximum: Any = None
@@ -94,8 +95,8 @@ class InputParam:
         d = {"Name": self.name, "Nickname": self.nickname, "Description": self.description,
              "ParamType": self.param_type,
              "AtLeast": 1 if self.required else 0,
-             "AtMost": INT32_MAX if self.many else 1,
-             "TreeAccess": False}
+             "AtMost": INT32_MAX if (self.many or self.tree) else 1,
+             "TreeAccess": self.tree}
         if self.default is not None:
             d["Default"] = self.default
         if self.minimum is not None:
@@ -220,7 +221,28 @@ def _discretize_component() -> Component:
         inputs=inputs, outputs=outputs)
 
 
-COMPONENTS: dict = {"discretize": _discretize_component()}
+def _discretize_polylines_component() -> Component:
+    """The same component with the faces given as closed polylines (any number of sides): rhino3dm
+    has no n-gon API, so a Rhino mesh's n-gons cannot reach the server whole; panelization tools
+    output closed polylines anyway.  Every curve of the input, in every branch, is one face; corners
+    closer than the document's absolute tolerance are welded into one polygon mesh."""
+    base = _discretize_component()
+    polylines = InputParam(
+        "Polylines", "Pl", "Curve",
+        "The panels as closed polylines (3 to 8 corners each), all branches together: corners "
+        "within the document tolerance are welded into one polygon mesh; keeps quads and n-gons "
+        "as planar panels", tree=True)
+    inputs = (polylines,) + tuple(p for p in base.inputs if p.name not in ("Mesh", "Polygons"))
+    return Component(
+        name="discretize_polylines",
+        description=("Move the corners of polygon panels given as closed polylines (welded into "
+                     "one mesh) so that every panel is planar and congruent to one of a few panel "
+                     "types"),
+        inputs=inputs, outputs=base.outputs)
+
+
+COMPONENTS: dict = {"discretize": _discretize_component(),
+                    "discretize_polylines": _discretize_polylines_component()}
 
 
 def get_component(name: str) -> Component:

@@ -89,10 +89,47 @@ def _decode_mesh_item(item: Item, solver: Solver, index: int):
     return obj
 
 
+def _decode_polylines(items: list, solver: Solver, req: SolveRequest):
+    """The Polylines input (every branch) -> one ValidatedPolygons, corners within the document's
+    absolute tolerance welded (``io.polylines``); other geometry refused with a sentence."""
+    from ..io import rhino as rh
+    from ..io.polylines import polylines_to_polygons
+    if not items:
+        raise BadInput("Polylines input: no curves given; connect the panels as closed polylines "
+                       "(e.g. the output of a panelization, or Face Boundaries of a mesh)",
+                       code="missing_input")
+    solver.check_face_count(len(items))
+    curves = []
+    for j, it in enumerate(items):
+        what = f"Polylines input, item {j}"
+        tname = hops.rhino_type_name(it.type)
+        if tname is not None and not tname.endswith("Curve") \
+                and tname not in ("Object", "GeometryBase"):
+            raise BadInput(f"{what}: expected a closed polyline, got a {tname} ({it.type})",
+                           code="wrong_type")
+        enc = hops.decode_geometry_dict(it.data, what)
+        try:
+            obj = rh.decode(enc)
+        except ValueError as e:
+            raise BadInput(f"{what}: the curve could not be decoded ({e})",
+                           code="undecodable") from None
+        import rhino3dm
+        if not isinstance(obj, rhino3dm.Curve):
+            raise BadInput(f"{what}: expected a closed polyline, got a {type(obj).__name__}",
+                           code="wrong_type")
+        curves.append(obj)
+    tol = req.absolute_tolerance if req.absolute_tolerance and req.absolute_tolerance > 0 else None
+    return polylines_to_polygons(curves, tol=tol, max_faces=solver.max_faces)
+
+
 def _mesh_arrays(mesh, solver: Solver, polygons: bool = False):
     """rhino3dm.Mesh -> ValidatedMesh through the one validator, with the server's limits
-    (``polygons``: ValidatedPolygons, quads kept)."""
+    (``polygons``: ValidatedPolygons, quads kept).  Already validated polygons (the Polylines
+    input) pass through."""
+    from ..core.mesh import ValidatedPolygons
     from ..io import rhino as rh
+    if isinstance(mesh, ValidatedPolygons):
+        return mesh
     solver.check_face_count(len(mesh.Faces))  # before reading: quads only add triangles
     if polygons:
         return rh.mesh_to_polygons(mesh, max_faces=solver.max_faces)
@@ -148,6 +185,8 @@ def options_for(values: dict, j: int, component: hops.Component, time_limit: flo
     opts["fixed"] = list(values["Fixed"])
     if "Polygons" in values:
         opts["polygons"] = bool(_pick(values["Polygons"], j, False))
+    if "Polylines" in component.input_names:   # closed polylines are polygon panels
+        opts["polygons"] = True
     return opts
 
 
@@ -405,16 +444,21 @@ def run_discretize(req: SolveRequest, solver: Solver, budget: float,
     t_start = time.perf_counter() if t_start is None else t_start
     warnings = [f"ignored the unknown input {n!r} (inputs: {', '.join(component.input_names)})"
                 for n in req.unknown_inputs]
-    mesh_items = req.trees["Mesh"]
-    if not mesh_items:
+    from_polylines = "Polylines" in component.input_names
+    mesh_items = req.trees["Polylines"][:1] if from_polylines else req.trees["Mesh"]
+    if not mesh_items and not from_polylines:
         raise BadInput("Mesh input: no mesh given; connect a triangle mesh to the Mesh input",
                        code="missing_input")
     timings = {"decode": 0.0, "solve": 0.0, "encode": 0.0}
     t = time.perf_counter()
-    values = {p.name: _scalars(req.trees[p.name], p) for p in component.inputs if p.name != "Mesh"}
+    values = {p.name: _scalars(req.trees[p.name], p) for p in component.inputs
+              if p.name not in ("Mesh", "Polylines")}
     # decode all meshes first, so that a bad one fails before any time is spent solving
     decoded = []
-    for j, it in enumerate(mesh_items):
+    if from_polylines:   # every curve of every branch: the faces of one polygon mesh
+        decoded.append(_decode_polylines(req.trees["Polylines"], solver, req))
+        mesh_items = [hops.Item((0,), 0, None, None)]
+    for j, it in enumerate(mesh_items if not from_polylines else []):
         decoded.append(_decode_mesh_item(it, solver, j))
     timings["decode"] += time.perf_counter() - t
     paths = _out_paths(mesh_items)
@@ -425,7 +469,7 @@ def run_discretize(req: SolveRequest, solver: Solver, budget: float,
         label = f"mesh {j} ({hops.format_path(paths[j])}): " if many else ""
         try:
             t = time.perf_counter()
-            poly = bool(_pick(values.get("Polygons", []), j, False))
+            poly = from_polylines or bool(_pick(values.get("Polygons", []), j, False))
             vm = _mesh_arrays(mesh, solver, polygons=poly)
             timings["decode"] += time.perf_counter() - t
             elapsed = time.perf_counter() - t_start
