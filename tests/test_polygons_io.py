@@ -272,3 +272,51 @@ def test_hops_polylines_component_on_a_live_server():
         assert empty.status == 400 and "no curves" in " ".join(empty.errors)
     finally:
         s.close()
+
+
+def test_3dm_closed_polylines_on_a_layer_and_in_a_group(tmp_path):
+    """A .3dm with hexagons as closed polylines on a layer and quads as a group of closed
+    polylines: each set is welded into a polygon mesh; open curves and arcs are not panels; the
+    curves an equiclass run writes (outlines, nesting) are never read back as input."""
+    from equiclass.io.model3dm import polyline_sets, process_3dm
+    Vh, Fh = E.hex_mesh(2, "saddle", size=1000.0)
+    Vq, Fq = E.quad_grid(4, 4, "dome", size=1000.0)
+    Vq = Vq + [5000.0, 0, 0]
+    f = rhino3dm.File3dm()
+    lay = rhino3dm.Layer()
+    lay.Name = "roof"
+    li = f.Layers.Add(lay)
+    grp = rhino3dm.Group()
+    grp.Name = "canopy"
+    f.Groups.Add(grp)
+    for V, F, group in ((Vh, Fh, None), (Vq, Fq, 0)):
+        for c in _curves(V, F):
+            a = rhino3dm.ObjectAttributes()
+            a.LayerIndex = li
+            if group is not None:
+                a.AddToGroup(group)
+            f.Objects.AddCurve(c, a)
+    a = rhino3dm.ObjectAttributes()
+    a.LayerIndex = li
+    f.Objects.AddCurve(rhino3dm.PolylineCurve([rhino3dm.Point3d(*p) for p in Vh[:3].tolist()]), a)
+    f.Objects.AddCurve(rhino3dm.NurbsCurve.CreateFromCircle(rhino3dm.Circle(50.0)), a)
+    src, out = tmp_path / "in.3dm", tmp_path / "out.3dm"
+    f.Write(str(src), 7)
+    sets = polyline_sets(rhino3dm.File3dm.Read(str(src)))
+    assert sorted((lbl, len(objs)) for objs, lbl, _ in sets) == [("canopy", len(Fq)), ("roof", len(Fh))]
+    assert polyline_sets(rhino3dm.File3dm.Read(str(src)), name="canopy")[0][1] == "canopy"
+    res = dict(process_3dm(src, out, {"polygons": True, "tolerance": 0.5, "time_limit": 30}))
+    assert set(res) == {"roof", "canopy"}
+    assert [len(p) for p in res["roof"].polygons()] == [6] * len(Fh)
+    assert [len(p) for p in res["canopy"].polygons()] == [4] * len(Fq)
+    back = rhino3dm.File3dm.Read(str(out))
+    panels = {o.Attributes.Name: o.Geometry for o in back.Objects
+              if isinstance(o.Geometry, rhino3dm.Mesh) and o.Geometry.GetUserString("equiclass.classes")}
+    assert [len(p) for p in R.mesh_to_polygons(panels["roof"]).polygons()] == [6] * len(Fh)
+    assert polyline_sets(back) == []       # only the open curve and the arc are left, and results
+    leftover = [o for o in back.Objects if isinstance(o.Geometry, rhino3dm.Curve)
+                and back.Layers[o.Attributes.LayerIndex].Name == "roof"]
+    assert len(leftover) == 2              # the source polylines were replaced by the results
+    # without the polygons option closed polylines are not input
+    with pytest.raises(Exception, match="no mesh objects"):
+        process_3dm(src, tmp_path / "o2.3dm", {"tolerance": 0.5})

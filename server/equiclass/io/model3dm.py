@@ -1,6 +1,9 @@
 """Rhino .3dm files in and out.
 
-Input: every mesh object of the file (or those on a layer / with a name) is discretized.  The
+Input: every mesh object of the file (or those on a layer / with a name) is discretized; with the
+``polygons`` option also closed polylines (the faces of a polygon mesh: the curves of a group make
+one mesh, the ungrouped ones of a layer another, corners within the model's absolute tolerance
+welded; see :func:`polyline_sets`).  The
 output file is the input model with each processed mesh replaced by its results; everything else
 (non-mesh objects, other meshes, layers, materials, views, units, tolerances, notes) is carried
 over as rhino3dm reads and writes it.
@@ -57,10 +60,11 @@ from ..core.result import Result, class_to_json, result_to_json
 from . import rhino as R
 from .meshfile import atomic_write, same_file
 from .outlines import label_point, layout_outlines
+from .polylines import polylines_to_polygons
 from .sheets import nest_for_model, nest_options, placed_sheets, sheet_gap
 
 __all__ = ["process_3dm", "write_result_3dm", "add_result_to_model", "read_3dm",
-           "mesh_objects", "Model3dmError", "ProcessedMesh"]
+           "mesh_objects", "polyline_sets", "Model3dmError", "ProcessedMesh"]
 
 _NIL = "00000000-0000-0000-0000-000000000000"
 PANELS_COLOR = (190, 190, 190, 255)
@@ -137,6 +141,71 @@ def mesh_objects(f: "rhino3dm.File3dm", *, layer: Optional[str] = None,
 
 # ---------------------------------------------------------------------------------------------
 # writing results into a model
+
+#: layers an equiclass run writes under each result: curves there are results, never inputs
+_RESULT_LAYERS = ("panels", "classes", "outlines", "labels", "nesting")
+
+
+def _result_layer_indices(f: "rhino3dm.File3dm") -> set:
+    """Layers under a parent written by an earlier equiclass run (it has ``panels`` and
+    ``outlines`` sub-layers), with their sub-layers."""
+    layers = list(f.Layers)
+    kids: dict = {}
+    for lay in layers:
+        kids.setdefault(str(lay.ParentLayerId), set()).add(lay.Name)
+    parents = {pid for pid, names in kids.items() if {"panels", "outlines"} <= names}
+    out = set()
+    for i, lay in enumerate(layers):
+        j, lay_j = i, lay
+        while lay_j is not None:
+            if str(lay_j.ParentLayerId) in parents and lay_j.Name in _RESULT_LAYERS:
+                out.add(i)
+                break
+            pid = str(lay_j.ParentLayerId)
+            lay_j = next((x for x in layers if str(x.Id) == pid), None)
+    return out
+
+
+def polyline_sets(f: "rhino3dm.File3dm", *, layer: Optional[str] = None,
+                  name: Optional[str] = None) -> list:
+    """Closed polylines of a model that make polygon meshes (``polygons=True``): the curves of one
+    group are one mesh, the ungrouped ones one mesh per layer.  Returns a list of
+    (objects, name, layer path) in file order; name is the group's name (or the layer's short
+    name).  ``layer``/``name`` filter as in :func:`mesh_objects` (``name`` matches group names).
+    Open curves, curves that are not polylines, block geometry and the curves of an earlier
+    equiclass run (its ``outlines``/``nesting`` layers, curves with a ``sides`` user string) are
+    never selected."""
+    paths = _layer_paths(f)
+    skip_layers = _result_layer_indices(f)
+    group_names = {i: (g.Name or f"group{i + 1:02d}") for i, g in enumerate(f.Groups)}
+    sets: dict = {}
+    for o in f.Objects:
+        g, a = o.Geometry, o.Attributes
+        if not isinstance(g, rhino3dm.Curve) or a.IsInstanceDefinitionObject:
+            continue
+        if a.LayerIndex in skip_layers or g.GetUserString("sides") or a.GetUserString("sides"):
+            continue
+        if not (g.IsClosed and g.IsPolyline()):
+            continue
+        lp = paths.get(a.LayerIndex, "")
+        if layer is not None:
+            want = layer.strip().lower()
+            full = lp.lower()
+            short = full.rsplit("::", 1)[-1]
+            if not (full == want or short == want or full.startswith(want + "::")):
+                continue
+        groups = list(a.GetGroupList() or ())
+        if groups:
+            key = ("group", int(groups[0]))
+            label = group_names.get(int(groups[0]), f"group{int(groups[0]) + 1:02d}")
+        else:
+            key = ("layer", a.LayerIndex)
+            label = lp.rsplit("::", 1)[-1] or "polylines"
+        if name is not None and (key[0] != "group" or label.strip().lower() != name.strip().lower()):
+            continue
+        sets.setdefault(key, ([], label, lp))[0].append(o)
+    return list(sets.values())
+
 
 def _clean_name(s: str) -> str:
     s = re.sub(r"[\x00-\x1f]", "", s or "").replace("::", "_").strip()
@@ -442,11 +511,16 @@ def process_3dm(input_path: Any, output_path: Any, options: Any = None, *,
         raise Model3dmError(f"the output folder {outp.parent} does not exist")
     f = read_3dm(inp)
     chosen = mesh_objects(f, layer=layer, name=name)
-    if not chosen:
+    # polygon panels: closed polylines (a group, or the ungrouped ones of a layer) make a mesh
+    # too (rhino3dm has no n-gon API: a Rhino mesh's n-gons arrive as its triangles)
+    plsets = polyline_sets(f, layer=layer, name=name) if opts.polygons else []
+    if not chosen and not plsets:
         every = mesh_objects(f)
         if not every:
             raise Model3dmError(f"{inp.name}: the file has no mesh objects (surfaces, breps and "
-                                "SubDs must be meshed in Rhino first)")
+                                "SubDs must be meshed in Rhino first" +
+                                ("; no closed polylines either" if opts.polygons else
+                                 "; closed polylines are read with the polygons option") + ")")
         layers = sorted({lp for _, _, lp in every})
         names = sorted({n for _, n, _ in every if n})
         what = []
@@ -469,6 +543,16 @@ def process_3dm(input_path: Any, output_path: Any, options: Any = None, *,
             raise MeshError(e.problem, f"{inp.name}, object {label!r} on layer {lp!r}: {e}",
                             e.indices, e.kind) from None
         jobs.append((obj, oname, label, vm))
+    for objs, gname, lp in plsets:
+        label = _unique_parent_name(f, gname, used_names)
+        try:
+            vm = polylines_to_polygons([o.Geometry for o in objs], tol=_weld_tolerance(f),
+                                       what=f"polylines {label!r}")
+        except MeshError as e:
+            raise MeshError(e.problem, f"{inp.name}, polylines {label!r} on layer {lp!r}: {e}",
+                            e.indices, e.kind) from None
+        jobs.append((objs, gname, label, vm))
+    total = len(jobs)
     results = []
     discretize = _discretize()
     for idx, (obj, oname, label, vm) in enumerate(jobs):
@@ -494,9 +578,11 @@ def process_3dm(input_path: Any, output_path: Any, options: Any = None, *,
     # of every processed mesh, so that they never cover a mesh or each other
     cursor = max(float(np.max(r.vertices[:, 0])) for _, r in results if len(r.vertices))
     for (obj, oname, label, vm), (_, res) in zip(jobs, results):
-        attrs = obj.Attributes
+        objs = obj if isinstance(obj, list) else [obj]
+        attrs = objs[0].Attributes
         if not keep_original:
-            f.Objects.Delete(attrs.Id)
+            for o in objs:
+                f.Objects.Delete(o.Attributes.Id)
         added = add_result_to_model(f, res, label, source_attributes=attrs, beside_x=cursor,
                                     nesting=nesting, labels=labels)
         if added["xmax"] is not None:
@@ -504,6 +590,15 @@ def process_3dm(input_path: Any, output_path: Any, options: Any = None, *,
         res.warnings = list(res.warnings) + [w for w in added["warnings"] if w not in res.warnings]
     _write_model(f, outp, _archive_version(f, version), inputs=[inp])
     return results
+
+
+def _weld_tolerance(f) -> Optional[float]:
+    """The model's absolute tolerance (corners closer than it are one vertex), when set."""
+    try:
+        t = float(f.Settings.ModelAbsoluteTolerance)
+    except (AttributeError, TypeError, ValueError):
+        return None
+    return t if math.isfinite(t) and t > 0 else None
 
 
 _UNIT_NAMES = {"none": "None", "mm": "Millimeters", "millimeters": "Millimeters",
