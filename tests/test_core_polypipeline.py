@@ -177,3 +177,42 @@ def test_the_minimax_restart_is_kept_only_when_it_needs_fewer_classes():
     assert r1.stats["classes"] <= r0.stats["classes"]
     assert r1.stats["max_deviation"] <= 3 * r1.stats["tolerance"]
     assert r1.stats["max_normal_change_deg"] <= 10
+
+
+# ---------------------------------------------------------------- warm starts (initial=)
+
+def test_warm_start_same_request_is_the_answer_again_and_a_step_starts_from_it():
+    V, F = E.quad_grid(12, 12, "dome", angle=25)
+    r1 = discretize_polygons(V, F, tolerance=0.05)
+    assert r1.stats["converged"] and r1.stats["options"]["tolerance"] == 0.05
+    same = discretize_polygons(V, F, tolerance=0.05, initial=r1, time_limit=99)  # budgets aside
+    _check_certified(same, F)
+    assert same.stats["warm_start"] and same.stats["iterations"] == 0
+    assert np.array_equal(same.vertices, r1.vertices) and same.stats["classes"] == r1.stats["classes"]
+    # a looser tolerance: the previous answer already holds; its merge pass may only remove classes
+    loose = discretize_polygons(V, F, tolerance=0.07, initial=r1)
+    _check_certified(loose, F)
+    assert loose.stats["converged"] and loose.stats["classes"] <= r1.stats["classes"]
+    assert loose.stats["baseline_classes"] is None            # clustering alone is skipped
+    # a tighter one: climbs from there, certified within the new tolerance
+    tight = discretize_polygons(V, F, tolerance=0.03, initial=r1)
+    _check_certified(tight, F)
+    assert tight.stats["converged"] and tight.stats["max_gap"] <= tight.stats["tolerance"] * (1 + 1e-9)
+    assert tight.stats["max_deviation"] <= 3 * tight.stats["tolerance"]
+
+
+def test_warm_start_from_another_mesh_or_too_many_classes_solves_from_the_start():
+    V, F = E.quad_grid(12, 12, "dome", angle=25)
+    r1 = discretize_polygons(V, F, tolerance=0.05)
+    V2, F2 = E.quad_grid(10, 10, "dome", angle=25)
+    cold = discretize_polygons(V2, F2, tolerance=0.05)
+    other = discretize_polygons(V2, F2, tolerance=0.05, initial=r1)
+    assert any("not of this polygon mesh" in w for w in other.warnings)
+    assert not other.stats["warm_start"] and other.stats["classes"] == cold.stats["classes"]
+    tri = discretize_polygons(V, F, tolerance=0.05, initial=object())   # not a Result at all
+    assert not tri.stats["warm_start"] and tri.stats["converged"]
+    if r1.stats["classes"] > 1:
+        capped = discretize_polygons(V, F, tolerance=0.05, initial=r1,
+                                     max_classes=r1.stats["classes"] - 1)
+        assert not capped.stats["warm_start"]
+        assert capped.stats["classes"] <= r1.stats["classes"] - 1 or not capped.stats["converged"]

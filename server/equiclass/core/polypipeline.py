@@ -18,6 +18,9 @@ The restart re-runs the loop from the start with minimax face weights (faces nea
 tolerance matched harder in their plane, ``_minimax_weights``) and is kept when it needs fewer
 classes.  After convergence: a merge pass removes classes while the tolerance holds; then every face is
 certified from the final geometry (gap over all allowed correspondences, planarity defect).
+A warm start (``initial=``, a previous Result of the same mesh) starts from its vertices and
+classes, skips clustering alone and the restart, and ends its merge pass at the first failure, as
+in the triangle engine.
 Of the triangle engine's options, ``max_custom`` is not used here.
 """
 from __future__ import annotations
@@ -480,13 +483,15 @@ def _restarts(run: _Run, start: _State, best: _State, n: int) -> _State:
     return best
 
 
-def _merge_pass(run: _Run, st: _State) -> _State:
+def _merge_pass(run: _Run, st: _State, max_failures: Optional[int] = None) -> _State:
     """Try to remove classes (most promising first: the worst member's RMS distance to its
-    second-best class), re-optimize briefly, keep each removal while the tolerance holds."""
+    second-best class), re-optimize briefly, keep each removal while the tolerance holds; stop
+    after ``max_failures`` failed removals (default ``merge_trials``)."""
     mesh, oriented = run.mesh, run.opts.oriented
     failed: list = []
+    max_failures = run.opts.merge_trials if max_failures is None else max_failures
     while _n_classes(st.B) > len(mesh.groups) and not run.out_of_time() \
-            and len(failed) < run.opts.merge_trials:
+            and len(failed) < max_failures:
         fr = mesh.frames(st.X)
         cands = []
         for k, idx in mesh.groups.items():
@@ -557,13 +562,76 @@ def _local_edge_length(V, F, sides) -> np.ndarray:
     return np.where(c > 0, s / np.maximum(c, 1), np.inf)
 
 
+def _measure(run: _Run, X: np.ndarray, B: dict) -> _State:
+    """A state with nearest-class labels and its max gap and deviation measured."""
+    fr = run.mesh.frames(X)
+    lab, _, _ = _assign(run.mesh, fr, B, run.opts.oriented)
+    gap, _, _ = _gaps(run.mesh, fr, B, lab, run.opts.oriented)
+    d2, _, _ = run.proj.closest(X)
+    return _State(X, B, lab, float(gap.max()), float(np.sqrt(max(float(d2.max()), 0.0))))
+
+
+def _warm_state(run: _Run, initial, warnings: list) -> Optional[_State]:
+    """The state of a previous polygon Result of the same mesh (vertices, classes), or None: with
+    a warning when it is not of this mesh, silently when it has more classes than now allowed or
+    no class for some number of sides (solved from the start then)."""
+    mesh = run.mesh
+    try:
+        X = np.asarray(initial.vertices, float)
+        F1 = np.asarray(initial.faces)
+        s1 = getattr(initial, "sides", None)
+        ok = s1 is not None and X.shape == run.V0.shape and F1.shape == mesh.F.shape \
+            and np.array_equal(F1, mesh.F) and np.array_equal(np.asarray(s1), mesh.sides) \
+            and bool(np.isfinite(X).all())
+    except (AttributeError, TypeError, ValueError):
+        ok = False
+    if not ok:
+        warnings.append("initial: the previous result is not of this polygon mesh (other "
+                        "vertices or faces); solved from the start")
+        return None
+    rep = [c for c in initial.classes if not getattr(c, "custom", False)]
+    if not rep or len(rep) > run.opts.max_classes:
+        return None
+    B: dict = {}
+    for c in rep:
+        o = np.asarray(c.outline, float)
+        if o.ndim == 2 and o.shape[1] == 2 and len(o) in mesh.groups:
+            B.setdefault(len(o), []).append(o)
+    if set(B) != set(mesh.groups):
+        return None
+    B = {k: P.centred(np.asarray(v)) for k, v in B.items()}
+    X = np.where(run.free[:, None], X, run.V0)     # pinned vertices are where they were
+    return _measure(run, X, B)
+
+
+#: options that do not change the answer of a converged run (how long it may take)
+_RUN_ONLY = ("time_limit", "max_iterations")
+
+
+def _same_request(opts: Options, initial) -> bool:
+    """The previous result was solved, and converged, with these very options (time budgets
+    aside): it is the answer again."""
+    st = getattr(initial, "stats", None) or {}
+    prev = st.get("options")
+    if not isinstance(prev, dict) or not st.get("converged"):
+        return False
+    now = opts.to_dict()
+    return set(prev) == set(now) and all(prev.get(k) == v for k, v in now.items()
+                                         if k not in _RUN_ONLY)
+
+
 def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None, cancel=None,
-                        max_faces: Optional[int] = None, options=None, **kwargs) -> Result:
+                        max_faces: Optional[int] = None, options=None,
+                        initial: Optional[Result] = None, **kwargs) -> Result:
     """Move the vertices so every face (3..8 sides) is congruent to one of a few planar canonical
     polygons with the same number of sides.
 
     vertices : (n, 3) float; faces : list of polygons (lists of 3..8 vertex indices) or an (m, k)
     array padded with -1.  Options as for ``discretize`` (``polygons`` is implied).
+    initial  : a previous polygon Result of the same mesh (e.g. at another tolerance, a slider
+               step): the run starts from its vertices and classes, skips clustering alone and the
+               restart, and ends its merge pass at the first failed removal; a converged result of
+               the very same options is returned again at once (certified anew)
     Returns a Result with ``faces`` (m, 8) padded with -1 and ``sides`` (m,), ``panels`` (m, 8, 3)
     padded with NaN, ``planarity`` (m,); ``stats["converged"]`` only when every certified gap is
     within the tolerance (and the deviation within max_deviation when given).
@@ -605,9 +673,11 @@ def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None,
                vertex_weight=np.ones(n), anchor_weight=np.zeros(n), n0=_normals(mesh, V0),
                face_weight=np.ones(m))
 
-    baseline = clustering_only(V0, mesh, eps, opts.oriented, max_classes=opts.max_classes,
-                               deadline=t0 + min(0.25 * opts.time_limit, 30.0), max_work=2e6,
-                               check=run.check_cancel)
+    warm = _warm_state(run, initial, warnings) if initial is not None else None
+    baseline = None if warm is not None else \
+        clustering_only(V0, mesh, eps, opts.oriented, max_classes=opts.max_classes,
+                        deadline=t0 + min(0.25 * opts.time_limit, 30.0), max_work=2e6,
+                        check=run.check_cancel)
     max_classes = opts.max_classes if baseline is None else max(len(mesh.groups),
                                                                 _n_classes(baseline[0]) - 1)
     fr = mesh.frames(V0)
@@ -622,15 +692,24 @@ def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None,
                   "max_deviation": 0.0, "tolerance": eps, "seconds": time.perf_counter() - t0})
     reached = st.max_gap <= eps
     start = st
-    if not reached and (baseline is None or _n_classes(baseline[0]) > len(mesh.groups)):
+    if warm is not None:
+        # a slider step: from the previous answer (at once when it is the answer again)
+        st = warm
+        reached = st.max_gap <= eps and (dev_limit is None or st.max_dev <= dev_limit)
+        if not (reached and _same_request(opts, initial)):
+            if not reached:
+                st, reached = _iterate(run, st, opts.max_iterations, max_classes=opts.max_classes)
+            if reached and opts.merge:
+                st = _merge_pass(run, st, max_failures=1)
+    elif not reached and (baseline is None or _n_classes(baseline[0]) > len(mesh.groups)):
         st, reached = _iterate(run, st, opts.max_iterations, max_classes=max_classes)
-    if reached and opts.restarts and _n_classes(st.B) > len(mesh.groups):
+    if warm is None and reached and opts.restarts and _n_classes(st.B) > len(mesh.groups):
         st = _restarts(run, start, st, opts.restarts)
     fell_back = False
     if not reached and baseline is not None:
         st = _State(V0.copy(), baseline[0], baseline[1], float(baseline[2].max()), 0.0)
         reached = fell_back = True
-    if reached and opts.merge:
+    if reached and opts.merge and warm is None:
         st = _merge_pass(run, st)
     if fell_back:
         nb = _n_classes(baseline[0])
@@ -698,6 +777,8 @@ def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None,
         "polygons": True,
         "faces_by_sides": {str(k): int(len(idx)) for k, idx in sorted(mesh.groups.items())},
         "baseline_classes": None if baseline is None else _n_classes(baseline[0]),
+        "warm_start": warm is not None,
+        "options": opts.to_dict(),
     }
     return Result(vertices=X, faces=F, labels=final, classes=classes, panels=panels,
                   mirrored=mirrored, gaps=gaps, deviation=dev, stats=stats, warnings=warnings,
