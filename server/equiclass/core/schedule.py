@@ -20,13 +20,15 @@ history, the preview plot and the Hops report can show which state was kept):
             only when it reaches the tolerance with fewer classes (the count the paper's loop
             ends with depends on when classes are added).
   loose     When the climb's state used less than half the deviation budget (``max_deviation``,
-            else twice the tolerance), on meshes up to 30k vertices, instead of the restart: the climb again from ``start``,
-            twice (``LOOSE``), each with fresh weights, 0.3x the closeness and the budget as a
-            hard limit (a vertex that nears its target is still held as hard as at full
-            closeness), capped at one class fewer than the best so far and at 3x the first
-            climb's iterations; the second runs only when the first found fewer classes.  The
-            best replaces the climb's state when it reaches the tolerance with fewer classes.  Deviation buys classes (inspired_mesh 8 -> 4, Manta
-            22 -> 13, dome 8 -> 5), so where the surface may move further it moves.
+            else twice the tolerance), on meshes up to 30k vertices, instead of the restart:
+            the climb again from ``start``, with fresh weights, 0.3x the closeness and the
+            budget as a hard limit (a vertex that nears its target is still held as hard as at
+            full closeness), capped at one class fewer than the best so far and at 3x the first
+            climb's iterations.  Twice (``LOOSE``: vertices held from 0.5, then 0.7 of their
+            target), the second only when the first found fewer classes.  The best replaces the
+            climb's state when it reaches the tolerance with fewer classes.  Deviation buys
+            classes (inspired_mesh 8 -> 4, Manta 22 -> 15, dome 8 -> 5): where the surface may
+            move further, it moves.
   baseline  When the optimizer did not reach the tolerance, or needs 75% or more of the
             classes of clustering alone, the undisturbed surface with the baseline's classes is
             a candidate too (merging from it, with the whole deviation budget left, was measured
@@ -36,14 +38,13 @@ history, the preview plot and the Hops report can show which state was kept):
             clearly failing; a removal is kept when the tolerance holds.  The fewest classes
             win (then the smaller deviation).  The paper only adds classes.
   custom    (``max_custom`` > 0) Spend the one-off panel budget on the smallest classes.
-
   guard     The returned state keeps every limit (normal change, ``max_deviation``): states that
             break one are never kept, and when no admissible state reached the tolerance the best
             admissible one is returned (the undisturbed mesh at worst), not converged.
 
 A warm start (``initial=``, a slider step in Grasshopper) starts the climb from the previous
-result instead of from one class, skips the baseline, the restart and the loose climb, and
-ends its merge pass at the first failed removal: it answers a step of the tolerance, not a new design.
+result instead of from one class, skips the baseline, the restart and the loose climbs, and ends
+its merge pass at the first failed removal: it answers a step of the tolerance, not a new design.
 """
 from __future__ import annotations
 
@@ -73,8 +74,8 @@ LOOSE_BELOW = 0.5
 LOOSE_MAX_VERTICES = QUANTIZE_WEIGHTS_ABOVE
 #: the loose climbs: closeness (relative to ``closeness``) and the share of the deviation target
 #: past which vertices are held closer (the climb: 1 and 0.5).  Two, because the count each ends
-#: with depends on its path (inspired_mesh 5 and 4, dome 5 and 6, Manta 13 and 15 classes); the
-#: second is capped at one class fewer than the best so far.  (Closeness 0.1x: inspired 8 or 6
+#: with depends on its path (inspired_mesh 5 then 4 classes, dome 6 then 5 after the merge,
+#: Manta 16 then 15); the second is capped at one class fewer than the first.  (Closeness 0.1x: inspired 8 or 6
 #: classes, stuck over the tolerance at the budget; 0.5x: 5.)
 LOOSE = ((0.3, 0.5), (0.3, 0.7))
 #: each loose climb's iterations at most, relative to the first climb's
