@@ -12,7 +12,7 @@ DEFAULTS: dict = {
     # largest request body accepted (bytes); larger ones get a JSON 413
     "MAX_CONTENT_LENGTH": 64 * MiB,
     # largest mesh accepted (triangles after quads are split); larger ones get a JSON 413
-    "EQUICLASS_MAX_FACES": 200_000,
+    "EQUICLASS_MAX_FACES": 500_000,
     # a Hops solve stops after this many seconds with the best result so far (Hops gives up at 100 s)
     "EQUICLASS_HOPS_TIME_BUDGET": 90.0,
     # synchronous REST / ComputeFetch runs: the longest time_limit a request may ask for
