@@ -216,3 +216,36 @@ def test_warm_start_from_another_mesh_or_too_many_classes_solves_from_the_start(
                                      max_classes=r1.stats["classes"] - 1)
         assert not capped.stats["warm_start"]
         assert capped.stats["classes"] <= r1.stats["classes"] - 1 or not capped.stats["converged"]
+
+
+# ---------------------------------------------------------------- one-off panels (max_custom)
+
+@pytest.mark.parametrize("budget", [10, 120])
+def test_max_custom_buys_fewer_classes_with_certified_planar_one_off_panels(budget):
+    V, F = E.quad_grid(16, 16, "dome", angle=25)
+    kw = dict(tolerance=0.03, time_limit=60)
+    r0 = discretize_polygons(V, F, **kw)
+    r = discretize_polygons(V, F, max_custom=budget, **kw)
+    _check_certified(r, F)
+    s = r.stats
+    custom = [c for c in r.classes if c.custom]
+    assert len(custom) == s["custom_panels"] <= budget
+    assert s["classes"] == len(r.classes) - len(custom)
+    assert s["converged"] and s["classes"] <= r0.stats["classes"]
+    if custom:
+        assert s["classes"] < r0.stats["classes"]          # a one-off panel is only used to remove a class
+    assert all(c.count == 1 for c in custom)
+    cust_faces = [f for f, lab in enumerate(r.labels) if r.classes[lab].custom]
+    assert len(cust_faces) == len(custom) and len(set(r.labels[f] for f in cust_faces)) == len(custom)
+    X = np.asarray(r.vertices)
+    for f in cust_faces:
+        # cut to the face: its outline is the face's own planar shape, placed within the tolerance
+        poly = X[F[f]]
+        o = np.asarray(r.classes[r.labels[f]].outline)
+        d3 = np.linalg.norm(poly[:, None] - poly[None], axis=2)
+        d2 = np.linalg.norm(o[:, None] - o[None], axis=2)
+        assert np.abs(d3 - d2).max() <= 2 * s["tolerance"]
+        assert r.gaps[f] == pytest.approx(P.planarity(poly[None])[0], abs=1e-12)
+    js = json.loads(json.dumps(result_to_json(r)))
+    back = result_from_json(js)
+    assert sum(c.custom for c in back.classes) == len(custom)

@@ -88,6 +88,19 @@ def planarity(A: np.ndarray) -> np.ndarray:
     return np.abs(np.einsum("fni,fi->fn", A, nrm)).max(axis=1)
 
 
+def planar_projection(A: np.ndarray):
+    """(f, n, 3) polygons -> their projections onto their least-squares planes (f, n, 3) and the
+    largest vertex distance of each (f,) (its planarity defect): the planar panel nearest to the
+    face, a one-off (custom) panel cut to it."""
+    A = np.asarray(A, float)
+    c = A.mean(axis=1, keepdims=True)
+    Ac = A - c
+    _, vec = np.linalg.eigh(np.einsum("fni,fnj->fij", Ac, Ac))
+    nrm = vec[:, :, 0]
+    h = np.einsum("fni,fi->fn", Ac, nrm)
+    return A - h[..., None] * nrm[:, None, :], np.abs(h).max(axis=1)
+
+
 def planar_coords(P: np.ndarray) -> np.ndarray:
     """(f, n, 2) coordinates of (f, n, 3) polygons in their least-squares plane, centred, oriented
     by the winding (counter-clockwise for a convex face seen from its normal)."""

@@ -20,8 +20,9 @@ classes.  After convergence: a merge pass removes classes while the tolerance ho
 certified from the final geometry (gap over all allowed correspondences, planarity defect).
 A warm start (``initial=``, a previous Result of the same mesh) starts from its vertices and
 classes, skips clustering alone and the restart, and ends its merge pass at the first failure, as
-in the triangle engine.
-Of the triangle engine's options, ``max_custom`` is not used here.
+in the triangle engine.  ``max_custom`` one-off panels: after the merge, the smallest classes
+become custom panels while the budget lasts and the tolerance holds (each cut to its face's planar
+projection; its gap is the face's planarity defect, certified like every other).
 """
 from __future__ import annotations
 
@@ -72,29 +73,38 @@ def _assign(mesh: _Mesh, fr: dict, B: dict, oriented: bool):
     return lab, D, code
 
 
-def _drop_empty(mesh: _Mesh, B: dict, lab: np.ndarray) -> dict:
-    """Remove classes without members (relabels ``lab`` in place)."""
+def _drop_empty(mesh: _Mesh, B: dict, lab: np.ndarray, custom: Optional[np.ndarray] = None) -> dict:
+    """Remove classes without members (relabels ``lab`` in place; one-off ``custom`` faces are
+    no class's members, their label is 0)."""
     out = {}
     for k, idx in mesh.groups.items():
-        used = np.unique(lab[idx])
-        if len(used) < len(B[k]):
+        mem = idx if custom is None else idx[~custom[idx]]
+        used = np.unique(lab[mem])
+        if len(used) < len(B[k]) and len(used):
             remap = -np.ones(len(B[k]), np.int64)
             remap[used] = np.arange(len(used))
-            lab[idx] = remap[lab[idx]]
+            lab[idx] = np.maximum(remap[lab[idx]], 0)
             out[k] = B[k][used]
         else:
             out[k] = B[k]
     return out
 
 
-def _fit(mesh: _Mesh, fr: dict, lab: np.ndarray, B: dict, oriented: bool, steps: int = 1) -> dict:
-    return {k: P.fit_canonical(fr[k][1], fr[k][2], lab[idx], B[k], oriented, steps=steps)
-            for k, idx in mesh.groups.items()}
+def _fit(mesh: _Mesh, fr: dict, lab: np.ndarray, B: dict, oriented: bool, steps: int = 1,
+         custom: Optional[np.ndarray] = None) -> dict:
+    out = {}
+    for k, idx in mesh.groups.items():
+        keep = np.ones(len(idx), bool) if custom is None else ~custom[idx]
+        out[k] = P.fit_canonical(fr[k][1][keep], fr[k][2][keep], lab[idx][keep], B[k], oriented,
+                                 steps=steps) if keep.any() else B[k]
+    return out
 
 
-def _gaps(mesh: _Mesh, fr: dict, B: dict, lab: np.ndarray, oriented: bool):
+def _gaps(mesh: _Mesh, fr: dict, B: dict, lab: np.ndarray, oriented: bool,
+          custom: Optional[np.ndarray] = None):
     """(m,) max vertex gap of the best placement (over the allowed correspondences) of each face's
-    class, and the placed polygons (m, 8, 3) (absolute, NaN padding), mirrored (m,)."""
+    class, and the placed polygons (m, 8, 3) (absolute, NaN padding), mirrored (m,).  A one-off
+    (``custom``) face gets its own planar projection: its gap is its planarity defect."""
     m = len(mesh.F)
     gap = np.zeros(m)
     T = np.full((m, P.MAX_SIDES, 3), np.nan)
@@ -105,17 +115,38 @@ def _gaps(mesh: _Mesh, fr: dict, B: dict, lab: np.ndarray, oriented: bool):
         gap[idx] = g
         T[idx, :k] = Q + c[:, None, :]
         mir[idx] = mi
+    _own_panels(mesh, fr, custom, T, gap, mir)
     return gap, T, mir
 
 
-def _targets(mesh: _Mesh, fr: dict, B: dict, lab: np.ndarray, code: np.ndarray, oriented: bool):
-    """Least-squares placements (m, 8, 3) (padding copies corner 0) for the solve."""
+def _own_panels(mesh: _Mesh, fr: dict, custom, T, gap=None, mir=None) -> None:
+    """Custom faces: their own planar projection in T (and their planarity in gap), in place."""
+    if custom is None or not custom.any():
+        return
+    for k, idx in mesh.groups.items():
+        sel = custom[idx]
+        if sel.any():
+            c, A, _ = fr[k]
+            Q, d = P.planar_projection(A[sel])
+            T[idx[sel], :k] = Q + c[sel, None, :]
+            if gap is not None:
+                gap[idx[sel]] = d
+            if mir is not None:
+                mir[idx[sel]] = False
+
+
+def _targets(mesh: _Mesh, fr: dict, B: dict, lab: np.ndarray, code: np.ndarray, oriented: bool,
+             custom: Optional[np.ndarray] = None):
+    """Least-squares placements (m, 8, 3) (padding copies corner 0) for the solve (custom faces:
+    their own planar projection, so that they are pulled planar too)."""
     m = len(mesh.F)
     T = np.zeros((m, P.MAX_SIDES, 3))
     for k, idx in mesh.groups.items():
         c, A, nrm = fr[k]
         Q, _ = P.place(A, nrm, B[k][lab[idx]], code[idx], oriented)
         T[idx, :k] = Q + c[:, None, :]
+    _own_panels(mesh, fr, custom, T)
+    for k, idx in mesh.groups.items():
         T[idx, k:] = T[idx, :1]
     return T
 
@@ -297,6 +328,7 @@ class _State:
     labels: np.ndarray
     max_gap: float
     max_dev: float
+    custom: Optional[np.ndarray] = None   # (m,) bool: one-off panels (max_custom)
 
 
 @dataclass
@@ -346,12 +378,13 @@ def _iterate(run: _Run, st: _State, n_iter: int, stop_at_tol: bool = True, allow
     oriented = opts.oriented
     max_classes = opts.max_classes if max_classes is None else max_classes
     X, B = st.X.copy(), {k: b.copy() for k, b in st.B.items()}
+    custom = np.zeros(len(mesh.F), bool) if st.custom is None else st.custom.copy()
     best = st
     since_add = 0
     recent: list = []
     fr = mesh.frames(X)
     lab, _, code = _assign(mesh, fr, B, oriented)
-    B = _drop_empty(mesh, B, lab)
+    B = _drop_empty(mesh, B, lab, custom)
     d2v, pv, _ = run.proj.closest(X)
     for it in range(n_iter):
         run.check_cancel()
@@ -359,11 +392,11 @@ def _iterate(run: _Run, st: _State, n_iter: int, stop_at_tol: bool = True, allow
             break
         run.iterations += 1
         # 1. one Lloyd pass: refit, reassign
-        B = _fit(mesh, fr, lab, B, oriented)
+        B = _fit(mesh, fr, lab, B, oriented, custom=custom)
         lab, _, code = _assign(mesh, fr, B, oriented)
-        B = _drop_empty(mesh, B, lab)
+        B = _drop_empty(mesh, B, lab, custom)
         # 2. placement + rotation toward the original normal
-        T = _targets(mesh, fr, B, lab, code, oriented)
+        T = _targets(mesh, fr, B, lab, code, oriented, custom)
         cen = _centroids(mesh, X)
         _, pc, nc = run.proj.closest(cen)
         m_i = _normals(mesh, X)
@@ -396,7 +429,7 @@ def _iterate(run: _Run, st: _State, n_iter: int, stop_at_tol: bool = True, allow
         # 4. measure
         fr = mesh.frames(X)
         lab, _, code = _assign(mesh, fr, B, oriented)
-        gap, _, _ = _gaps(mesh, fr, B, lab, oriented)
+        gap, _, _ = _gaps(mesh, fr, B, lab, oriented, custom)
         d2v, pv, _ = run.proj.closest(X)
         dev = np.sqrt(np.maximum(d2v, 0))
         max_gap, max_dev = float(gap.max()), float(dev.max())
@@ -427,7 +460,8 @@ def _iterate(run: _Run, st: _State, n_iter: int, stop_at_tol: bool = True, allow
             except Exception:  # a broken progress callback must not kill the run
                 run.progress = None
         ok_dev = run.dev_limit is None or max_dev <= run.dev_limit
-        cur = _State(X.copy(), {k: b.copy() for k, b in B.items()}, lab.copy(), max_gap, max_dev)
+        cur = _State(X.copy(), {k: b.copy() for k, b in B.items()}, lab.copy(), max_gap, max_dev,
+                     custom.copy())
         if _better(cur, best, run):
             best = cur
         if stop_at_tol and max_gap <= run.eps and ok_dev:
@@ -443,14 +477,15 @@ def _iterate(run: _Run, st: _State, n_iter: int, stop_at_tol: bool = True, allow
                     if since_add > 20:
                         break
                     continue
-                B = _add_classes(mesh, fr, B, gap, _n_to_add(gap, run.eps, n_cls, max_classes),
+                gk = np.where(custom, 0.0, gap)   # one-off panels are no class's business
+                B = _add_classes(mesh, fr, B, gk, _n_to_add(gk, run.eps, n_cls, max_classes),
                                  run.eps, oriented)
                 if _n_classes(B) == n_cls:  # every face over the tolerance is still too far from planar
                     if since_add > 20:
                         break
                     continue
                 lab, _, code = _assign(mesh, fr, B, oriented)
-                B = _drop_empty(mesh, B, lab)
+                B = _drop_empty(mesh, B, lab, custom)
                 since_add = 0
                 recent = []
     reached = best.max_gap <= run.eps and (run.dev_limit is None or best.max_dev <= run.dev_limit)
@@ -499,9 +534,10 @@ def _merge_pass(run: _Run, st: _State, max_failures: Optional[int] = None) -> _S
             if len(b) < 2:
                 continue
             _, A, nrm = fr[k]
-            Dm, _ = P.distance_matrix(A, nrm, b, oriented)
-            lab = st.labels[idx]
-            Dm[np.arange(len(idx)), lab] = np.inf
+            mem = np.ones(len(idx), bool) if st.custom is None else ~st.custom[idx]
+            Dm, _ = P.distance_matrix(A[mem], nrm[mem], b, oriented)
+            lab = st.labels[idx][mem]
+            Dm[np.arange(len(lab)), lab] = np.inf
             second = np.sqrt(Dm.min(1) / k)
             score = np.zeros(len(b))
             np.maximum.at(score, lab, second)
@@ -514,7 +550,7 @@ def _merge_pass(run: _Run, st: _State, max_failures: Optional[int] = None) -> _S
         _, k, j = cands[0]
         B2 = {g: b for g, b in st.B.items()}
         B2[k] = np.delete(st.B[k], j, axis=0)
-        trial = _State(st.X, B2, np.zeros_like(st.labels), np.inf, st.max_dev)
+        trial = _State(st.X, B2, np.zeros_like(st.labels), np.inf, st.max_dev, st.custom)
         new, reached = _iterate(run, trial, 15, stop_at_tol=True, allow_add=False,
                                 max_classes=_n_classes(B2), abort_above=2.0 * run.eps)
         if reached and _n_classes(new.B) <= _n_classes(B2):
@@ -524,11 +560,50 @@ def _merge_pass(run: _Run, st: _State, max_failures: Optional[int] = None) -> _S
     return st
 
 
-def certify(X: np.ndarray, mesh: _Mesh, B: dict, oriented: bool, candidates: int = 4):
+def _custom_pass(run: _Run, st: _State) -> _State:
+    """Spend the one-off panel budget (``max_custom``) on the smallest classes when that removes
+    them (as the triangle engine does): their faces become custom panels, each cut to its own
+    planar projection (its gap is its planarity defect, pulled within the tolerance by the solve
+    like any face), and the rest is re-optimized briefly; kept while the tolerance holds."""
+    mesh = run.mesh
+    m = len(mesh.F)
+    custom = np.zeros(m, bool) if st.custom is None else st.custom.copy()
+    budget = run.opts.max_custom - int(custom.sum())
+    while budget > 0 and not run.out_of_time():
+        best = None
+        for k, idx in mesh.groups.items():
+            if len(st.B[k]) < 2:       # a group keeps one class (new faces need somewhere to go)
+                continue
+            mem = idx[~custom[idx]]
+            cnt = np.bincount(st.labels[mem], minlength=len(st.B[k]))
+            j = int(np.argmin(cnt))
+            if best is None or cnt[j] < best[0]:
+                best = (int(cnt[j]), k, j)
+        if best is None or best[0] > budget:
+            break
+        n_j, k, j = best
+        idx = mesh.groups[k]
+        c2 = custom.copy()
+        c2[idx[(st.labels[idx] == j) & ~custom[idx]]] = True
+        B2 = {g: b for g, b in st.B.items()}
+        B2[k] = np.delete(st.B[k], j, axis=0)
+        trial = _State(st.X, B2, np.zeros_like(st.labels), np.inf, st.max_dev, c2)
+        new, reached = _iterate(run, trial, 8, stop_at_tol=True, allow_add=False,
+                                max_classes=_n_classes(B2))
+        if not reached or _n_classes(new.B) > _n_classes(B2):
+            break
+        budget -= n_j
+        st, custom = new, new.custom.copy()
+    return st
+
+
+def certify(X: np.ndarray, mesh: _Mesh, B: dict, oriented: bool, candidates: int = 4,
+            custom: Optional[np.ndarray] = None):
     """Every face's gap from the final geometry: among its ``candidates`` nearest classes by D
     (same number of sides), the one whose best placement over all allowed correspondences has the
-    smallest max vertex distance.  Returns labels (m,) local to the face's group, panels (m, 8, 3)
-    (NaN padding), gap (m,), mirrored (m,)."""
+    smallest max vertex distance (a ``custom`` face: its own planar projection, the gap its
+    planarity defect).  Returns labels (m,) local to the face's group, panels (m, 8, 3) (NaN
+    padding), gap (m,), mirrored (m,)."""
     m = len(mesh.F)
     fr = mesh.frames(X)
     lab = np.zeros(m, np.int64)
@@ -551,6 +626,7 @@ def certify(X: np.ndarray, mesh: _Mesh, B: dict, oriented: bool, candidates: int
             T[sel, :k] = Q[better] + c[better, None, :]
             mir[sel] = mi[better]
         gap[idx] = bg
+    _own_panels(mesh, fr, custom, T, gap, mir)
     return lab, T, gap, mir
 
 
@@ -641,8 +717,6 @@ def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None,
     t0 = time.perf_counter()
     vp = validate_polygons(vertices, faces, max_faces=max_faces)
     warnings = list(vp.warnings)
-    if opts.max_custom > 0:
-        warnings.append("max_custom is not used for polygon panels")
     V0, F, sides = vp.vertices, vp.faces, vp.sides
     mesh = _Mesh.of(F, sides)
     n, m = len(V0), len(F)
@@ -711,6 +785,8 @@ def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None,
         reached = fell_back = True
     if reached and opts.merge and warm is None:
         st = _merge_pass(run, st)
+    if reached and opts.max_custom > 0:
+        st = _custom_pass(run, st)
     if fell_back:
         nb = _n_classes(baseline[0])
         if _n_classes(st.B) < nb:
@@ -722,7 +798,8 @@ def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None,
 
     # certification from the final geometry
     X = st.X
-    lab, panels, gaps, mirrored = certify(X, mesh, st.B, opts.oriented)
+    custom = np.zeros(m, bool) if st.custom is None else st.custom
+    lab, panels, gaps, mirrored = certify(X, mesh, st.B, opts.oriented, custom=custom)
     d2, _, _ = proj.closest(X)
     dev = np.sqrt(np.maximum(d2, 0))
     dev[~used] = 0.0
@@ -733,7 +810,7 @@ def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None,
     # classes: sorted by count (C00 the most used); ties by sides then position
     entries = []
     for k, idx in sorted(mesh.groups.items()):
-        cnt = np.bincount(lab[idx], minlength=len(st.B[k]))
+        cnt = np.bincount(lab[idx[~custom[idx]]], minlength=len(st.B[k]))
         for j in range(len(st.B[k])):
             if cnt[j] > 0:
                 entries.append((-int(cnt[j]), k, j))
@@ -743,10 +820,18 @@ def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None,
     outlines = {k: P.normal_form(b, opts.oriented) for k, b in st.B.items()}
     for i, (negc, k, j) in enumerate(entries):
         gid[(k, j)] = i
-        sel = (sides == k) & (lab == j)
+        sel = (sides == k) & (lab == j) & ~custom
         classes.append(CanonicalClass(id=i, outline=outlines[k][j], count=-negc,
                                       mirrored=int((mirrored & sel).sum())))
-    final = np.asarray([gid[(int(sides[f]), int(lab[f]))] for f in range(m)], np.int64)
+    final = np.asarray([gid[(int(sides[f]), int(lab[f]))] if not custom[f] else -1
+                        for f in range(m)], np.int64)
+    n_classes = len(classes)
+    # one-off panels: each its own class, cut to its face's planar projection
+    for f in np.nonzero(custom)[0]:
+        k = int(sides[f])
+        o = P.normal_form(P.planar_coords(X[F[f:f + 1, :k]]), opts.oriented)[0]
+        final[f] = len(classes)
+        classes.append(CanonicalClass(id=len(classes), outline=o, count=1, mirrored=0, custom=True))
     n1 = _normals(mesh, X)
     normal_change = np.degrees(np.arccos(np.clip((run.n0 * n1).sum(1), -1, 1)))
     if not converged:
@@ -771,7 +856,7 @@ def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None,
         "mean_normal_change_deg": float(normal_change.mean()),
         "max_planarity": float(planar.max()), "max_planarity_percent": float(planar.max()) * pct,
         "mean_planarity": float(planar.mean()),
-        "bbox_diagonal": diag, "classes": len(classes), "custom_panels": 0, "faces": m,
+        "bbox_diagonal": diag, "classes": n_classes, "custom_panels": int(custom.sum()), "faces": m,
         "vertices": n, "iterations": run.iterations, "converged": bool(converged),
         "seconds": time.perf_counter() - t0, "history": run.history, "oriented": opts.oriented,
         "polygons": True,
