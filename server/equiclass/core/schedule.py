@@ -27,7 +27,7 @@ history, the preview plot and the Hops report can show which state was kept):
             climb's iterations.  Twice (``LOOSE``: vertices held from 0.5, then 0.7 of their
             target), the second only when the first found fewer classes.  The best replaces the
             climb's state when it reaches the tolerance with fewer classes.  Deviation buys
-            classes (inspired_mesh 8 -> 4, Manta 22 -> 15, dome 8 -> 5): where the surface may
+            classes (inspired_mesh 8 -> 4, Manta 24 -> 15, dome 8 -> 5): where the surface may
             move further, it moves.
   baseline  When the optimizer did not reach the tolerance, or needs 75% or more of the
             classes of clustering alone, the undisturbed surface with the baseline's classes is
