@@ -277,8 +277,9 @@ def test_a_solve_over_budget_returns_the_best_so_far_with_a_warning():
     a = create_app({"EQUICLASS_HOPS_TIME_BUDGET": 3.0})
     try:
         h = HopsEmulator(flask_transport(a.test_client()), URL)
-        V, F = grid_mesh(14, seed=1)
-        inputs = {"Mesh": rhino_mesh(V, F), "Tolerance": 0.0005, "MaxClasses": 400}
+        # thousands of different faces at a tolerance no 400 classes reach within 3 s
+        V, F = grid_mesh(40, seed=1)
+        inputs = {"Mesh": rhino_mesh(V, F), "Tolerance": 0.0001, "MaxClasses": 400}
         t0 = time.perf_counter()
         r = h.solve(inputs)
         took = time.perf_counter() - t0
