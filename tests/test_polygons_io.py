@@ -235,6 +235,12 @@ def test_polylines_refused_with_their_index():
     with pytest.raises(MeshError) as e:
         polylines_to_polygons([V[:9]])                  # a 9-gon
     assert e.value.problem == "polygon_size"
+    with pytest.raises(MeshError) as e:                 # a panel given twice, from another corner
+        polylines_to_polygons(loops[:5] + [np.roll(loops[2][:-1], 1, axis=0)] + loops[5:])
+    assert e.value.problem == "duplicate" and e.value.indices == [2, 5]
+    # a reversed polyline is the same panel seen from the back: its winding is repaired
+    vp = polylines_to_polygons([lp[::-1] for lp in loops[:2]] + loops[2:])
+    assert len(vp.faces) == len(F) and any("winding" in w for w in vp.warnings)
 
 
 def test_hops_polylines_component_on_a_live_server():

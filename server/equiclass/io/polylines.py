@@ -120,4 +120,13 @@ def polylines_to_polygons(items: Sequence, tol: Optional[float] = None,
     if any(lp is None for lp in loops):
         loops = curves_to_loops(items, what)
     V, faces = weld_loops(loops, tol)
+    # face i must stay polyline i (the outputs are in polyline order): a panel given twice is
+    # refused here rather than dropped by the validator's duplicate repair
+    seen: dict = {}
+    for i, f in enumerate(faces):
+        key = tuple(sorted(f))
+        if key in seen:
+            raise MeshError("duplicate", f"{what}: items {seen[key]} and {i} are the same panel "
+                                         "(the same corners); remove one", [seen[key], i], "face")
+        seen[key] = i
     return validate_polygons(V, faces, max_faces=max_faces)
