@@ -450,6 +450,7 @@ def _iterate(run: _Run, st: _State, n_iter: int, stop_at_tol: bool = True, allow
         run.vertex_weight = np.minimum(np.maximum(run.vertex_weight, w), 1e4)
         if run.minimax:
             run.face_weight = _minimax_weights(run.face_weight, gap, run.eps, _planarity(mesh, X))
+            run.face_weight[custom] = 1.0   # a one-off panel's gap is its planarity: pull it planar
         n_cls = _n_classes(B)
         run.history.append([run.iterations, n_cls, max_gap])
         if run.progress is not None:
