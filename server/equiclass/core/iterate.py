@@ -43,13 +43,17 @@ REASSIGN_AFTER_FIT = True
 #: largest matching weight of a face over the tolerance (``_focus``; 1 = off).  Measured with
 #: the loose climb and the merge of both candidates (classes before -> after): tensile 11 -> 9,
 #: BubbleShell 60 -> 55, Taut 62 -> 56, spot 24 -> 20, dome 9 -> 8 (4 and 16 were worse on
-#: tensile: 10 and 12).  Off past QUANTIZE_WEIGHTS_ABOVE vertices, where a changed weight costs
-#: a refactorization.
+#: tensile: 10 and 12).
 FOCUS_MAX = 8.0
 #: reweighting starts when at most this share of the faces, and at most this many faces, are
 #: over the tolerance
 FOCUS_SHARE = 0.05
 FOCUS_FACES = 200
+#: the emphasis changes face weights, so the system is refactored at every iteration it is on
+#: (a numeric LDL^T update: 0.5 ms at 1.5k vertices, ~0.1 s at 50k, ~2 s at 250k): only on meshes
+#: of at most this many vertices.  grid100k (50k vertices): 55 -> 45 classes, 224 -> 164
+#: iterations with it
+FOCUS_MAX_VERTICES = 150_000
 
 
 class Cancelled(Exception):
@@ -211,8 +215,10 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
             allow_add: bool = True, max_classes: Optional[int] = None,
             abort_above: Optional[float] = None, patience: int = 3, cap_wait: int = 20,
             stop_when: Optional[Callable[[State, int], bool]] = None,
-            on_add: Optional[Callable[[State], None]] = None) -> tuple[State, bool]:
+            on_add: Optional[Callable[[State], None]] = None,
+            bulk_only: bool = False) -> tuple[State, bool]:
     """Run up to n_iter outer iterations from state st.  Returns (best state, reached).
+    ``bulk_only``: classes are added in bulk even near the tolerance (``n_to_add``).
 
     ``abort_above``: give up (a merge trial) when the gap is still above this after 3 iterations,
     or has stopped falling.  ``cap_wait``: iterations a stalled loop at ``max_classes`` goes on
@@ -280,7 +286,7 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
         tilt = normal_change(eng.n0, e1, e2)
         max_gap, max_dev, max_normal = float(gap.max()), float(dev.max()), float(tilt.max())
         _adapt_weights(eng, dev, tilt)
-        if FOCUS_MAX > 1 and len(X) <= QUANTIZE_WEIGHTS_ABOVE:
+        if FOCUS_MAX > 1 and len(X) <= FOCUS_MAX_VERTICES:
             focus = _focus(focus, gap, eng.eps)
         eng.record(len(b), max_gap, max_dev)
         cur = State(X.copy(), b.copy(), lab.copy(), custom.copy(), max_gap, max_dev, max_normal,
@@ -308,7 +314,7 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
                     continue
                 if on_add is not None:
                     on_add(cur)
-                n_add = n_to_add(gap, eng.eps, len(b), max_classes)
+                n_add = n_to_add(gap, eng.eps, len(b), max_classes, bulk_only=bulk_only)
                 b = add_classes(a, b, gap, n_add, eng.eps, oriented, custom)
                 lab, _, code = assign(a, b, oriented, lab)
                 lab = np.where(custom, 0, lab)
@@ -355,9 +361,21 @@ def _adapt_weights(eng: Engine, dev: np.ndarray, tilt: np.ndarray) -> None:
     eng.vertex_weight = np.minimum(np.maximum(eng.vertex_weight, w), r * 2.0 ** 14)
 
 
-def n_to_add(gap: np.ndarray, eps: float, k: int, max_classes: int) -> int:
-    """How many classes to add at a stall: one per 20 faces over the tolerance, at most a third of
-    the classes there are (at least one), never past ``max_classes``."""
+#: a stall with the max gap below this multiple of the tolerance adds one class (near the
+#: tolerance bulk additions overshoot).  Measured (classes with -> without): BubbleShell 47 -> 55,
+#: mountain 32 -> 35, Manta 16 -> 15, grid100k 48 -> 45, the other bench cases equal; 1.3 gave
+#: BubbleShell 50 and Manta 15.  A warm start's climb adds in bulk (``bulk_only``): it answers
+#: a slider step, in as few iterations as it can.
+NEAR_ONE_AT_A_TIME = 1.5
+
+
+def n_to_add(gap: np.ndarray, eps: float, k: int, max_classes: int,
+             bulk_only: bool = False) -> int:
+    """How many classes to add at a stall: one near the tolerance (max gap below
+    NEAR_ONE_AT_A_TIME x eps, unless ``bulk_only``), else one per 20 faces over the tolerance,
+    at most a third of the classes there are (at least one); never past ``max_classes``."""
+    if not bulk_only and gap.max() < NEAR_ONE_AT_A_TIME * eps:
+        return int(max(0, min(1, max_classes - k)))
     over = int((gap > eps).sum())
     n = max(1, min(over // 20, max(1, k // 3)))
     return int(max(0, min(n, max_classes - k)))

@@ -13,14 +13,17 @@ history, the preview plot and the Hops report can show which state was kept):
             optimizer must beat it, so the climb is capped one class below it.
   climb     The paper's loop (section 4) from ``start``: iterate, add classes when progress stalls.
             Several classes are added at once while many faces are over the tolerance, one at a
-            time near it.  When ``max_classes`` is reached and the gap stays above the
+            time once the max gap is within 1.5x the tolerance (a warm start's climb always adds
+            in bulk).  Near the tolerance the faces over it weigh more in the solve (min-max,
+            ``iterate._focus``).  When ``max_classes`` is reached and the gap stays above the
             tolerance the climb ends, and the result says why, with the numbers.
-  restart   (``restarts`` > 0, and the loose climbs do not run) From the climb's state at about
+  restart   (``restarts`` > 0, the loose climbs do not run, at most 20k vertices: on larger
+            meshes it cost many iterations and was never kept) From the climb's state at about
             60% of its final class count, a more patient climb capped at one class fewer; kept
             only when it reaches the tolerance with fewer classes (the count the paper's loop
             ends with depends on when classes are added).
   loose     When the climb's state used less than half the deviation budget (``max_deviation``,
-            else twice the tolerance), on meshes up to 30k vertices, instead of the restart:
+            else twice the tolerance), on meshes up to 20k vertices, instead of the restart:
             the climb again from ``start``, with fresh weights, 0.3x the closeness and the
             budget as a hard limit (a vertex that nears its target is still held as hard as at
             full closeness), capped at one class fewer than the best so far and at 3x the first
@@ -56,7 +59,7 @@ import numpy as np
 from .assign import ClassIndex
 from .clustering import kmeans
 from .congruence import face_frames
-from .iterate import (QUANTIZE_WEIGHTS_ABOVE, Engine, State, classes_without_moving_lower_bound,
+from .iterate import (Engine, State, classes_without_moving_lower_bound,
                       clustering_only, iterate, measure)
 
 #: outer iterations a class removal may take before it counts as failed
@@ -68,10 +71,14 @@ BASELINE_MAX_WORK = 4e6
 #: the undisturbed surface is preferred when the optimizer needs this share of its classes
 BASELINE_PREFERRED = 0.85
 #: the loose climbs run when the climb's state used less than this share of the deviation
-#: budget, on meshes of at most LOOSE_MAX_VERTICES vertices (past it an iteration costs a second
-#: or more: the snapshot restart runs there instead)
+#: budget, on meshes of at most LOOSE_MAX_VERTICES vertices (on mountain, 25.6k vertices, the
+#: loose climb took 90 iterations, 12 s, and was not kept)
 LOOSE_BELOW = 0.5
-LOOSE_MAX_VERTICES = QUANTIZE_WEIGHTS_ABOVE
+LOOSE_MAX_VERTICES = 20_000
+#: the snapshot restart runs on meshes of at most this many vertices: on the bench's larger
+#: cases it was never kept (mountain: 54 iterations for 28 classes short of the tolerance,
+#: grid100k: 76 for 42)
+RESTART_MAX_VERTICES = 20_000
 #: the loose climbs: closeness (relative to ``closeness``) and the share of the deviation target
 #: past which vertices are held closer (the climb: 1 and 0.5).  Two, because the count each ends
 #: with depends on its path (inspired_mesh 5 then 4 classes, dome 6 then 5 after the merge,
@@ -159,7 +166,8 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
     if not reached and (k_base is None or k_base > 1):
         d = P.start("climb")
         st, reached = iterate(eng, st, opts.max_iterations, patience=CLIMB_PATIENCE,
-                              max_classes=climb_cap, on_add=lambda s: snapshots.append(s))
+                              max_classes=climb_cap, on_add=lambda s: snapshots.append(s),
+                              bulk_only=warm is not None)
         kept = "climb"
         note = ""
         top = max((h[1] for h in eng.history if h[0] >= d["first_iteration"]), default=st.k)
@@ -172,7 +180,8 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
     # restart from a good state (unless the loose climbs, restarts with more freedom, run) ----
     loose = reached and warm is None and st.k > 2 and st.max_dev < LOOSE_BELOW * eng.dev_budget \
         and len(V0) <= LOOSE_MAX_VERTICES
-    if reached and opts.restarts and st.k > 2 and snapshots and warm is None and not loose:
+    if reached and opts.restarts and st.k > 2 and snapshots and warm is None and not loose \
+            and len(V0) <= RESTART_MAX_VERTICES:
         for i in range(opts.restarts):
             if eng.out_of_time() or st.k <= 2:
                 break
