@@ -6,21 +6,13 @@ themselves are checked against the closed-form matrix D of ``congruence`` and ag
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
+from assign_support import random_classes, random_tris
 from equiclass.core import assign as A
 from equiclass.core.congruence import (best_placement, distance_to_classes, planar_coords)
 
 
-def _tris(rng, m, spread=1.0):
-    return planar_coords(rng.normal(size=(m, 3, 3)) * spread)
-
-
-def _classes(rng, k, near=None):
-    b = planar_coords(rng.normal(size=(k, 3, 2)) * rng.uniform(0.5, 1.5))
-    if near is not None and len(near):
-        # classes almost congruent to some faces: many ties and near-ties in the search
-        j = rng.integers(0, len(near), size=min(len(near), 8))
-        b = np.concatenate([b, near[j] * np.exp(1j * rng.uniform(0, 6.3)) + 1e-4 * rng.normal()])
-    return b
+_tris = random_tris
+_classes = random_classes
 
 
 @settings(max_examples=60, deadline=None)

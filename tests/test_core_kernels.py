@@ -9,25 +9,18 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from assign_support import random_classes, random_tris
 from equiclass.core import assign as A
 from equiclass.core import clustering as C
 from equiclass.core import kernels as K
 from equiclass.core import solve as S
-from equiclass.core.congruence import face_frames_np, planar_coords
+from equiclass.core.congruence import face_frames_np
 
 pytestmark = pytest.mark.skipif(not K.AVAILABLE, reason="numba is not installed")
 
 
-def _tris(rng, m):
-    return planar_coords(rng.normal(size=(m, 3, 3)))
-
-
-def _classes(rng, k, near=None):
-    b = planar_coords(rng.normal(size=(k, 3, 2)) * rng.uniform(0.5, 1.5))
-    if near is not None and len(near):
-        j = rng.integers(0, len(near), size=min(len(near), 8))
-        b = np.concatenate([b, near[j] * np.exp(1j * rng.uniform(0, 6.3)) + 1e-4 * rng.normal()])
-    return b
+_tris = random_tris
+_classes = random_classes
 
 
 @settings(max_examples=50, deadline=None)
