@@ -201,6 +201,19 @@ def test_warm_start_same_request_is_the_answer_again_and_a_step_starts_from_it()
     assert tight.stats["max_deviation"] <= 3 * tight.stats["tolerance"]
 
 
+def test_warm_start_reaches_polygons_through_the_one_entry_point():
+    """equiclass.discretize(polygons=True, initial=...) (what the server and Hops slider steps
+    call) passes the previous result on."""
+    import equiclass
+    V, F = E.quad_grid(10, 10, "dome", angle=25)
+    r1 = equiclass.discretize(V, F, tolerance=0.05, polygons=True)
+    same = equiclass.discretize(V, F, tolerance=0.05, polygons=True, initial=r1)
+    assert same.stats["warm_start"] and same.stats["iterations"] == 0
+    assert np.array_equal(same.vertices, r1.vertices)
+    step = equiclass.discretize(V, F, tolerance=0.07, polygons=True, initial=r1)
+    assert step.stats["warm_start"] and step.stats["converged"]
+
+
 def test_warm_start_from_another_mesh_or_too_many_classes_solves_from_the_start():
     V, F = E.quad_grid(12, 12, "dome", angle=25)
     r1 = discretize_polygons(V, F, tolerance=0.05)

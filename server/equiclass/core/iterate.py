@@ -367,14 +367,19 @@ def _adapt_weights(eng: Engine, dev: np.ndarray, tilt: np.ndarray) -> None:
 #: BubbleShell 50 and Manta 15.  A warm start's climb adds in bulk (``bulk_only``): it answers
 #: a slider step, in as few iterations as it can.
 NEAR_ONE_AT_A_TIME = 1.5
+#: past this many faces classes are added in bulk near the tolerance too (an added class costs
+#: several iterations there): grid100k 48 -> 45 classes, 161 -> 128 iterations; mountain (50k
+#: faces) keeps 32 with the rule, 35 without
+NEAR_MAX_FACES = 60_000
 
 
 def n_to_add(gap: np.ndarray, eps: float, k: int, max_classes: int,
              bulk_only: bool = False) -> int:
     """How many classes to add at a stall: one near the tolerance (max gap below
-    NEAR_ONE_AT_A_TIME x eps, unless ``bulk_only``), else one per 20 faces over the tolerance,
+    NEAR_ONE_AT_A_TIME x eps, unless ``bulk_only`` or the mesh has more than NEAR_MAX_FACES
+    faces), else one per 20 faces over the tolerance,
     at most a third of the classes there are (at least one); never past ``max_classes``."""
-    if not bulk_only and gap.max() < NEAR_ONE_AT_A_TIME * eps:
+    if not bulk_only and len(gap) <= NEAR_MAX_FACES and gap.max() < NEAR_ONE_AT_A_TIME * eps:
         return int(max(0, min(1, max_classes - k)))
     over = int((gap > eps).sum())
     n = max(1, min(over // 20, max(1, k // 3)))

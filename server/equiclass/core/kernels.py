@@ -190,11 +190,59 @@ if AVAILABLE:
         return gap, d, code
 
     @njit
+    def _nearest_one(a, i, b, s_sorted, order, key, h, skip, nperm, sa):
+        """Nearest class by D of face a[i], never ``skip``, starting from class ``h`` (-1: from
+        the class nearest in largest side).  Returns label (-1 when no class is allowed), D,
+        code and the number of exact D computed."""
+        k = b.shape[0]
+        _sides(a, i, sa)
+        rnd = ROUND * (sa[0] * sa[0] + sa[1] * sa[1] + sa[2] * sa[2])
+        pos = _start(key, sa[2])
+        bj = -1
+        bd = np.inf
+        bc = 0
+        n = 0
+        if h >= 0 and h < k and h != skip:
+            bd, bc = _d_one(a, i, b, h, nperm)
+            bj = h
+            n += 1
+        lo = pos - 1
+        hi = pos
+        while True:
+            r2 = (3.0 * bd + rnd) * (1.0 + SLACK) ** 2
+            dl = sa[2] - key[lo] if lo >= 0 else np.inf
+            dh = key[hi] - sa[2] if hi < k else np.inf
+            if dl <= dh:
+                if dl == np.inf or dl * dl > r2:
+                    break
+                t = lo
+                lo -= 1
+            else:
+                if dh * dh > r2:
+                    break
+                t = hi
+                hi += 1
+            j = order[t]
+            if j == bj or j == skip:
+                continue
+            e0 = sa[0] - s_sorted[t, 0]
+            e1 = sa[1] - s_sorted[t, 1]
+            e2 = sa[2] - s_sorted[t, 2]
+            if e0 * e0 + e1 * e1 + e2 * e2 > r2:
+                continue
+            dj, cj = _d_one(a, i, b, j, nperm)
+            n += 1
+            if dj < bd or (dj == bd and j < bj):
+                bd = dj
+                bc = cj
+                bj = j
+        return bj, bd, bc, n
+
+    @njit
     def nearest_k(a, b, s_sorted, order, hint, oriented):
         """Exact nearest class by D of every face.  s_sorted (k, 3): the classes' sorted side
         lengths in the order ``order`` (ascending largest side); hint (m,) int (-1: none)."""
         m = a.shape[0]
-        k = b.shape[0]
         nperm = 3 if oriented else 6
         lab = np.empty(m, np.int64)
         D = np.empty(m)
@@ -203,49 +251,9 @@ if AVAILABLE:
         key = s_sorted[:, 2].copy()
         evaluated = 0
         for i in range(m):
-            _sides(a, i, sa)
-            rnd = ROUND * (sa[0] * sa[0] + sa[1] * sa[1] + sa[2] * sa[2])
-            pos = _start(key, sa[2])
-            h = hint[i]
-            if h < 0 or h >= k:
-                # the class nearest in largest side starts the bound
-                h = order[pos] if pos < k else order[k - 1]
-            bd, bc = _d_one(a, i, b, h, nperm)
-            bj = h
-            evaluated += 1
-            lo = pos - 1
-            hi = pos
-            while True:
-                r2 = (3.0 * bd + rnd) * (1.0 + SLACK) ** 2
-                dl = sa[2] - key[lo] if lo >= 0 else np.inf
-                dh = key[hi] - sa[2] if hi < k else np.inf
-                if dl <= dh:
-                    if dl * dl > r2:
-                        break
-                    t = lo
-                    lo -= 1
-                else:
-                    if dh * dh > r2:
-                        break
-                    t = hi
-                    hi += 1
-                j = order[t]
-                if j == h:
-                    continue
-                e0 = sa[0] - s_sorted[t, 0]
-                e1 = sa[1] - s_sorted[t, 1]
-                e2 = sa[2] - s_sorted[t, 2]
-                if e0 * e0 + e1 * e1 + e2 * e2 > r2:
-                    continue
-                dj, cj = _d_one(a, i, b, j, nperm)
-                evaluated += 1
-                if dj < bd or (dj == bd and j < bj):
-                    bd = dj
-                    bc = cj
-                    bj = j
-            lab[i] = bj
-            D[i] = bd
-            code[i] = bc
+            lab[i], D[i], code[i], n = _nearest_one(a, i, b, s_sorted, order, key, hint[i], -1,
+                                                    nperm, sa)
+            evaluated += n
         return lab, D, code, evaluated
 
     @njit
@@ -304,45 +312,13 @@ if AVAILABLE:
     def second_nearest_k(a, b, s_sorted, order, labels, oriented):
         """D of every face to its nearest class other than labels[i] (inf with one class)."""
         m = a.shape[0]
-        k = b.shape[0]
         nperm = 3 if oriented else 6
-        out = np.full(m, np.inf)
+        out = np.empty(m)
         sa = np.empty(3)
         key = s_sorted[:, 2].copy()
         for i in range(m):
-            _sides(a, i, sa)
-            rnd = ROUND * (sa[0] * sa[0] + sa[1] * sa[1] + sa[2] * sa[2])
-            own = labels[i]
-            pos = _start(key, sa[2])
-            lo = pos - 1
-            hi = pos
-            bd = np.inf
-            while True:
-                r2 = (3.0 * bd + rnd) * (1.0 + SLACK) ** 2
-                dl = sa[2] - key[lo] if lo >= 0 else np.inf
-                dh = key[hi] - sa[2] if hi < k else np.inf
-                if dl <= dh:
-                    if dl == np.inf or dl * dl > r2:
-                        break
-                    t = lo
-                    lo -= 1
-                else:
-                    if dh * dh > r2:
-                        break
-                    t = hi
-                    hi += 1
-                j = order[t]
-                if j == own:
-                    continue
-                e0 = sa[0] - s_sorted[t, 0]
-                e1 = sa[1] - s_sorted[t, 1]
-                e2 = sa[2] - s_sorted[t, 2]
-                if e0 * e0 + e1 * e1 + e2 * e2 > r2:
-                    continue
-                dj, _ = _d_one(a, i, b, j, nperm)
-                if dj < bd:
-                    bd = dj
-            out[i] = bd
+            _, out[i], _, _ = _nearest_one(a, i, b, s_sorted, order, key, -1, labels[i], nperm,
+                                           sa)
         return out
 
     @njit

@@ -193,7 +193,7 @@ def discretize(vertices, faces, *, progress: Optional[Callable] = None, cancel=N
     if opts.polygons:  # planar quads and n-gons: their own face model (polypipeline.py)
         from .polypipeline import discretize_polygons
         return discretize_polygons(vertices, faces, progress=progress, cancel=cancel,
-                                   max_faces=max_faces, options=opts)
+                                   max_faces=max_faces, options=opts, initial=initial)
     t0 = time.perf_counter()
     vm = validate_mesh(vertices, faces, quads=quads, max_faces=max_faces)
     warnings = list(vm.warnings)

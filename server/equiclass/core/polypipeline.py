@@ -385,7 +385,9 @@ def _iterate(run: _Run, st: _State, n_iter: int, stop_at_tol: bool = True, allow
     fr = mesh.frames(X)
     lab, _, code = _assign(mesh, fr, B, oriented)
     B = _drop_empty(mesh, B, lab, custom)
-    d2v, pv, _ = run.proj.closest(X)
+    # tracked queries walk from their previous closest faces (``SurfaceProjector.closest``);
+    # reported and certified deviations are measured exactly
+    d2v, pv, _ = run.proj.closest(X, track="vertices", exact=True)
     for it in range(n_iter):
         run.check_cancel()
         if run.out_of_time():
@@ -398,7 +400,7 @@ def _iterate(run: _Run, st: _State, n_iter: int, stop_at_tol: bool = True, allow
         # 2. placement + rotation toward the original normal
         T = _targets(mesh, fr, B, lab, code, oriented, custom)
         cen = _centroids(mesh, X)
-        _, pc, nc = run.proj.closest(cen)
+        _, pc, nc = run.proj.closest(cen, track="centroids")
         m_i = _normals(mesh, X)
         for k, idx in mesh.groups.items():
             Tk = T[idx, :k]
@@ -430,7 +432,7 @@ def _iterate(run: _Run, st: _State, n_iter: int, stop_at_tol: bool = True, allow
         fr = mesh.frames(X)
         lab, _, code = _assign(mesh, fr, B, oriented)
         gap, _, _ = _gaps(mesh, fr, B, lab, oriented, custom)
-        d2v, pv, _ = run.proj.closest(X)
+        d2v, pv, _ = run.proj.closest(X, track="vertices")
         dev = np.sqrt(np.maximum(d2v, 0))
         max_gap, max_dev = float(gap.max()), float(dev.max())
         over = dev / (0.5 * run.dev_target)

@@ -13,8 +13,8 @@ history, the preview plot and the Hops report can show which state was kept):
             optimizer must beat it, so the climb is capped one class below it.
   climb     The paper's loop (section 4) from ``start``: iterate, add classes when progress stalls.
             Several classes are added at once while many faces are over the tolerance, one at a
-            time once the max gap is within 1.5x the tolerance (a warm start's climb always adds
-            in bulk).  Near the tolerance the faces over it weigh more in the solve (min-max,
+            time once the max gap is within 1.5x the tolerance (a warm start's climb, and any
+            climb past 60k faces, adds in bulk).  Near the tolerance the faces over it weigh more in the solve (min-max,
             ``iterate._focus``).  When ``max_classes`` is reached and the gap stays above the
             tolerance the climb ends, and the result says why, with the numbers.
   restart   (``restarts`` > 0, the loose climbs do not run, at most 20k vertices: on larger

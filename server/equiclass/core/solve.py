@@ -188,17 +188,28 @@ class GlobalSolver:
     """
 
     def __init__(self, n_vertices: int, faces: np.ndarray, original_areas: np.ndarray):
+        faces = np.asarray(faces, np.int64)
+        m = len(faces)
+        he = np.stack([faces.reshape(-1), np.roll(faces, -1, axis=1).reshape(-1)], 1)
+        self._setup(n_vertices, faces, np.full(m, 3, np.int64), he,
+                    np.repeat(np.arange(m), 3), original_areas)
+
+    def _setup(self, n_vertices: int, faces: np.ndarray, sides: np.ndarray, he: np.ndarray,
+               hf: np.ndarray, original_areas: np.ndarray) -> None:
+        """The operators of any face model: faces (m, K) padded with -1 past ``sides``; the
+        half-edges he (h, 2) (from, to) with their faces hf (h,)."""
         self.n = n_vertices
         self.faces = faces
+        self.sides = sides
+        self.he, self.hf = he, hf
+        h = len(he)
         m = len(faces)
-        fa = faces
-        fb = np.roll(faces, -1, axis=1)
-        rows = np.repeat(np.arange(3 * m), 2)
-        cols = np.stack([fa.reshape(-1), fb.reshape(-1)], 1).reshape(-1)
-        vals = np.tile([-1.0, 1.0], 3 * m)
-        self.G = sp.csr_matrix((vals, (rows, cols)), shape=(3 * m, n_vertices))
-        self.Cavg = sp.csr_matrix((np.full(3 * m, 1 / 3), (np.repeat(np.arange(m), 3), faces.reshape(-1))),
-                                  shape=(m, n_vertices))
+        rows = np.repeat(np.arange(h), 2)
+        vals = np.tile([-1.0, 1.0], h)
+        self.G = sp.csr_matrix((vals, (rows, he.reshape(-1))), shape=(h, n_vertices))
+        valid = np.arange(faces.shape[1])[None, :] < sides[:, None]
+        cf = np.broadcast_to(np.arange(m)[:, None], faces.shape)[valid]
+        self.Cavg = sp.csr_matrix((1.0 / sides[cf], (cf, faces[valid])), shape=(m, n_vertices))
         self.area_w = original_areas / max(float(original_areas.mean()), 1e-300)
         self._key = None
         self._lu = None
@@ -211,19 +222,22 @@ class GlobalSolver:
         Terms: per half-edge (i, j) with its face's matching weight, +w at (i, i) and (j, j),
         -w at (i, j) and (j, i); per face, its centroid closeness weight / 9 at every (u, v) of
         its vertices; a zero at every diagonal entry, so the diagonal can always be written."""
-        n, F = self.n, self.faces
-        m = len(F)
-        fa = F.reshape(-1)
-        fb = np.roll(F, -1, axis=1).reshape(-1)
-        e = np.arange(3 * m)
-        fu = np.repeat(F, 3, axis=1).reshape(-1)      # (u, v) over the 9 pairs of each face
-        fv = np.tile(F, (1, 3)).reshape(-1)
+        n, F, sides = self.n, self.faces, self.sides
+        m, K = F.shape
+        fa, fb, hf = self.he[:, 0], self.he[:, 1], self.hf
+        h = len(hf)
+        # (u, v) over the pairs of corners of each face, weight 1 / sides^2 (the vertex mean)
+        pu, pv = np.meshgrid(np.arange(K), np.arange(K), indexing="ij")
+        ok = (pu.reshape(1, -1) < sides[:, None]) & (pv.reshape(1, -1) < sides[:, None])
+        pf = np.broadcast_to(np.arange(m)[:, None], ok.shape)[ok]
+        fu = F[:, pu.reshape(-1)][ok]
+        fv = F[:, pv.reshape(-1)][ok]
         rows = np.concatenate([fa, fb, fa, fb, fu, np.arange(n)])
         cols = np.concatenate([fa, fb, fb, fa, fv, np.arange(n)])
-        coef = np.concatenate([np.ones(6 * m), -np.ones(6 * m), np.full(9 * m, 1.0 / 9.0),
+        coef = np.concatenate([np.ones(2 * h), -np.ones(2 * h), 1.0 / sides[pf] ** 2.0,
                                np.zeros(n)])
-        src = np.concatenate([e, e, e, e, 3 * m + np.repeat(np.arange(m), 9),
-                              np.full(n, 4 * m)])
+        # into the weights [face weight (m), centroid closeness weight (m), 0]
+        src = np.concatenate([hf, hf, hf, hf, m + pf, np.full(n, 2 * m)])
         nf = int(free.sum())
         nn_ = n - nf
         fidx = np.cumsum(free) - 1
@@ -271,9 +285,9 @@ class GlobalSolver:
             self._plan(free)
         skey = (terms.alpha, terms.face_weight.tobytes())
         if skey != getattr(self, "_skey", None):
-            wf = np.repeat(terms.face_weight, 3)
+            wf = terms.face_weight[self.hf]
             wc = terms.alpha * self.area_w * (terms.face_weight > 0)
-            w_all = np.concatenate([wf, wc, [0.0]])
+            w_all = np.concatenate([terms.face_weight, wc, [0.0]])
             inv, coef, src, nnz = self._ff
             self._sdata = np.bincount(inv, weights=coef * w_all[src], minlength=nnz)
             inv, coef, src, nnz = self._fc
