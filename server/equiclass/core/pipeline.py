@@ -24,7 +24,7 @@ from .clustering import seed_clusters
 from .congruence import face_frames, normal_form, outline_coords, place, to_3d
 from .iterate import Cancelled, Engine, State, clustering_only, measure  # noqa: F401 (re-exported)
 from .mesh import bbox_diagonal, face_areas, face_normals, validate_mesh
-from .options import Options, OptionsError, parse_options
+from .options import Options, OptionsError, parse_options, same_request
 from .result import CanonicalClass, Result
 from .solve import GlobalSolver, SurfaceProjector, corner_vertices
 
@@ -156,22 +156,6 @@ def _warm_state(eng: Engine, initial, warnings) -> Optional[State]:
     return measure(eng, State(X.copy(), b, labels, custom, np.inf, 0.0))
 
 
-#: options that do not change the answer of a converged run (how long it may take)
-_RUN_ONLY = ("time_limit", "max_iterations")
-
-
-def _same_request(eng: Engine, initial) -> bool:
-    """The previous result was solved, and converged, with these very options (time budgets
-    aside): it is the answer again."""
-    st = getattr(initial, "stats", None) or {}
-    prev = st.get("options")
-    if not isinstance(prev, dict) or not st.get("converged"):
-        return False
-    now = eng.opts.to_dict()
-    return all(prev.get(k) == v for k, v in now.items() if k not in _RUN_ONLY) \
-        and set(prev) == set(now)
-
-
 def discretize(vertices, faces, *, progress: Optional[Callable] = None, cancel=None,
                quads: str = "split", max_faces: Optional[int] = None, options=None,
                initial: Optional[Result] = None, **kwargs) -> Result:
@@ -209,7 +193,7 @@ def discretize(vertices, faces, *, progress: Optional[Callable] = None, cancel=N
     eng.record(start.k, start.max_gap, 0.0)
     warm = _warm_state(eng, initial, warnings) if initial is not None else None
     out = schedule.run(eng, start, warm, warm_same_tolerance=warm is not None and
-                       _same_request(eng, initial))
+                       same_request(eng.opts, initial))
     warnings += out.warnings
     return _result(eng, out, warnings)
 

@@ -34,7 +34,7 @@ import numpy as np
 
 from . import polygons as P
 from .mesh import bbox_diagonal, fan_triangles, polygon_half_edges, validate_polygons
-from .options import Options, OptionsError, parse_options
+from .options import Options, OptionsError, parse_options, same_request
 from .iterate import raise_if_cancelled
 from .pipeline import Cancelled, model_lengths, pinned_and_boundary  # shared with triangles
 from .polysolve import PolygonSolver, SolveTerms
@@ -683,22 +683,6 @@ def _warm_state(run: _Run, initial, warnings: list) -> Optional[_State]:
     return _measure(run, X, B)
 
 
-#: options that do not change the answer of a converged run (how long it may take)
-_RUN_ONLY = ("time_limit", "max_iterations")
-
-
-def _same_request(opts: Options, initial) -> bool:
-    """The previous result was solved, and converged, with these very options (time budgets
-    aside): it is the answer again."""
-    st = getattr(initial, "stats", None) or {}
-    prev = st.get("options")
-    if not isinstance(prev, dict) or not st.get("converged"):
-        return False
-    now = opts.to_dict()
-    return set(prev) == set(now) and all(prev.get(k) == v for k, v in now.items()
-                                         if k not in _RUN_ONLY)
-
-
 def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None, cancel=None,
                         max_faces: Optional[int] = None, options=None,
                         initial: Optional[Result] = None, **kwargs) -> Result:
@@ -773,7 +757,7 @@ def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None,
         # a slider step: from the previous answer (at once when it is the answer again)
         st = warm
         reached = st.max_gap <= eps and (dev_limit is None or st.max_dev <= dev_limit)
-        if not (reached and _same_request(opts, initial)):
+        if not (reached and same_request(opts, initial)):
             if not reached:
                 st, reached = _iterate(run, st, opts.max_iterations, max_classes=opts.max_classes)
             if reached and opts.merge:
