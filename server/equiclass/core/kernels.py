@@ -89,6 +89,42 @@ if AVAILABLE:
         return d, code
 
     @njit
+    def _turn(a, i, b, j, p, refl):
+        """The best rotation (cos, sin) in the plane of class b[j], its vertices in the order of
+        correspondence p (mirrored when ``refl``), onto face a[i] (eq. 1 in closed form; 1, 0
+        for a degenerate pair)."""
+        sr = 0.0
+        si = 0.0
+        for l in range(3):
+            x = a[i, l]
+            y = b[j, _PERMS[p, l]]
+            yi = -y.imag if refl else y.imag
+            sr += x.real * y.real + x.imag * yi
+            si += x.imag * y.real - x.real * yi
+        ns = np.sqrt(sr * sr + si * si)
+        if ns > 0.0:
+            return sr / ns, si / ns
+        return 1.0, 0.0
+
+    @njit
+    def _placed(a, i, b, j, p, refl, cr, ci):
+        """Squared max vertex distance and sum of squared distances of class b[j] placed on
+        face a[i] by correspondence p (mirrored when ``refl``) and rotation (cr, ci)."""
+        g = 0.0
+        d = 0.0
+        for l in range(3):
+            x = a[i, l]
+            y = b[j, _PERMS[p, l]]
+            yi = -y.imag if refl else y.imag
+            dr = cr * y.real - ci * yi - x.real
+            di = cr * yi + ci * y.real - x.imag
+            e = dr * dr + di * di
+            d += e
+            if e > g:
+                g = e
+        return g, d
+
+    @njit
     def _gap_one(a, i, b, j, nperm):
         """Panel gap of face a[i] with class b[j]: over the allowed correspondences, the
         least-squares rigid placement with the smallest max vertex distance (ties: the lower
@@ -99,37 +135,8 @@ if AVAILABLE:
         nref = 2 if nperm == 6 else 1
         for p in range(nperm):
             for refl in range(nref):
-                sr = 0.0
-                si = 0.0
-                for l in range(3):
-                    x = a[i, l]
-                    y = b[j, _PERMS[p, l]]
-                    yr = y.real
-                    yi = -y.imag if refl == 1 else y.imag
-                    sr += x.real * yr + x.imag * yi
-                    si += x.imag * yr - x.real * yi
-                ns = np.sqrt(sr * sr + si * si)
-                if ns > 0.0:
-                    cr = sr / ns
-                    ci = si / ns
-                else:
-                    cr = 1.0
-                    ci = 0.0
-                g = 0.0
-                d = 0.0
-                for l in range(3):
-                    x = a[i, l]
-                    y = b[j, _PERMS[p, l]]
-                    yr = y.real
-                    yi = -y.imag if refl == 1 else y.imag
-                    qr = cr * yr - ci * yi
-                    qi = cr * yi + ci * yr
-                    dr = qr - x.real
-                    di = qi - x.imag
-                    e = dr * dr + di * di
-                    d += e
-                    if e > g:
-                        g = e
+                cr, ci = _turn(a, i, b, j, p, refl == 1)
+                g, d = _placed(a, i, b, j, p, refl == 1, cr, ci)
                 if g < best_g:
                     best_g = g
                     best_d = d
@@ -167,6 +174,17 @@ if AVAILABLE:
             else:
                 hi = mid
         return lo
+
+    @njit
+    def _step(key, v, lo, hi):
+        """One step of the outward scan of the ascending keys around v: the nearer of positions
+        lo (below) and hi (above).  Returns the position, its distance |key - v| (inf when both
+        sides are exhausted) and the new lo, hi."""
+        dl = v - key[lo] if lo >= 0 else np.inf
+        dh = key[hi] - v if hi < len(key) else np.inf
+        if dl <= dh:
+            return lo, dl, lo - 1, hi
+        return hi, dh, lo, hi + 1
 
     @njit
     def pair_distance_k(a, b, oriented):
@@ -210,18 +228,9 @@ if AVAILABLE:
         hi = pos
         while True:
             r2 = (3.0 * bd + rnd) * (1.0 + SLACK) ** 2
-            dl = sa[2] - key[lo] if lo >= 0 else np.inf
-            dh = key[hi] - sa[2] if hi < k else np.inf
-            if dl <= dh:
-                if dl == np.inf or dl * dl > r2:
-                    break
-                t = lo
-                lo -= 1
-            else:
-                if dh * dh > r2:
-                    break
-                t = hi
-                hi += 1
+            t, dist, lo, hi = _step(key, sa[2], lo, hi)
+            if dist == np.inf or dist * dist > r2:
+                break
             j = order[t]
             if j == bj or j == skip:
                 continue
@@ -262,7 +271,6 @@ if AVAILABLE:
         distances, then the lower class index), started from the classes lab0 (e.g. nearest by
         D)."""
         m = a.shape[0]
-        k = b.shape[0]
         nperm = 3 if oriented else 6
         lab = np.empty(m, np.int64)
         gap = np.empty(m)
@@ -280,18 +288,9 @@ if AVAILABLE:
             hi = pos
             while True:
                 r = 2.0 * np.sqrt(bg * bg + rnd) * (1.0 + SLACK)
-                dl = sa[2] - key[lo] if lo >= 0 else np.inf
-                dh = key[hi] - sa[2] if hi < k else np.inf
-                if dl <= dh:
-                    if dl > r:
-                        break
-                    t = lo
-                    lo -= 1
-                else:
-                    if dh > r:
-                        break
-                    t = hi
-                    hi += 1
+                t, dist, lo, hi = _step(key, sa[2], lo, hi)
+                if dist > r:
+                    break
                 j = order[t]
                 if j == h:
                     continue
@@ -336,19 +335,8 @@ if AVAILABLE:
             _, c = _d_one(a, i, b, j, nperm)
             p = c // 2
             refl = c % 2 == 1
-            sr = 0.0
-            si = 0.0
-            for l in range(3):
-                x = a[i, l]
-                y = b[j, _PERMS[p, l]]
-                yi = -y.imag if refl else y.imag
-                sr += x.real * y.real + x.imag * yi
-                si += x.imag * y.real - x.real * yi
-            ns = np.sqrt(sr * sr + si * si)
-            if ns > 0.0:
-                rr = complex(sr / ns, si / ns)
-            else:
-                rr = complex(1.0, 0.0)
+            cr, ci = _turn(a, i, b, j, p, refl)
+            rr = complex(cr, ci)
             wi = w[i]
             for l in range(3):
                 if refl:
@@ -359,46 +347,6 @@ if AVAILABLE:
             cnt[j] += wi
         return acc, cnt
 
-
-def class_keys(b: np.ndarray):
-    """The classes' sorted side lengths in ascending order of the largest side, and that order."""
-    z = np.asarray(b, complex)
-    s = np.sort(np.abs(z[:, [1, 2, 0]] - z), axis=1)
-    order = np.argsort(s[:, 2], kind="stable").astype(np.int64)
-    return np.ascontiguousarray(s[order]), order
-
-
-def warm_up() -> None:
-    """Compile (or load from the cache) every kernel, e.g. in a server worker before its first
-    request."""
-    if not AVAILABLE:
-        return
-    rng = np.random.default_rng(0)
-    a = np.ascontiguousarray(rng.normal(size=(4, 3)) + 1j * rng.normal(size=(4, 3)))
-    a -= a.mean(1, keepdims=True)
-    b = a[:2].copy()
-    s, order = class_keys(b)
-    for oriented in (False, True):
-        pair_distance_k(a, a, oriented)
-        pair_gap_k(a, a, oriented)
-        gap_of_code_k(a, a, np.zeros(4, np.int64), 0.0, oriented)
-        lab, _, _, _ = nearest_k(a, b, s, order, np.full(4, -1, np.int64), oriented)
-        smallest_gap_k(a, b, s, order, lab, oriented)
-        second_nearest_k(a, b, s, order, lab, oriented)
-        fit_step_k(a, lab, b, np.ones(4), oriented)
-    X = rng.normal(size=(4, 3))
-    F = np.array([[0, 1, 2], [0, 2, 3]], np.int64)
-    c, e1, e2, nrm, fa = frames_k(X, F)
-    vf_ptr = np.array([0, 2, 3, 5, 6], np.int64)
-    vf_idx = np.array([0, 1, 0, 0, 1, 1], np.int64)
-    TT = np.array([[-1, -1, 1], [0, -1, -1]], np.int64)
-    closest_walk_k(X, F, vf_ptr, vf_idx, TT, X[:2] + 0.01, np.array([0, 1], np.int64), 8)
-    for adaptive in (False, True):
-        targets_k(fa, fa, np.array([0, 1]), np.array([0, 0]), np.array([True, False]), c, e1, e2,
-                  nrm, nrm, nrm, 0.1, adaptive, 4.0, 10.0)
-
-
-if AVAILABLE:
     @njit
     def frames_k(X, F):
         """Local 2D frames of the faces of (X, F): centroid, e1, e2, unit normal (m, 3) each and
@@ -465,21 +413,7 @@ if AVAILABLE:
                 j = lab[i]
                 p = code[i] // 2
                 refl = code[i] % 2 == 1
-                sr = 0.0
-                si = 0.0
-                for l in range(3):
-                    y = b[j, _PERMS[p, l]]
-                    yi = -y.imag if refl else y.imag
-                    x = a[i, l]
-                    sr += x.real * y.real + x.imag * yi
-                    si += x.imag * y.real - x.real * yi
-                ns = np.sqrt(sr * sr + si * si)
-                if ns > 0.0:
-                    cr = sr / ns
-                    ci = si / ns
-                else:
-                    cr = 1.0
-                    ci = 0.0
+                cr, ci = _turn(a, i, b, j, p, refl)
                 for l in range(3):
                     y = b[j, _PERMS[p, l]]
                     yi = -y.imag if refl else y.imag
@@ -550,7 +484,12 @@ if AVAILABLE:
         return out
 
 
-if AVAILABLE:
+    @njit
+    def _to(p0, p1, p2, x, y, z, out):
+        """Writes (x, y, z) into out; returns its squared distance to (p0, p1, p2)."""
+        out[0], out[1], out[2] = x, y, z
+        return (p0 - x) ** 2 + (p1 - y) ** 2 + (p2 - z) ** 2
+
     @njit
     def _pt_tri(p, V, F, f, out):
         """Closest point of triangle f to p (the Voronoi-region tests of Ericson, Real-Time
@@ -564,76 +503,43 @@ if AVAILABLE:
         b0, b1, b2 = V[ib, 0], V[ib, 1], V[ib, 2]
         c0, c1, c2 = V[ic, 0], V[ic, 1], V[ic, 2]
         p0, p1, p2 = p[0], p[1], p[2]
-        abx = b0 - a0
-        aby = b1 - a1
-        abz = b2 - a2
-        acx = c0 - a0
-        acy = c1 - a1
-        acz = c2 - a2
-        apx = p0 - a0
-        apy = p1 - a1
-        apz = p2 - a2
+        abx, aby, abz = b0 - a0, b1 - a1, b2 - a2
+        acx, acy, acz = c0 - a0, c1 - a1, c2 - a2
+        apx, apy, apz = p0 - a0, p1 - a1, p2 - a2
         d1 = abx * apx + aby * apy + abz * apz
         d2 = acx * apx + acy * apy + acz * apz
-        feat = 0
         if d1 <= 0.0 and d2 <= 0.0:
-            out[0], out[1], out[2] = a0, a1, a2
-            feat = 1
-        else:
-            bpx = p0 - b0
-            bpy = p1 - b1
-            bpz = p2 - b2
-            d3 = abx * bpx + aby * bpy + abz * bpz
-            d4 = acx * bpx + acy * bpy + acz * bpz
-            if d3 >= 0.0 and d4 <= d3:
-                out[0], out[1], out[2] = b0, b1, b2
-                feat = 2
-            else:
-                vc = d1 * d4 - d3 * d2
-                if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0 and d1 - d3 > 0.0:
-                    v = d1 / (d1 - d3)
-                    out[0], out[1], out[2] = a0 + v * abx, a1 + v * aby, a2 + v * abz
-                    feat = 4          # edge a-b
-                else:
-                    cpx = p0 - c0
-                    cpy = p1 - c1
-                    cpz = p2 - c2
-                    d5 = abx * cpx + aby * cpy + abz * cpz
-                    d6 = acx * cpx + acy * cpy + acz * cpz
-                    if d6 >= 0.0 and d5 <= d6:
-                        out[0], out[1], out[2] = c0, c1, c2
-                        feat = 3
-                    else:
-                        vb = d5 * d2 - d1 * d6
-                        if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0 and d2 - d6 > 0.0:
-                            w = d2 / (d2 - d6)
-                            out[0], out[1], out[2] = a0 + w * acx, a1 + w * acy, a2 + w * acz
-                            feat = 6      # edge c-a
-                        else:
-                            va = d3 * d6 - d5 * d4
-                            if va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0 and \
-                                    (d4 - d3) + (d5 - d6) > 0.0:
-                                w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-                                out[0] = b0 + w * (c0 - b0)
-                                out[1] = b1 + w * (c1 - b1)
-                                out[2] = b2 + w * (c2 - b2)
-                                feat = 5  # edge b-c
-                            else:
-                                den = va + vb + vc
-                                if den != 0.0 and np.isfinite(den):
-                                    v = vb / den
-                                    w = vc / den
-                                    out[0] = a0 + abx * v + acx * w
-                                    out[1] = a1 + aby * v + acy * w
-                                    out[2] = a2 + abz * v + acz * w
-                                    feat = 0
-                                else:  # a degenerate triangle: its first vertex
-                                    out[0], out[1], out[2] = a0, a1, a2
-                                    feat = 1
-        dx = p0 - out[0]
-        dy = p1 - out[1]
-        dz = p2 - out[2]
-        return dx * dx + dy * dy + dz * dz, feat
+            return _to(p0, p1, p2, a0, a1, a2, out), 1
+        bpx, bpy, bpz = p0 - b0, p1 - b1, p2 - b2
+        d3 = abx * bpx + aby * bpy + abz * bpz
+        d4 = acx * bpx + acy * bpy + acz * bpz
+        if d3 >= 0.0 and d4 <= d3:
+            return _to(p0, p1, p2, b0, b1, b2, out), 2
+        vc = d1 * d4 - d3 * d2
+        if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0 and d1 - d3 > 0.0:
+            v = d1 / (d1 - d3)
+            return _to(p0, p1, p2, a0 + v * abx, a1 + v * aby, a2 + v * abz, out), 4
+        cpx, cpy, cpz = p0 - c0, p1 - c1, p2 - c2
+        d5 = abx * cpx + aby * cpy + abz * cpz
+        d6 = acx * cpx + acy * cpy + acz * cpz
+        if d6 >= 0.0 and d5 <= d6:
+            return _to(p0, p1, p2, c0, c1, c2, out), 3
+        vb = d5 * d2 - d1 * d6
+        if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0 and d2 - d6 > 0.0:
+            w = d2 / (d2 - d6)
+            return _to(p0, p1, p2, a0 + w * acx, a1 + w * acy, a2 + w * acz, out), 6
+        va = d3 * d6 - d5 * d4
+        if va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0 and (d4 - d3) + (d5 - d6) > 0.0:
+            w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+            return _to(p0, p1, p2, b0 + w * (c0 - b0), b1 + w * (c1 - b1), b2 + w * (c2 - b2),
+                       out), 5
+        den = va + vb + vc
+        if den != 0.0 and np.isfinite(den):
+            v = vb / den
+            w = vc / den
+            return _to(p0, p1, p2, a0 + abx * v + acx * w, a1 + aby * v + acy * w,
+                       a2 + abz * v + acz * w, out), 0
+        return _to(p0, p1, p2, a0, a1, a2, out), 1   # a degenerate triangle: its first vertex
 
     @njit
     def closest_walk_k(V, F, vf_ptr, vf_idx, TT, P, hint, max_steps):
@@ -648,8 +554,9 @@ if AVAILABLE:
         C = np.empty((q, 3))
         fi = np.empty(q, np.int64)
         ok = np.ones(q, np.bool_)
-        cp = np.empty(3)
-        cg = np.empty(3)
+        cp = np.empty(3)   # the closest point so far
+        cg = np.empty(3)   # a candidate's
+        cn = np.empty(3)   # the best candidate's of this step
         for i in range(q):
             p = P[i]
             f = hint[i]
@@ -659,7 +566,7 @@ if AVAILABLE:
                 nf = f
                 nb = best
                 nfeat = feat
-                if feat == 0:
+                if feat == 0:   # interior foot: the three faces across the edges
                     for e in range(3):
                         g = TT[f, e]
                         if g < 0:
@@ -667,19 +574,13 @@ if AVAILABLE:
                         dg, fg = _pt_tri(p, V, F, g, cg)
                         if dg < nb:
                             nb, nf, nfeat = dg, g, fg
-                            C[i, 0], C[i, 1], C[i, 2] = cg[0], cg[1], cg[2]
-                else:
-                    if feat <= 3:
-                        v0 = F[f, feat - 1]
-                        v1 = v0
-                    else:
-                        e = feat - 4
-                        v0 = F[f, e]
-                        v1 = F[f, (e + 1) % 3]
-                    for vv in range(2):
+                            cn[:] = cg
+                else:           # a vertex or an edge: every face around its vertices
+                    e = feat - 4
+                    v0 = F[f, feat - 1] if feat <= 3 else F[f, e]
+                    v1 = v0 if feat <= 3 else F[f, (e + 1) % 3]
+                    for vv in range(1 if v1 == v0 else 2):
                         v = v0 if vv == 0 else v1
-                        if vv == 1 and v1 == v0:
-                            break
                         for t in range(vf_ptr[v], vf_ptr[v + 1]):
                             g = vf_idx[t]
                             if g == f:
@@ -687,20 +588,19 @@ if AVAILABLE:
                             dg, fg = _pt_tri(p, V, F, g, cg)
                             if dg < nb:
                                 nb, nf, nfeat = dg, g, fg
-                                C[i, 0], C[i, 1], C[i, 2] = cg[0], cg[1], cg[2]
+                                cn[:] = cg
                 if nf == f:
                     settled = True
                     break
                 f, best, feat = nf, nb, nfeat
-                cp[0], cp[1], cp[2] = C[i, 0], C[i, 1], C[i, 2]
-            C[i, 0], C[i, 1], C[i, 2] = cp[0], cp[1], cp[2]
+                cp[:] = cn
+            C[i] = cp
             d2[i] = best
             fi[i] = f
             ok[i] = settled
         return d2, C, fi, ok
 
 
-if AVAILABLE:
     @njit
     def gap_of_code_k(a, b, code, eps, oriented):
         """Panel gap of paired rows: the least-squares placement's (correspondence ``code``) when
@@ -712,33 +612,48 @@ if AVAILABLE:
         for i in range(m):
             p = code[i] // 2
             refl = code[i] % 2 == 1
-            sr = 0.0
-            si = 0.0
-            for l in range(3):
-                x = a[i, l]
-                y = b[i, _PERMS[p, l]]
-                yi = -y.imag if refl else y.imag
-                sr += x.real * y.real + x.imag * yi
-                si += x.imag * y.real - x.real * yi
-            ns = np.sqrt(sr * sr + si * si)
-            if ns > 0.0:
-                cr = sr / ns
-                ci = si / ns
-            else:
-                cr = 1.0
-                ci = 0.0
-            g = 0.0
-            for l in range(3):
-                x = a[i, l]
-                y = b[i, _PERMS[p, l]]
-                yi = -y.imag if refl else y.imag
-                dr = cr * y.real - ci * yi - x.real
-                di = cr * yi + ci * y.real - x.imag
-                e = dr * dr + di * di
-                if e > g:
-                    g = e
+            cr, ci = _turn(a, i, b, i, p, refl)
+            g, _ = _placed(a, i, b, i, p, refl, cr, ci)
             g = np.sqrt(g)
             if g > eps:
                 g, _, _ = _gap_one(a, i, b, i, nperm)
             gap[i] = g
         return gap
+
+
+def class_keys(b: np.ndarray):
+    """The classes' sorted side lengths in ascending order of the largest side, and that order."""
+    z = np.asarray(b, complex)
+    s = np.sort(np.abs(z[:, [1, 2, 0]] - z), axis=1)
+    order = np.argsort(s[:, 2], kind="stable").astype(np.int64)
+    return np.ascontiguousarray(s[order]), order
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel, e.g. in a server worker before its first
+    request."""
+    if not AVAILABLE:
+        return
+    rng = np.random.default_rng(0)
+    a = np.ascontiguousarray(rng.normal(size=(4, 3)) + 1j * rng.normal(size=(4, 3)))
+    a -= a.mean(1, keepdims=True)
+    b = a[:2].copy()
+    s, order = class_keys(b)
+    for oriented in (False, True):
+        pair_distance_k(a, a, oriented)
+        pair_gap_k(a, a, oriented)
+        gap_of_code_k(a, a, np.zeros(4, np.int64), 0.0, oriented)
+        lab, _, _, _ = nearest_k(a, b, s, order, np.full(4, -1, np.int64), oriented)
+        smallest_gap_k(a, b, s, order, lab, oriented)
+        second_nearest_k(a, b, s, order, lab, oriented)
+        fit_step_k(a, lab, b, np.ones(4), oriented)
+    X = rng.normal(size=(4, 3))
+    F = np.array([[0, 1, 2], [0, 2, 3]], np.int64)
+    c, e1, e2, nrm, fa = frames_k(X, F)
+    vf_ptr = np.array([0, 2, 3, 5, 6], np.int64)
+    vf_idx = np.array([0, 1, 0, 0, 1, 1], np.int64)
+    TT = np.array([[-1, -1, 1], [0, -1, -1]], np.int64)
+    closest_walk_k(X, F, vf_ptr, vf_idx, TT, X[:2] + 0.01, np.array([0, 1], np.int64), 8)
+    for adaptive in (False, True):
+        targets_k(fa, fa, np.array([0, 1]), np.array([0, 0]), np.array([True, False]), c, e1, e2,
+                  nrm, nrm, nrm, 0.1, adaptive, 4.0, 10.0)
