@@ -23,6 +23,11 @@ _tris = random_tris
 _classes = random_classes
 
 
+def test_the_kernels_use_the_correspondences_of_congruence():
+    from equiclass.core.congruence import PERMS
+    assert np.array_equal(K._PERMS, PERMS)
+
+
 @settings(max_examples=50, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), m=st.integers(1, 200), oriented=st.booleans())
 def test_pair_kernels_equal_numpy(seed, m, oriented):
@@ -95,7 +100,7 @@ def test_fit_step_equals_numpy(seed, m, k, oriented):
 def test_frames_and_targets_equal_numpy(seed, m, adaptive, pull):
     rng = np.random.default_rng(seed)
     T = rng.normal(size=(m, 3, 3))
-    c, e1, e2, nrm, a = K.frames_k(T.reshape(-1, 3), np.arange(3 * m).reshape(m, 3))
+    c, e1, e2, nrm, a = K.frames_k(T)
     c0, e10, e20, a0 = face_frames_np(T)
     for x, y in ((c, c0), (e1, e10), (e2, e20), (a, a0)):
         np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-9)

@@ -41,7 +41,7 @@ def test_assembly_and_backends_solve_the_energy(seed, n, pinned, custom):
     for backend in ("qdldl", "superlu"):
         G = S.GlobalSolver(nv, F, np.ones(m))
         if backend == "superlu":
-            G._force_superlu = True
+            G.use_superlu = True
         X = G.solve(V.copy(), targets, terms, tv, tc, tb)
         Aff, Afc = _reference(G, terms)
         data = G._sdata.copy()

@@ -38,9 +38,7 @@ def face_frames(tris: np.ndarray):
     """
     tris = np.asarray(tris, float)
     if _K.AVAILABLE and tris.ndim == 3 and tris.shape[1:] == (3, 3):
-        m = len(tris)
-        c, e1, e2, _, a = _K.frames_k(np.ascontiguousarray(tris.reshape(-1, 3)),
-                                      np.arange(3 * m, dtype=np.int64).reshape(m, 3))
+        c, e1, e2, _, a = _K.frames_k(np.ascontiguousarray(tris))
         return c, e1, e2, a
     return face_frames_np(tris)
 

@@ -10,7 +10,7 @@ temporary arrays, not computing.  The kernels here do the same arithmetic one fa
   smallest_gap(a, b, s_b, order, lab, ...) exact smallest-gap class (certification)
   second_nearest(a, b, s_b, order, lab)    D to the nearest class other than the face's own
   fit_step(a, labels, b, oriented)         one generalized-Procrustes accumulation
-  frames(X, F)                             the faces' local 2D frames
+  frames(T)                                the triangles' local 2D frames
   targets(a, b, lab, code, ...)            placed canonical triangles, turned toward a normal
   closest_walk(V, F, ..., P, hint)         closest points on the surface from a previous answer
 
@@ -39,7 +39,8 @@ if os.environ.get("EQUICLASS_NO_COMPILE", "").strip() not in ("1", "true", "yes"
     except Exception:  # no wheel for this platform: the numpy forms are used
         AVAILABLE = False
 
-# the correspondences of ``congruence.PERMS`` (cyclic ones first, then reversed)
+# the correspondences of ``congruence.PERMS`` (cyclic ones first, then reversed; congruence
+# imports this module, so the table stands here again: a test checks the two are equal)
 _PERMS = np.array([[0, 1, 2], [1, 2, 0], [2, 0, 1], [0, 2, 1], [2, 1, 0], [1, 0, 2]], dtype=np.int64)
 
 #: the same slack and rounding allowances as ``assign``
@@ -348,19 +349,19 @@ if AVAILABLE:
         return acc, cnt
 
     @njit
-    def frames_k(X, F):
-        """Local 2D frames of the faces of (X, F): centroid, e1, e2, unit normal (m, 3) each and
-        the centred complex coordinates a (m, 3) (``congruence.face_frames``)."""
-        m = F.shape[0]
+    def frames_k(T):
+        """Local 2D frames of the triangles T (m, 3, 3): centroid, e1, e2, unit normal (m, 3)
+        each and the centred complex coordinates a (m, 3) (``congruence.face_frames``)."""
+        m = T.shape[0]
         c = np.empty((m, 3))
         e1 = np.empty((m, 3))
         e2 = np.empty((m, 3))
         nn = np.empty((m, 3))
         a = np.empty((m, 3), np.complex128)
         for i in range(m):
-            p0 = X[F[i, 0]]
-            p1 = X[F[i, 1]]
-            p2 = X[F[i, 2]]
+            p0 = T[i, 0]
+            p1 = T[i, 1]
+            p2 = T[i, 2]
             for k in range(3):
                 c[i, k] = (p0[k] + p1[k] + p2[k]) / 3.0
             d1x = p1[0] - p0[0]
@@ -393,7 +394,7 @@ if AVAILABLE:
             nn[i, 1] = ny
             nn[i, 2] = nz
             for l in range(3):
-                q = X[F[i, l]]
+                q = T[i, l]
                 rx = q[0] - c[i, 0]
                 ry = q[1] - c[i, 1]
                 rz = q[2] - c[i, 2]
@@ -649,7 +650,7 @@ def warm_up() -> None:
         fit_step_k(a, lab, b, np.ones(4), oriented)
     X = rng.normal(size=(4, 3))
     F = np.array([[0, 1, 2], [0, 2, 3]], np.int64)
-    c, e1, e2, nrm, fa = frames_k(X, F)
+    c, e1, e2, nrm, fa = frames_k(X[F])
     vf_ptr = np.array([0, 2, 3, 5, 6], np.int64)
     vf_idx = np.array([0, 1, 0, 0, 1, 1], np.int64)
     TT = np.array([[-1, -1, 1], [0, -1, -1]], np.int64)

@@ -203,20 +203,44 @@ def boundary_loops(faces: np.ndarray, n_vertices: int) -> list:
     return loops
 
 
-def _face_adjacency(faces: np.ndarray, n_vertices: int):
-    """Pairs of faces sharing a manifold edge, and whether their windings agree across it."""
-    m = len(faces)
+def _half_edge_pairs(faces: np.ndarray, n_vertices: int):
+    """The half-edges (3m, 2) of a triangle array (half-edge 3f + k runs from corner k to k + 1)
+    and the pairs (i, j) of half-edges that are consecutive on one undirected edge."""
     he = np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)
-    hf = np.repeat(np.arange(m), 3)
     key = np.sort(he, axis=1)
     code = key[:, 0] * np.int64(n_vertices) + key[:, 1]
     order = np.argsort(code, kind="stable")
     c = code[order]
     same = np.nonzero(c[1:] == c[:-1])[0]
-    i, j = order[same], order[same + 1]
+    return he, order[same], order[same + 1]
+
+
+def _face_adjacency(faces: np.ndarray, n_vertices: int):
+    """Pairs of faces sharing a manifold edge, and whether their windings agree across it."""
+    he, i, j = _half_edge_pairs(faces, n_vertices)
     # consistent winding: the shared edge is walked in opposite directions
     agree = he[i, 0] != he[j, 0]
-    return hf[i], hf[j], agree
+    return i // 3, j // 3, agree
+
+
+def faces_across_edges(faces: np.ndarray, n_vertices: int) -> np.ndarray:
+    """(m, 3) int64: the face across edge k (corner k to k + 1) of every face, -1 on the
+    boundary (on a non-manifold edge, one of the others)."""
+    m = len(faces)
+    _, i, j = _half_edge_pairs(faces, n_vertices)
+    tt = -np.ones(3 * m, np.int64)
+    tt[i] = j // 3
+    tt[j] = np.where(tt[j] < 0, i // 3, tt[j])
+    return tt.reshape(m, 3)
+
+
+def vertex_faces(faces: np.ndarray, n_vertices: int):
+    """The faces around every vertex as CSR: faces of vertex v are idx[ptr[v]:ptr[v + 1]]."""
+    flat = faces.reshape(-1)
+    idx = (np.argsort(flat, kind="stable") // faces.shape[1]).astype(np.int64)
+    ptr = np.zeros(n_vertices + 1, np.int64)
+    np.cumsum(np.bincount(flat, minlength=n_vertices), out=ptr[1:])
+    return ptr, idx
 
 
 def validate_mesh(vertices: Any, faces: Any, *, quads: str = "split",

@@ -27,7 +27,9 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .mesh import boundary_loops, face_normals
+from . import kernels as K
+from .congruence import place, to_3d
+from .mesh import boundary_loops, face_normals, faces_across_edges, vertex_faces
 
 try:  # LDL^T with numeric updates (qdldl wheels for Windows, macOS and Linux)
     import qdldl as _qdldl
@@ -46,9 +48,8 @@ class _LDL:
         self._s.update(upper, upper=True)
 
     def solve(self, b: np.ndarray) -> np.ndarray:
+        """Solves for the columns of b (n, k)."""
         b = np.asarray(b, float)
-        if b.ndim == 1:
-            return self._s.solve(b)
         return np.column_stack([self._s.solve(np.ascontiguousarray(b[:, k]))
                                 for k in range(b.shape[1])])
 
@@ -92,12 +93,12 @@ class SurfaceProjector:
         an order of magnitude cheaper; its answers are points of the surface, so the distances
         bound the exact ones from above, and equal them where the surface is smooth at the scale
         of the motion.  ``exact`` asks the tree and restarts the track there."""
-        from . import kernels as K
         P = np.ascontiguousarray(P, dtype=np.float64)
         prev = self._tracks.get(track) if track is not None else None
         if K.AVAILABLE and prev is not None and len(prev) == len(P) and not exact:
             if self._adj is None:
-                self._adj = _adjacency(self.F, len(self.V))
+                n = len(self.V)
+                self._adj = vertex_faces(self.F, n) + (faces_across_edges(self.F, n),)
             vf_ptr, vf_idx, TT = self._adj
             d2, C, fi, ok = K.closest_walk_k(self.V, self.F, vf_ptr, vf_idx, TT, P, prev,
                                              self.WALK_STEPS)
@@ -119,29 +120,6 @@ class SurfaceProjector:
         P = np.ascontiguousarray(P, dtype=np.float64)
         _, _, C = self.btree.squared_distance(self.V, self.segments, P)
         return C
-
-
-def _adjacency(F: np.ndarray, n: int):
-    """Vertex -> faces (CSR) and the face across each edge (F[f, e], F[f, e+1]) (-1: none)."""
-    m = len(F)
-    flat = F.reshape(-1)
-    order = np.argsort(flat, kind="stable")
-    vf_idx = (order // 3).astype(np.int64)
-    vf_ptr = np.zeros(n + 1, np.int64)
-    np.cumsum(np.bincount(flat, minlength=n), out=vf_ptr[1:])
-    a = F.reshape(-1)
-    b = np.roll(F, -1, axis=1).reshape(-1)
-    lo, hi = np.minimum(a, b), np.maximum(a, b)
-    key = lo.astype(np.int64) * n + hi
-    srt = np.argsort(key, kind="stable")
-    ks = key[srt]
-    TT = -np.ones(3 * m, np.int64)
-    same = np.flatnonzero(ks[1:] == ks[:-1])
-    # pairs of half-edges on one edge (a non-manifold edge links its consecutive half-edges)
-    h0, h1 = srt[same], srt[same + 1]
-    TT[h0] = h1 // 3
-    TT[h1] = np.where(TT[h1] < 0, h0 // 3, TT[h1])
-    return vf_ptr, vf_idx, TT.reshape(m, 3)
 
 
 def corner_vertices(vertices: np.ndarray, loops: list, angle_deg: float = 30.0) -> np.ndarray:
@@ -173,6 +151,17 @@ class SolveTerms:
     face_weight: np.ndarray     # (m,) per-face matching weight (0 for custom panels)
     anchor_weight: Optional[np.ndarray] = None  # (n,) springs to the original vertex positions
     anchor: Optional[np.ndarray] = None         # (n, 3) the original vertex positions
+
+
+def _compressed(major: np.ndarray, minor: np.ndarray, n_major: int, n_minor: int):
+    """The compressed pattern (CSC with columns as ``major``, or CSR with rows) of the entries
+    (major, minor), duplicates summed: for every entry its position in the data array, the
+    int32 minor indices and pointers, and the sorted keys major * n_minor + minor."""
+    keys = major.astype(np.int64) * max(n_minor, 1) + minor
+    ukeys, inv = np.unique(keys, return_inverse=True)
+    ptr = np.zeros(n_major + 1, np.int32)
+    np.cumsum(np.bincount(ukeys // max(n_minor, 1), minlength=n_major), out=ptr[1:])
+    return inv.reshape(-1), (ukeys % max(n_minor, 1)).astype(np.int32), ptr, ukeys
 
 
 class GlobalSolver:
@@ -211,8 +200,13 @@ class GlobalSolver:
         cf = np.broadcast_to(np.arange(m)[:, None], faces.shape)[valid]
         self.Cavg = sp.csr_matrix((1.0 / sides[cf], (cf, faces[valid])), shape=(m, n_vertices))
         self.area_w = original_areas / max(float(original_areas.mean()), 1e-300)
-        self._key = None
+        #: factor with SuperLU even where qdldl is installed (the tests compare the two)
+        self.use_superlu = False
+        self._key = None          # the terms factored last
+        self._plan_key = None     # the free vertices the pattern was made for
+        self._skey = None         # the face weights and alpha the off-diagonal part holds
         self._lu = None
+        self._ldl = None
         self.factorizations = 0
 
     def _plan(self, free: np.ndarray) -> None:
@@ -220,8 +214,9 @@ class GlobalSolver:
         term lands in it, so that new weights are assembled by one weighted ``bincount``.
 
         Terms: per half-edge (i, j) with its face's matching weight, +w at (i, i) and (j, j),
-        -w at (i, j) and (j, i); per face, its centroid closeness weight / 9 at every (u, v) of
-        its vertices; a zero at every diagonal entry, so the diagonal can always be written."""
+        -w at (i, j) and (j, i); per face, its centroid closeness weight / sides^2 at every
+        (u, v) of its vertices; a zero at every diagonal entry, so the diagonal can always be
+        written."""
         n, F, sides = self.n, self.faces, self.sides
         m, K = F.shape
         fa, fb, hf = self.he[:, 0], self.he[:, 1], self.hf
@@ -244,12 +239,10 @@ class GlobalSolver:
         nidx = np.cumsum(~free) - 1
         ff = free[rows] & free[cols]
         fc = free[rows] & ~free[cols]
-        kff = fidx[cols[ff]].astype(np.int64) * nf + fidx[rows[ff]]
-        ukeys, inv = np.unique(kff, return_inverse=True)
-        self._ff = (inv.reshape(-1), coef[ff], src[ff], len(ukeys))
-        self._ff_indices = (ukeys % nf).astype(np.int32)
-        self._ff_indptr = np.zeros(nf + 1, np.int32)
-        np.cumsum(np.bincount(ukeys // nf, minlength=nf), out=self._ff_indptr[1:])
+        # free x free by columns (CSC, for the factorization), free x pinned by rows (CSR)
+        inv, self._ff_indices, self._ff_indptr, ukeys = _compressed(
+            fidx[cols[ff]], fidx[rows[ff]], nf, nf)
+        self._ff = (inv, coef[ff], src[ff], len(ukeys))
         d = np.arange(nf, dtype=np.int64)
         self._diag_pos = np.searchsorted(ukeys, d * nf + d)
         colof = np.repeat(np.arange(nf), np.diff(self._ff_indptr))
@@ -257,12 +250,9 @@ class GlobalSolver:
         self._up_indices = self._ff_indices[self._upper]
         self._up_indptr = np.zeros(nf + 1, np.int32)
         np.cumsum(np.bincount(colof[self._upper], minlength=nf), out=self._up_indptr[1:])
-        kfc = fidx[rows[fc]].astype(np.int64) * max(nn_, 1) + nidx[cols[fc]]
-        ukc, invc = np.unique(kfc, return_inverse=True)
-        self._fc = (invc.reshape(-1), coef[fc], src[fc], len(ukc))
-        self._fc_indices = (ukc % max(nn_, 1)).astype(np.int32)
-        self._fc_indptr = np.zeros(nf + 1, np.int32)
-        np.cumsum(np.bincount(ukc // max(nn_, 1), minlength=nf), out=self._fc_indptr[1:])
+        invc, self._fc_indices, self._fc_indptr, ukc = _compressed(
+            fidx[rows[fc]], nidx[cols[fc]], nf, nn_)
+        self._fc = (invc, coef[fc], src[fc], len(ukc))
         self._plan_key = free.tobytes()
         self._nf, self._nn = nf, nn_
         self._ldl = None
@@ -281,10 +271,10 @@ class GlobalSolver:
             return
         n = self.n
         free = terms.free
-        if getattr(self, "_plan_key", None) != free.tobytes():
+        if self._plan_key != free.tobytes():
             self._plan(free)
         skey = (terms.alpha, terms.face_weight.tobytes())
-        if skey != getattr(self, "_skey", None):
+        if skey != self._skey:
             wf = terms.face_weight[self.hf]
             wc = terms.alpha * self.area_w * (terms.face_weight > 0)
             w_all = np.concatenate([terms.face_weight, wc, [0.0]])
@@ -314,7 +304,7 @@ class GlobalSolver:
         QDLDL (LDL^T with a fixed ordering: the pattern never changes, so a new set of weights
         is a numeric update only) when it is installed, else SuperLU in symmetric mode."""
         nf = self._nf
-        if _qdldl is not None and nf > 0 and not getattr(self, "_force_superlu", False):
+        if _qdldl is not None and nf > 0 and not self.use_superlu:
             up = sp.csc_matrix((data[self._upper], self._up_indices, self._up_indptr),
                                shape=(nf, nf))
             if self._ldl is None:
@@ -364,7 +354,6 @@ def placed_targets(a, b, lab, code, keep, c, e1, e2, n0, nc, pull: float, adapti
     a (m, 3) complex face coordinates in the frames (c, e1, e2); b (k, 3) classes; lab, code (m,)
     class and correspondence; keep (m,) bool; n0 (m, 3) original normals, nc (m, 3) normals at
     the closest points of the centroids.  Returns (m, 3, 3)."""
-    from . import kernels as K
     if K.AVAILABLE:
         m_i = np.cross(e1, e2)
         cx = np.ascontiguousarray
@@ -378,7 +367,6 @@ def placed_targets(a, b, lab, code, keep, c, e1, e2, n0, nc, pull: float, adapti
 
 def placed_targets_np(a, b, lab, code, keep, c, e1, e2, n0, nc, pull, adaptive):
     """The numpy form of ``placed_targets`` (the reference of ``kernels.targets_k``)."""
-    from .congruence import place, to_3d
     m_i = np.cross(e1, e2)
     q = np.asarray(a, complex).copy()
     q[keep] = place(a[keep], b[lab[keep]], code[keep])
