@@ -47,7 +47,6 @@ def fit_canonical(a: np.ndarray, labels: np.ndarray, b: np.ndarray, oriented: bo
                   steps: int = 2, weights=None) -> np.ndarray:
     """Generalized Procrustes fit of every class to its members (classes without members keep
     their triangle).  Returns new b (k, 3) complex, centred, in normal form orientation."""
-    k = len(b)
     b = b.copy()
     w = np.ones(len(a)) if weights is None else np.asarray(weights, float)
     if _K.AVAILABLE:

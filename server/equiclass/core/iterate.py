@@ -26,7 +26,7 @@ from . import kernels as K
 from .assign import ClassIndex, pair_gap
 from .clustering import (assign, distance_to_classes_for_labels, fit_canonical, kmeans,
                          seed_clusters)
-from .congruence import distance_to_classes, face_frames, normal_form, outline_coords, place, to_3d
+from .congruence import distance_to_classes, face_frames, normal_form, outline_coords, place
 from .options import Options
 from .solve import GlobalSolver, SolveTerms, SurfaceProjector, placed_targets
 
@@ -335,9 +335,10 @@ def _focus(w: np.ndarray, gap: np.ndarray, eps: float) -> np.ndarray:
 
 def _adapt_weights(eng: Engine, dev: np.ndarray, tilt: np.ndarray) -> None:
     """Bounded deviation and no jagged panels (ours): vertices past ``hold_from`` (half) of their
-    deviation target are held closer to the surface; faces turned past max_tilt degrees hold their vertices closer
-    and stop sliding (on a rough surface a vertex that slides onto other facets tilts its faces
-    while staying on the surface).  Weights only grow within a run of passes."""
+    deviation target are held closer to the surface; faces turned past max_tilt degrees hold
+    their vertices closer and stop sliding (on a rough surface a vertex that slides onto other
+    facets tilts its faces while staying on the surface).  Weights only grow within a run of
+    passes."""
     opts = eng.opts
     F = eng.F
     # weights are relative to the running pass's closeness: in a looser pass (eng.closeness
@@ -352,8 +353,8 @@ def _adapt_weights(eng: Engine, dev: np.ndarray, tilt: np.ndarray) -> None:
             np.maximum.at(wt, F[bad].reshape(-1), np.repeat(2.0 * tilt[bad] / opts.max_tilt, 3))
             w = np.maximum(w, wt * eng.vertex_weight)
             aw = eng.anchor_weight
-            eng.anchor_weight = np.minimum(np.maximum(aw, np.where(wt > 0, np.maximum(2 * aw, 0.5 * r), 0)),
-                                           r * 2.0 ** 10)
+            grown = np.where(wt > 0, np.maximum(2 * aw, 0.5 * r), 0)
+            eng.anchor_weight = np.minimum(np.maximum(aw, grown), r * 2.0 ** 10)
     # weights move in powers of two: the system matrix (and its factorization) changes only when
     # a weight doubles, not at every iteration
     if len(dev) > QUANTIZE_WEIGHTS_ABOVE:

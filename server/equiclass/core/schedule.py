@@ -14,9 +14,10 @@ history, the preview plot and the Hops report can show which state was kept):
   climb     The paper's loop (section 4) from ``start``: iterate, add classes when progress stalls.
             Several classes are added at once while many faces are over the tolerance, one at a
             time once the max gap is within 1.5x the tolerance (a warm start's climb, and any
-            climb past 60k faces, adds in bulk).  Near the tolerance the faces over it weigh more in the solve (min-max,
-            ``iterate._focus``).  When ``max_classes`` is reached and the gap stays above the
-            tolerance the climb ends, and the result says why, with the numbers.
+            climb past 60k faces, adds in bulk).  Near the tolerance the faces over it weigh
+            more in the solve (min-max, ``iterate._focus``).  When ``max_classes`` is reached
+            and the gap stays above the tolerance the climb ends, and the result says why, with
+            the numbers.
   restart   (``restarts`` > 0, the loose climbs do not run, at most 20k vertices: on larger
             meshes it cost many iterations and was never kept) From the climb's state at about
             60% of its final class count, a more patient climb capped at one class fewer; kept
@@ -52,7 +53,7 @@ its merge pass at the first failed removal: it answers a step of the tolerance, 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import numpy as np
 
@@ -82,8 +83,8 @@ RESTART_MAX_VERTICES = 20_000
 #: the loose climbs: closeness (relative to ``closeness``) and the share of the deviation target
 #: past which vertices are held closer (the climb: 1 and 0.5).  Two, because the count each ends
 #: with depends on its path (inspired_mesh 5 then 4 classes, dome 6 then 5 after the merge,
-#: Manta 16 then 15); the second is capped at one class fewer than the first.  (Closeness 0.1x: inspired 8 or 6
-#: classes, stuck over the tolerance at the budget; 0.5x: 5.)
+#: Manta 16 then 15); the second is capped at one class fewer than the first.  (Closeness
+#: 0.1x: inspired 8 or 6 classes, stuck over the tolerance at the budget; 0.5x: 5.)
 LOOSE = ((0.3, 0.5), (0.3, 0.7))
 #: each loose climb's iterations at most, relative to the first climb's
 LOOSE_ITERATIONS = 3.0
@@ -207,8 +208,9 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
             best = cands[0][1]
             if best.k <= 2 or eng.out_of_time() or (i > 0 and cands[0][0] != "loose"):
                 break   # (the next one runs only where the first found fewer classes)
-            _set_context(eng, (np.ones_like(eng.vertex_weight), np.zeros_like(eng.anchor_weight),
-                               closeness * opts.closeness, eng.dev_budget, hold_from))
+            _set_context(eng, _Context(np.ones_like(eng.vertex_weight),
+                                       np.zeros_like(eng.anchor_weight),
+                                       closeness * opts.closeness, eng.dev_budget, hold_from))
             d = P.start("loose")
             alt, ok = iterate(eng, start, max(20, int(LOOSE_ITERATIONS * climb_iterations)),
                               patience=CLIMB_PATIENCE, max_classes=best.k - 1,
@@ -244,7 +246,7 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
     if reached and opts.merge and any(c[1].k > 1 for c in cands):
         done = []
         for name, cst, ctx in cands:
-            _set_context(eng, _copy(ctx))
+            _set_context(eng, ctx.copy())
             first = name
             if cst.k > 1 and not eng.out_of_time():
                 d = P.start("merge")
@@ -261,7 +263,7 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
     if cands:
         kept, st, ctx = cands[0]
         # the pass's weights and closeness go on (custom panels); the limit is the user's again
-        _set_context(eng, ctx[:3] + (main[3], ctx[4]))
+        _set_context(eng, ctx._replace(dev_limit=main.dev_limit))
     fell_back = origin == "baseline"
     eng.rejected_b, eng.rejected_gap = rejected
 
@@ -299,17 +301,27 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
     return out
 
 
-def _context(eng: Engine) -> tuple:
+class _Context(NamedTuple):
     """What a pass changes in the engine besides the iteration count: the per-vertex closeness
-    and anchor weights, the closeness of the pass and the deviation limit it keeps."""
-    return (eng.vertex_weight, eng.anchor_weight, eng.closeness, eng.dev_limit, eng.hold_from)
+    and anchor weights, the closeness of the pass, the deviation limit it keeps and the share of
+    the deviation target past which vertices are held."""
+    vertex_weight: np.ndarray
+    anchor_weight: np.ndarray
+    closeness: Optional[float]
+    dev_limit: Optional[float]
+    hold_from: float
+
+    def copy(self) -> "_Context":
+        return self._replace(vertex_weight=self.vertex_weight.copy(),
+                             anchor_weight=self.anchor_weight.copy())
 
 
-def _copy(ctx: tuple) -> tuple:
-    return (ctx[0].copy(), ctx[1].copy()) + ctx[2:]
+def _context(eng: Engine) -> _Context:
+    return _Context(eng.vertex_weight, eng.anchor_weight, eng.closeness, eng.dev_limit,
+                    eng.hold_from)
 
 
-def _set_context(eng: Engine, ctx: tuple) -> None:
+def _set_context(eng: Engine, ctx: _Context) -> None:
     eng.vertex_weight, eng.anchor_weight, eng.closeness, eng.dev_limit, eng.hold_from = ctx
 
 
