@@ -124,20 +124,34 @@ def _setup(V0, F, opts: Options, progress, cancel, t0, warnings) -> Engine:
                   n0=face_normals(V0, F))
 
 
+def previous_vertices(initial, V0: np.ndarray, F: np.ndarray, sides=None,
+                      what: str = "mesh", warnings: Optional[list] = None):
+    """The vertices of a previous Result when it is of this mesh (the same faces, and ``sides``
+    for polygons, finite vertices of the same count), else None with a warning."""
+    try:
+        X = np.asarray(initial.vertices, float)
+        F1 = np.asarray(initial.faces)
+        ok = X.shape == V0.shape and F1.shape == F.shape and np.array_equal(F1, F) \
+            and bool(np.isfinite(X).all())
+        if sides is not None:
+            s1 = getattr(initial, "sides", None)
+            ok = ok and s1 is not None and np.array_equal(np.asarray(s1), sides)
+    except (AttributeError, TypeError, ValueError):
+        ok = False
+    if not ok:
+        if warnings is not None:
+            warnings.append(f"initial: the previous result is not of this {what} (other "
+                            "vertices or faces); solved from the start")
+        return None
+    return X
+
+
 def _warm_state(eng: Engine, initial, warnings) -> Optional[State]:
     """The state of a previous Result on the same mesh (vertices, classes, labels), or None with
     a warning when it does not fit."""
     F = eng.F
-    try:
-        X = np.asarray(initial.vertices, float)
-        F1 = np.asarray(initial.faces)
-        ok = X.shape == eng.V0.shape and F1.shape == F.shape and np.array_equal(F1, F) \
-            and np.isfinite(X).all()
-    except (AttributeError, TypeError, ValueError):
-        ok = False
-    if not ok:
-        warnings.append("initial: the previous result is not of this mesh (other vertices or "
-                        "faces); solved from the start")
+    X = previous_vertices(initial, eng.V0, F, warnings=warnings)
+    if X is None:
         return None
     classes = list(initial.classes)
     rep = [c for c in classes if not getattr(c, "custom", False)]

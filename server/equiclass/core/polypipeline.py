@@ -36,7 +36,8 @@ from . import polygons as P
 from .mesh import bbox_diagonal, fan_triangles, polygon_half_edges, validate_polygons
 from .options import Options, OptionsError, parse_options, same_request
 from .iterate import raise_if_cancelled
-from .pipeline import Cancelled, model_lengths, pinned_and_boundary  # shared with triangles
+from .pipeline import (Cancelled, model_lengths, pinned_and_boundary,  # shared with triangles
+                       previous_vertices)
 from .polysolve import PolygonSolver, SolveTerms
 from .result import CanonicalClass, Result
 from .solve import SurfaceProjector, adaptive_pull, rotate_toward
@@ -655,18 +656,9 @@ def _warm_state(run: _Run, initial, warnings: list) -> Optional[_State]:
     a warning when it is not of this mesh, silently when it has more classes than now allowed or
     no class for some number of sides (solved from the start then)."""
     mesh = run.mesh
-    try:
-        X = np.asarray(initial.vertices, float)
-        F1 = np.asarray(initial.faces)
-        s1 = getattr(initial, "sides", None)
-        ok = s1 is not None and X.shape == run.V0.shape and F1.shape == mesh.F.shape \
-            and np.array_equal(F1, mesh.F) and np.array_equal(np.asarray(s1), mesh.sides) \
-            and bool(np.isfinite(X).all())
-    except (AttributeError, TypeError, ValueError):
-        ok = False
-    if not ok:
-        warnings.append("initial: the previous result is not of this polygon mesh (other "
-                        "vertices or faces); solved from the start")
+    X = previous_vertices(initial, run.V0, mesh.F, sides=mesh.sides, what="polygon mesh",
+                          warnings=warnings)
+    if X is None:
         return None
     rep = [c for c in initial.classes if not getattr(c, "custom", False)]
     if not rep or len(rep) > run.opts.max_classes:
