@@ -54,6 +54,52 @@ def test_a_tolerance_step_from_a_warm_start_is_certified_and_cheaper(dome_result
         assert warm.stats["classes"] <= r.stats["classes"]
 
 
+def test_a_result_carries_its_holds_and_a_warm_start_resumes_them(dome_result):
+    import pickle
+    from types import SimpleNamespace
+    from equiclass.core.pipeline import _carry_holds
+    from equiclass.core.result import result_from_json, result_to_json
+    V, F, r = dome_result
+    n = len(V)
+    h = r.holds
+    assert set(h) == {"vertex", "anchor", "target"}
+    assert all(np.shape(h[k]) == (n,) and np.isfinite(h[k]).all() for k in h)
+    assert (h["vertex"] > 0).all() and (h["anchor"] >= 0).all()
+    # they travel to a worker process with the result, and are not part of the JSON
+    assert np.array_equal(pickle.loads(pickle.dumps(r)).holds["vertex"], h["vertex"])
+    assert "holds" not in result_to_json(r)
+    back = result_from_json(result_to_json(r))
+    assert back.holds is None
+    w = equiclass.discretize(V, F, tolerance=0.08, initial=back)   # fresh weights: still warm
+    assert w.converged and w.stats["passes"][0]["pass"] != "loose"
+    # resumed on an engine: never weaker than its own start, rescaled to the new targets
+    # (a weight grows with (deviation / target)^2), anchors as they were; other meshes ignored
+    eng = SimpleNamespace(alpha=0.5, dev_target=np.full(3, 2.0), vertex_weight=np.ones(3),
+                          anchor_weight=np.zeros(3))
+    _carry_holds(eng, {"vertex": np.array([0.25, 2.0, 8.0]), "anchor": np.array([0, 1.0, 3.0]),
+                       "target": np.full(3, 1.0)})
+    np.testing.assert_allclose(eng.vertex_weight, [1.0, 1.0, 4.0])   # 8 / 0.5 * (1/2)^2
+    np.testing.assert_allclose(eng.anchor_weight, [0.0, 2.0, 6.0])
+    before = (eng.vertex_weight.copy(), eng.anchor_weight.copy())
+    for bad in (None, {}, {"vertex": np.ones(4), "anchor": np.ones(4)},
+                {"vertex": np.array([np.nan, 1, 1]), "anchor": np.ones(3) * np.inf}, "holds"):
+        _carry_holds(eng, bad)
+        assert np.array_equal(eng.vertex_weight, before[0])
+        assert np.array_equal(eng.anchor_weight, before[1])
+
+
+def test_a_warm_climb_adds_a_class_per_face_over_in_batches():
+    from equiclass.core.iterate import WARM_ADD_SHARE, n_to_add
+    eps = 1.0
+    gap = np.r_[np.full(5, 1.2), np.zeros(995)]          # 5 faces just over the tolerance
+    assert n_to_add(gap, eps, 80, 200) == 1              # a cold climb near the tolerance: one
+    assert n_to_add(gap, eps, 80, 200, warm=True) == 5   # a warm one: one per face over
+    assert n_to_add(gap, eps, 16, 200, warm=True) == int(16 * WARM_ADD_SHARE)
+    assert n_to_add(gap, eps, 3, 200, warm=True) == 1    # at least one
+    assert n_to_add(gap, eps, 80, 82, warm=True) == 2    # never past max_classes
+    assert n_to_add(gap, eps, 82, 82, warm=True) == 0
+
+
 def test_warm_start_of_another_mesh_is_ignored_with_a_warning(dome_result):
     V, F, r = dome_result
     V2, F2 = examples.paraboloid_dome(10)

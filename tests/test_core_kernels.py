@@ -182,3 +182,25 @@ def test_gap_of_code_is_exact_over_the_tolerance_and_bounded_under_it(seed, m, o
     np.testing.assert_allclose(g[over], exact[over], rtol=1e-12, atol=1e-15)
     assert np.all(g >= exact - 1e-12)            # an upper bound everywhere
     assert np.all((g <= eps) == (exact <= eps))  # the same verdict against the tolerance
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n_major=st.integers(1, 40), n_minor=st.integers(1, 40),
+       n=st.integers(0, 400))
+def test_compressed_pattern_equals_the_sort(seed, n_major, n_minor, n):
+    # the solver's fixed pattern: every entry's slot, the minor indices and pointers, the keys
+    rng = np.random.default_rng(seed)
+    major = rng.integers(0, n_major, n)
+    minor = rng.integers(0, n_minor, n)
+    got = S._compressed(major, minor, n_major, n_minor)
+    ref = S._compressed_np(major, minor, n_major, n_minor)
+    for g, r in zip(got, ref):
+        assert g.dtype == r.dtype and np.array_equal(g, r)
+    inv, idx, ptr, _ = got
+    # summing every entry into its slot gives the dense matrix with duplicates summed
+    dense = np.zeros((n_major, n_minor))
+    np.add.at(dense, (major, minor), 1.0)
+    data = np.bincount(inv, minlength=len(idx)).astype(float)
+    import scipy.sparse as sp
+    M = sp.csr_matrix((data, idx, ptr), shape=(n_major, n_minor)).toarray()
+    assert np.array_equal(M, dense)

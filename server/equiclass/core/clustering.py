@@ -98,6 +98,12 @@ def distance_to_classes_for_labels_np(a, b, labels, oriented):
     return np.maximum(d, 0.0), c.astype(np.int64)
 
 
+def used_classes(labels: np.ndarray, k: int) -> np.ndarray:
+    """The classes (of k) some face uses, ascending: ``np.unique(labels)`` without the sort
+    (20 ms per call at 100k faces)."""
+    return np.flatnonzero(np.bincount(labels, minlength=k))
+
+
 def kmeans(a: np.ndarray, b: np.ndarray, oriented: bool, max_iter: int = 50):
     """Lloyd iterations of eq. (2) from classes b until the assignment stops changing.
 
@@ -106,7 +112,7 @@ def kmeans(a: np.ndarray, b: np.ndarray, oriented: bool, max_iter: int = 50):
     prev = None
     for _ in range(max_iter):
         lab, D, code = assign(a, b, oriented, prev)
-        used = np.unique(lab)
+        used = used_classes(lab, len(b))
         if len(used) < len(b):  # drop empty classes, relabel densely
             remap = -np.ones(len(b), np.int64)
             remap[used] = np.arange(len(used))
@@ -117,7 +123,7 @@ def kmeans(a: np.ndarray, b: np.ndarray, oriented: bool, max_iter: int = 50):
             break
         prev = lab
     lab, D, code = assign(a, b, oriented, prev)
-    used = np.unique(lab)
+    used = used_classes(lab, len(b))
     if len(used) < len(b):
         remap = -np.ones(len(b), np.int64)
         remap[used] = np.arange(len(used))

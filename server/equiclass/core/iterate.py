@@ -25,7 +25,7 @@ import numpy as np
 from . import kernels as K
 from .assign import ClassIndex, pair_gap
 from .clustering import (assign, distance_to_classes_for_labels, fit_canonical, kmeans,
-                         seed_clusters)
+                         seed_clusters, used_classes)
 from .congruence import distance_to_classes, face_frames, normal_form, outline_coords, place
 from .options import Options
 from .solve import GlobalSolver, SolveTerms, SurfaceProjector, placed_targets
@@ -121,6 +121,8 @@ class Engine:
     closeness: Optional[float] = None
     #: vertices past this share of their deviation target are held closer (``_adapt_weights``)
     hold_from: float = 0.5
+    #: faces turned past this share of ``max_tilt`` hold their vertices (``_adapt_weights``)
+    tilt_hold_from: float = 1.0
 
     @property
     def dev_budget(self) -> float:
@@ -216,9 +218,10 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
             abort_above: Optional[float] = None, patience: int = 3, cap_wait: int = 20,
             stop_when: Optional[Callable[[State, int], bool]] = None,
             on_add: Optional[Callable[[State], None]] = None,
-            bulk_only: bool = False) -> tuple[State, bool]:
+            warm: bool = False) -> tuple[State, bool]:
     """Run up to n_iter outer iterations from state st.  Returns (best state, reached).
-    ``bulk_only``: classes are added in bulk even near the tolerance (``n_to_add``).
+    ``warm``: the climb of a warm start, which adds classes for the faces over the tolerance
+    in batches (``n_to_add``).
 
     ``abort_above``: give up (a merge trial) when the gap is still above this after 3 iterations,
     or has stopped falling.  ``cap_wait``: iterations a stalled loop at ``max_classes`` goes on
@@ -255,7 +258,7 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
                 # iteration, or the entry assignment): only the correspondences change
                 lk = lab[keep]
                 _, ck = distance_to_classes_for_labels(a[keep], b, lk, oriented)
-            used = np.unique(lk)
+            used = used_classes(lk, len(b))
             if len(used) < len(b):  # a class lost all its faces
                 remap = -np.ones(len(b), np.int64)
                 remap[used] = np.arange(len(used))
@@ -304,8 +307,11 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
         if stop_when is not None and stop_when(cur, it):
             break
         # stall detection (section 4): add classes at the worst faces
+        # (a state within the tolerance that breaks a limit, e.g. tilted faces, is not helped
+        # by more classes: its weights grow instead; on the bench's cold runs this never
+        # changed a count, on a warm step of mountain it saved 2 classes and 10 iterations)
         since_add += 1
-        if allow_add and since_add >= patience:
+        if allow_add and since_add >= patience and max_gap > eng.eps:
             stalled = recent[-1] > 0.97 * min(recent[:-patience + 1])
             if stalled or since_add > 30:
                 if len(b) >= max_classes:
@@ -314,7 +320,7 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
                     continue
                 if on_add is not None:
                     on_add(cur)
-                n_add = n_to_add(gap, eng.eps, len(b), max_classes, bulk_only=bulk_only)
+                n_add = n_to_add(gap, eng.eps, len(b), max_classes, warm=warm)
                 b = add_classes(a, b, gap, n_add, eng.eps, oriented, custom)
                 lab, _, code = assign(a, b, oriented, lab)
                 lab = np.where(custom, 0, lab)
@@ -335,7 +341,8 @@ def _focus(w: np.ndarray, gap: np.ndarray, eps: float) -> np.ndarray:
 
 def _adapt_weights(eng: Engine, dev: np.ndarray, tilt: np.ndarray) -> None:
     """Bounded deviation and no jagged panels (ours): vertices past ``hold_from`` (half) of their
-    deviation target are held closer to the surface; faces turned past max_tilt degrees hold
+    deviation target are held closer to the surface; faces turned past max_tilt degrees (times
+    ``tilt_hold_from``) hold
     their vertices closer and stop sliding (on a rough surface a vertex that slides onto other
     facets tilts its faces while staying on the surface).  Weights only grow within a run of
     passes."""
@@ -347,7 +354,7 @@ def _adapt_weights(eng: Engine, dev: np.ndarray, tilt: np.ndarray) -> None:
     over = dev / (eng.hold_from * eng.dev_target)
     w = np.where(over > 1, r * over ** 2, 0)
     if opts.max_tilt > 0:
-        bad = tilt > opts.max_tilt
+        bad = tilt > eng.tilt_hold_from * opts.max_tilt
         if bad.any():
             wt = np.zeros(len(dev))
             np.maximum.at(wt, F[bad].reshape(-1), np.repeat(2.0 * tilt[bad] / opts.max_tilt, 3))
@@ -365,25 +372,36 @@ def _adapt_weights(eng: Engine, dev: np.ndarray, tilt: np.ndarray) -> None:
 #: a stall with the max gap below this multiple of the tolerance adds one class (near the
 #: tolerance bulk additions overshoot).  Measured (classes with -> without): BubbleShell 47 -> 55,
 #: mountain 32 -> 35, Manta 16 -> 15, grid100k 48 -> 45, the other bench cases equal; 1.3 gave
-#: BubbleShell 50 and Manta 15.  A warm start's climb adds in bulk (``bulk_only``): it answers
-#: a slider step, in as few iterations as it can.
+#: BubbleShell 50 and Manta 15.
 NEAR_ONE_AT_A_TIME = 1.5
 #: past this many faces classes are added in bulk near the tolerance too (an added class costs
 #: several iterations there): grid100k 48 -> 45 classes, 161 -> 128 iterations; mountain (50k
 #: faces) keeps 32 with the rule, 35 without
 NEAR_MAX_FACES = 60_000
+#: a warm start's climb (a slider step) adds a class per face over the tolerance (faces
+#: congruent to one just added share it), at most this share of the classes there are: it
+#: starts from a good state and answers a step in as few iterations as it can.  A tighter step
+#: (0.8x) measured: BubbleShell 82 -> 21 iterations, Taut 62 -> 24, mountain 53 -> 34, with
+#: class counts within a few of a cold solve's (one at a time: 4 iterations per class).
+WARM_ADD_SHARE = 1 / 8
 
 
-def n_to_add(gap: np.ndarray, eps: float, k: int, max_classes: int,
-             bulk_only: bool = False) -> int:
-    """How many classes to add at a stall: one near the tolerance (max gap below
-    NEAR_ONE_AT_A_TIME x eps, unless ``bulk_only`` or the mesh has more than NEAR_MAX_FACES
-    faces), else one per 20 faces over the tolerance,
-    at most a third of the classes there are (at least one); never past ``max_classes``."""
-    if not bulk_only and len(gap) <= NEAR_MAX_FACES and gap.max() < NEAR_ONE_AT_A_TIME * eps:
-        return int(max(0, min(1, max_classes - k)))
+def n_to_add(gap: np.ndarray, eps: float, k: int, max_classes: int, warm: bool = False) -> int:
+    """How many classes to add at a stall, never past ``max_classes``:
+
+    - a warm start's climb (``warm``): one per face over the tolerance, at most k x
+      WARM_ADD_SHARE (at least one);
+    - near the tolerance (max gap below NEAR_ONE_AT_A_TIME x eps, at most NEAR_MAX_FACES
+      faces): one;
+    - else one per 20 faces over the tolerance, at most a third of the classes there are (at
+      least one)."""
     over = int((gap > eps).sum())
-    n = max(1, min(over // 20, max(1, k // 3)))
+    if warm:
+        n = max(1, min(over, int(k * WARM_ADD_SHARE)))
+    elif len(gap) <= NEAR_MAX_FACES and gap.max() < NEAR_ONE_AT_A_TIME * eps:
+        n = 1
+    else:
+        n = max(1, min(over // 20, max(1, k // 3)))
     return int(max(0, min(n, max_classes - k)))
 
 

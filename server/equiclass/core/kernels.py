@@ -13,6 +13,8 @@ temporary arrays, not computing.  The kernels here do the same arithmetic one fa
   frames(T)                                the triangles' local 2D frames
   targets(a, b, lab, code, ...)            placed canonical triangles, turned toward a normal
   closest_walk(V, F, ..., P, hint)         closest points on the surface from a previous answer
+  compressed(major, minor, n_major)        a sparse pattern with duplicates summed (the solver's
+                                           fixed pattern, ``solve._compressed``)
 
 The searches use the two bounds of ``assign`` (|sort e_A - sort e_B|^2 <= 3 D and
 |sort e_A - sort e_B|_inf <= 2 gap) over the classes sorted by their largest side: a face scans
@@ -622,6 +624,48 @@ if AVAILABLE:
         return gap
 
 
+    @njit
+    def compressed_k(major, minor, n_major):
+        """The compressed pattern of the entries (major, minor), duplicates summed, minor indices
+        ascending within each major: (position of every entry in the data array, minor index of
+        every stored entry, pointers).  A counting sort by major, then an insertion sort of each
+        major's few entries: linear where ``np.unique`` sorts every key."""
+        N = major.shape[0]
+        cnt = np.zeros(n_major + 1, np.int64)
+        for e in range(N):
+            cnt[major[e] + 1] += 1
+        for j in range(n_major):
+            cnt[j + 1] += cnt[j]
+        fill = cnt[:-1].copy()
+        perm = np.empty(N, np.int64)
+        for e in range(N):
+            perm[fill[major[e]]] = e
+            fill[major[e]] += 1
+        inv = np.empty(N, np.int64)
+        idx = np.empty(N, np.int32)
+        ptr = np.zeros(n_major + 1, np.int32)
+        nnz = 0
+        for j in range(n_major):
+            lo, hi = cnt[j], cnt[j + 1]
+            for q in range(lo + 1, hi):     # insertion sort of the segment by minor
+                e = perm[q]
+                r = q - 1
+                while r >= lo and minor[perm[r]] > minor[e]:
+                    perm[r + 1] = perm[r]
+                    r -= 1
+                perm[r + 1] = e
+            prev = -1
+            for q in range(lo, hi):
+                e = perm[q]
+                if minor[e] != prev:
+                    idx[nnz] = minor[e]
+                    nnz += 1
+                    prev = minor[e]
+                inv[e] = nnz - 1
+            ptr[j + 1] = nnz
+        return inv, idx[:nnz].copy(), ptr
+
+
 def class_keys(b: np.ndarray):
     """The classes' sorted side lengths in ascending order of the largest side, and that order."""
     z = np.asarray(b, complex)
@@ -655,6 +699,7 @@ def warm_up() -> None:
     vf_idx = np.array([0, 1, 0, 0, 1, 1], np.int64)
     TT = np.array([[-1, -1, 1], [0, -1, -1]], np.int64)
     closest_walk_k(X, F, vf_ptr, vf_idx, TT, X[:2] + 0.01, np.array([0, 1], np.int64), 8)
+    compressed_k(np.array([1, 0, 1], np.int64), np.array([2, 0, 2], np.int64), 2)
     for adaptive in (False, True):
         targets_k(fa, fa, np.array([0, 1]), np.array([0, 0]), np.array([True, False]), c, e1, e2,
                   nrm, nrm, nrm, 0.1, adaptive, 4.0, 10.0)

@@ -167,7 +167,28 @@ def _warm_state(eng: Engine, initial, warnings) -> Optional[State]:
     if eng.opts.max_custom <= 0:
         custom[:] = False
     X = np.where(eng.free[:, None], X, eng.V0)   # pinned vertices are where they were
+    _carry_holds(eng, getattr(initial, "holds", None))
     return measure(eng, State(X.copy(), b, labels, custom, np.inf, 0.0))
+
+
+def _carry_holds(eng: Engine, holds) -> None:
+    """Start from the closeness and anchor weights the previous run grew (``Result.holds``),
+    where they are of this mesh: a vertex held back from its deviation target, or from tilting
+    its faces, is held at once instead of after the first iterations re-grow the weight (a
+    tighter step on mountain tilted faces to 16 degrees with fresh weights, and its climb added
+    classes that could not fix it)."""
+    if not isinstance(holds, dict) or eng.alpha <= 0:
+        return
+    # a vertex's closeness weight grows with (deviation / target)^2: it is rescaled to this
+    # run's deviation targets (weaker for a looser step, stronger for a tighter one)
+    t_old = np.asarray(holds.get("target", eng.dev_target), float)
+    scale = {"vertex": (t_old / eng.dev_target) ** 2 if t_old.shape == eng.dev_target.shape
+             else None, "anchor": 1.0}
+    for key, attr in (("vertex", "vertex_weight"), ("anchor", "anchor_weight")):
+        w = np.asarray(holds.get(key, ()), float)
+        cur = getattr(eng, attr)
+        if w.shape == cur.shape and scale[key] is not None and bool(np.isfinite(w).all()):
+            setattr(eng, attr, np.maximum(cur, scale[key] * w / eng.alpha))
 
 
 def discretize(vertices, faces, *, progress: Optional[Callable] = None, cancel=None,
@@ -199,13 +220,17 @@ def discretize(vertices, faces, *, progress: Optional[Callable] = None, cancel=N
     m = len(F)
     eng = _setup(V0, F, opts, progress, cancel, t0, warnings)
 
-    # clustering (section 3.1): deterministic seeding up to the initial class count
-    a = face_frames(V0[F])[3]
-    b, lab, _, _ = seed_clusters(a, min(opts.classes, opts.max_classes, m), opts.oriented)
-    start = measure(eng, State(V0.copy(), b, lab, np.zeros(m, bool), np.inf, 0.0))
-    eng.pass_name = "start"
-    eng.record(start.k, start.max_gap, 0.0)
     warm = _warm_state(eng, initial, warnings) if initial is not None else None
+    if warm is None:
+        # clustering (section 3.1): deterministic seeding up to the initial class count
+        a = face_frames(V0[F])[3]
+        b, lab, _, _ = seed_clusters(a, min(opts.classes, opts.max_classes, m), opts.oriented)
+        start = measure(eng, State(V0.copy(), b, lab, np.zeros(m, bool), np.inf, 0.0))
+        eng.pass_name = "start"
+    else:
+        start = warm   # (a warm start does not need the seeding: it starts from the result)
+        eng.pass_name = "warm start"
+    eng.record(start.k, start.max_gap, start.max_dev)
     out = schedule.run(eng, start, warm, warm_same_tolerance=warm is not None and
                        same_request(eng.opts, initial))
     warnings += out.warnings
@@ -299,7 +324,9 @@ def _result(eng: Engine, out: "schedule.Outcome", warnings: list) -> Result:
     }
     return Result(vertices=X, faces=F, labels=final_labels, classes=classes, panels=panels,
                   mirrored=mirrored, gaps=gaps, deviation=dev, stats=stats, warnings=warnings,
-                  original_vertices=V0)
+                  original_vertices=V0, holds={"vertex": eng.alpha * eng.vertex_weight,
+                                               "anchor": eng.alpha * eng.anchor_weight,
+                                               "target": eng.dev_target})
 
 
 def _local_edge_length(V: np.ndarray, F: np.ndarray) -> np.ndarray:

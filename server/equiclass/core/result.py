@@ -66,6 +66,10 @@ class Result:
     sides    : polygon results only (``polygons=True``): (m,) int64 number of sides of each face;
                ``faces`` is then (m, 8) padded with -1, ``panels`` (m, 8, 3) padded with NaN
     planarity: polygon results only: (m,) max distance of each face's vertices to its best-fit plane
+    holds    : what a warm start (``initial=``) reuses besides the geometry: the closeness
+               (``"vertex"``) and anchor (``"anchor"``) weight of each vertex that the run grew, as
+               (n,) arrays multiplied by the closeness.  Not part of the JSON; a Result read back
+               from JSON warm-starts with fresh weights.
     """
     vertices: np.ndarray
     faces: np.ndarray
@@ -80,6 +84,7 @@ class Result:
     original_vertices: Optional[np.ndarray] = None
     sides: Optional[np.ndarray] = None
     planarity: Optional[np.ndarray] = None
+    holds: Optional[dict] = field(default=None, repr=False)
 
     @property
     def is_polygonal(self) -> bool:

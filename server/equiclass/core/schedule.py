@@ -13,8 +13,9 @@ history, the preview plot and the Hops report can show which state was kept):
             optimizer must beat it, so the climb is capped one class below it.
   climb     The paper's loop (section 4) from ``start``: iterate, add classes when progress stalls.
             Several classes are added at once while many faces are over the tolerance, one at a
-            time once the max gap is within 1.5x the tolerance (a warm start's climb, and any
-            climb past 60k faces, adds in bulk).  Near the tolerance the faces over it weigh
+            time once the max gap is within 1.5x the tolerance (any climb past 60k faces adds
+            in bulk; a warm start's climb adds one per face over the tolerance after 2 stalled
+            iterations, ``iterate.n_to_add``).  Near the tolerance the faces over it weigh
             more in the solve (min-max, ``iterate._focus``).  When ``max_classes`` is reached
             and the gap stays above the tolerance the climb ends, and the result says why, with
             the numbers.
@@ -47,8 +48,11 @@ history, the preview plot and the Hops report can show which state was kept):
             admissible one is returned (the undisturbed mesh at worst), not converged.
 
 A warm start (``initial=``, a slider step in Grasshopper) starts the climb from the previous
-result instead of from one class, skips the baseline, the restart and the loose climbs, and ends
-its merge pass at the first failed removal: it answers a step of the tolerance, not a new design.
+result instead of from one class, with the closeness and anchor weights that run grew
+(``Result.holds``), skips the baseline, the restart and the loose climbs, adds classes in
+batches, and ends its merge pass at the first failed removal: it answers a step of the
+tolerance, not a new design.  A cold solve can find fewer classes on a looser step (fertility
+at 1.2x: 124 against 164): the warm start keeps the previous answer's structure.
 """
 from __future__ import annotations
 
@@ -69,6 +73,15 @@ MERGE_TRIAL_ITERATIONS = 12
 CLIMB_PATIENCE = 4
 #: clustering alone is tried first while faces x classes stays below this (a few seconds at most)
 BASELINE_MAX_WORK = 4e6
+#: a warm start's climb: iterations without 3% progress before it adds classes, and iterations
+#: it goes on stalled at ``max_classes`` (a tolerance out of reach: bunny's tighter step took
+#: 25 iterations with the climb's 20, 11 with 6; the answer was the same)
+WARM_PATIENCE = 2
+WARM_CAP_WAIT = 6
+#: a warm start holds faces from this share of ``max_tilt`` on: a tighter step of mountain
+#: (tilt-bound, 9.9 degrees) otherwise waits at the limit for 10 iterations (34 -> 21).  Not in
+#: a cold solve: there it moved counts both ways (spot 20 -> 18, fertility 171 -> 179)
+WARM_TILT_HOLD_FROM = 0.95
 #: the undisturbed surface is preferred when the optimizer needs this share of its classes
 BASELINE_PREFERRED = 0.85
 #: the loose climbs run when the climb's state used less than this share of the deviation
@@ -152,6 +165,8 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
 
     # climb -------------------------------------------------------------------------------------
     st = warm if warm is not None else start
+    if warm is not None:
+        eng.tilt_hold_from = WARM_TILT_HOLD_FROM
     reached = eng.reached(st)
     if warm is not None and reached and warm_same_tolerance:
         # the previous answer already holds at these options: nothing to do
@@ -166,9 +181,12 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
     climb_cap = opts.max_classes if k_base is None else max(1, min(opts.max_classes, k_base - 1))
     if not reached and (k_base is None or k_base > 1):
         d = P.start("climb")
-        st, reached = iterate(eng, st, opts.max_iterations, patience=CLIMB_PATIENCE,
-                              max_classes=climb_cap, on_add=lambda s: snapshots.append(s),
-                              bulk_only=warm is not None)
+        if warm is None:
+            st, reached = iterate(eng, st, opts.max_iterations, patience=CLIMB_PATIENCE,
+                                  max_classes=climb_cap, on_add=lambda s: snapshots.append(s))
+        else:
+            st, reached = iterate(eng, st, opts.max_iterations, patience=WARM_PATIENCE,
+                                  max_classes=climb_cap, cap_wait=WARM_CAP_WAIT, warm=True)
         kept = "climb"
         note = ""
         top = max((h[1] for h in eng.history if h[0] >= d["first_iteration"]), default=st.k)
