@@ -15,9 +15,10 @@ Columns: faces, tolerance (% of diagonal), classes (this engine, and the other o
 clustering alone at the same tolerance (no vertex moved), certified max gap (% diag), max
 deviation (% diag) and the deviation budget used (max deviation / deviation target), max change
 of a face normal (degrees), outer iterations and iterations per class, seconds (both engines and
-their ratio), peak memory (MB), converged, and the warm start of a tolerance step (the same mesh
-re-solved at 0.8x the tolerance from this result): seconds and ratio to a cold solve there, and the
-pass that produced the kept state (climb, restart, loose, baseline, merge, ...).
+their ratio), peak memory (MB), converged, the pass that produced the kept state (climb, restart,
+loose, baseline, merge, ...), and the warm starts of a tolerance step (the same mesh re-solved from
+this result at 0.8x, "-", and 1.2x, "+", the tolerance): seconds, ratio to a cold solve there, and
+classes warm/cold.
 """
 from __future__ import annotations
 
@@ -52,6 +53,9 @@ CASES = {
     "grid100k": ("gen:grid:224", 0.002, {}),
     "grid500k": ("gen:grid:500", 0.002, {"time_limit": 3600}),
 }
+#: the tolerance steps of the warm-start columns (a slider step in Grasshopper): the same mesh
+#: re-solved from the case's result at 0.8x and 1.2x its tolerance, beside a cold solve there
+STEPS = (("-", 0.8), ("+", 1.2))
 #: cases left out unless named (minutes each)
 SLOW = ("grid500k",)
 
@@ -98,16 +102,17 @@ def run_case(name: str, warm: bool, baseline: bool) -> dict:
            "kept": s.get("kept", {}).get("pass", "-"), "warnings": r.warnings}
     if warm:
         try:
-            step = dict(opts, tolerance=0.8 * tol)
-            t = time.perf_counter()
-            w = equiclass.discretize(V, F, initial=r, **step)
-            out["warm_s"] = time.perf_counter() - t
-            out["warm_classes"] = w.stats["classes"]
-            out["warm_conv"] = w.stats["converged"]
-            t = time.perf_counter()
-            c = equiclass.discretize(V, F, **step)
-            out["cold_step_s"] = time.perf_counter() - t
-            out["cold_step_classes"] = c.stats["classes"]
+            for tag, f in STEPS:
+                step = dict(opts, tolerance=f * tol)
+                t = time.perf_counter()
+                w = equiclass.discretize(V, F, initial=r, **step)
+                out[f"warm{tag}_s"] = time.perf_counter() - t
+                out[f"warm{tag}_classes"] = w.stats["classes"]
+                out[f"warm{tag}_conv"] = w.stats["converged"]
+                t = time.perf_counter()
+                c = equiclass.discretize(V, F, **step)
+                out[f"cold{tag}_s"] = time.perf_counter() - t
+                out[f"cold{tag}_classes"] = c.stats["classes"]
         except TypeError:   # an engine without warm starts
             pass
     if baseline:
@@ -193,8 +198,8 @@ def main():
     names = args.cases or [c for c in CASES if c not in SLOW]
     head = (f"{'case':<12} {'faces':>6} {'tol%':>6} {'classes':>7} {'before':>6} {'clust.only':>10} "
             f"{'max gap%':>8} {'max dev%':>8} {'budget':>6} {'normal':>6} {'iters':>5} {'it/cls':>6} "
-            f"{'sec':>7} {'before':>7} {'speedup':>7} {'MB':>5} {'conv':>4} {'warm s':>6} "
-            f"{'warm/cold':>9} {'kept':<8}")
+            f"{'sec':>7} {'before':>7} {'speedup':>7} {'MB':>5} {'conv':>4} {'kept':<11}"
+            + "".join(f" {'warm' + t + ' s':>7} {'w/cold':>6} {'cls w/c':>7}" for t, _ in STEPS))
     print(head)
     print("-" * len(head))
     flags = (["--no-warm"] if args.no_warm else []) + (["--no-baseline"] if args.no_baseline else [])
@@ -212,15 +217,19 @@ def main():
         co = r.get("clustering_only", "?")
         co = ">2000" if co is None else str(co)
         ratio = o["seconds"] / r["seconds"] if o.get("seconds") else None
-        warm = r.get("warm_s")
-        wr = warm / r["cold_step_s"] if warm is not None and r.get("cold_step_s") else None
+        steps = ""
+        for t, _ in STEPS:
+            warm, cold = r.get(f"warm{t}_s"), r.get(f"cold{t}_s")
+            wr = warm / cold if warm is not None and cold else None
+            wc = (f"{r[f'warm{t}_classes']}/{r[f'cold{t}_classes']}" if warm is not None else "-")
+            steps += f" {fmt(warm, '7.2f'):>7} {fmt(wr, '6.2f'):>6} {wc:>7}"
         print(f"{name:<12} {r['faces']:>6} {r['tolerance']:>6.3f} {r['classes']:>7} "
               f"{fmt(o.get('classes'), 'd'):>6} {co:>10} {r['max_gap']:>8.4f} "
               f"{r['max_dev']:>8.4f} {r['dev_used']:>6.2f} {r['normal']:>6.2f} "
               f"{r['iterations']:>5} {r['iterations'] / max(1, r['classes']):>6.1f} "
               f"{r['seconds']:>7.2f} {fmt(o.get('seconds'), '7.2f'):>7} {fmt(ratio, '6.1f'):>6}x "
               f"{r['peak_mb']:>5.0f} {'yes' if r['converged'] else 'NO':>4} "
-              f"{fmt(warm, '6.2f'):>6} {fmt(wr, '9.2f'):>9} {r.get('kept', '-'):<8}", flush=True)
+              f"{r.get('kept', '-'):<11}{steps}", flush=True)
         if not r["converged"]:
             for w in r["warnings"][-2:]:
                 print(f"    {w[:160]}")

@@ -62,8 +62,9 @@ def test_a_result_carries_its_holds_and_a_warm_start_resumes_them(dome_result):
     V, F, r = dome_result
     n = len(V)
     h = r.holds
-    assert set(h) == {"vertex", "anchor", "target"}
-    assert all(np.shape(h[k]) == (n,) and np.isfinite(h[k]).all() for k in h)
+    assert set(h) == {"vertex", "anchor", "target", "iterations"}
+    assert all(np.shape(h[k]) == (n,) and np.isfinite(h[k]).all() for k in h if k != "iterations")
+    assert h["iterations"] == r.stats["iterations"] > 0
     assert (h["vertex"] > 0).all() and (h["anchor"] >= 0).all()
     # they travel to a worker process with the result, and are not part of the JSON
     assert np.array_equal(pickle.loads(pickle.dumps(r)).holds["vertex"], h["vertex"])
@@ -72,6 +73,10 @@ def test_a_result_carries_its_holds_and_a_warm_start_resumes_them(dome_result):
     assert back.holds is None
     w = equiclass.discretize(V, F, tolerance=0.08, initial=back)   # fresh weights: still warm
     assert w.converged and w.stats["passes"][0]["pass"] != "loose"
+    # a chain of warm starts keeps the iterations of the cold solve it descends from
+    w2 = equiclass.discretize(V, F, tolerance=0.07, initial=equiclass.discretize(
+        V, F, tolerance=0.085, initial=r))
+    assert w2.holds["iterations"] == r.stats["iterations"]
     # resumed on an engine: never weaker than its own start, rescaled to the new targets
     # (a weight grows with (deviation / target)^2), anchors as they were; other meshes ignored
     eng = SimpleNamespace(alpha=0.5, dev_target=np.full(3, 2.0), vertex_weight=np.ones(3),

@@ -123,6 +123,8 @@ class Engine:
     hold_from: float = 0.5
     #: faces turned past this share of ``max_tilt`` hold their vertices (``_adapt_weights``)
     tilt_hold_from: float = 1.0
+    #: a warm start: the iterations of the cold solve it descends from (0: a cold solve)
+    cold_iterations: int = 0
 
     @property
     def dev_budget(self) -> float:

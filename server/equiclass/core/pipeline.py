@@ -167,8 +167,21 @@ def _warm_state(eng: Engine, initial, warnings) -> Optional[State]:
     if eng.opts.max_custom <= 0:
         custom[:] = False
     X = np.where(eng.free[:, None], X, eng.V0)   # pinned vertices are where they were
-    _carry_holds(eng, getattr(initial, "holds", None))
+    holds = getattr(initial, "holds", None)
+    _carry_holds(eng, holds)
+    eng.cold_iterations = _cold_iterations(initial, holds)
     return measure(eng, State(X.copy(), b, labels, custom, np.inf, 0.0))
+
+
+def _cold_iterations(initial, holds) -> int:
+    """The iterations of the cold solve a warm start descends from (through a chain of warm
+    starts: ``holds["iterations"]``), else those of the previous result."""
+    try:
+        if isinstance(holds, dict) and "iterations" in holds:
+            return max(0, int(holds["iterations"]))
+        return max(0, int(initial.stats.get("iterations", 0)))
+    except (AttributeError, TypeError, ValueError):
+        return 0
 
 
 def _carry_holds(eng: Engine, holds) -> None:
@@ -326,7 +339,8 @@ def _result(eng: Engine, out: "schedule.Outcome", warnings: list) -> Result:
                   mirrored=mirrored, gaps=gaps, deviation=dev, stats=stats, warnings=warnings,
                   original_vertices=V0, holds={"vertex": eng.alpha * eng.vertex_weight,
                                                "anchor": eng.alpha * eng.anchor_weight,
-                                               "target": eng.dev_target})
+                                               "target": eng.dev_target,
+                                               "iterations": eng.cold_iterations or eng.iterations})
 
 
 def _local_edge_length(V: np.ndarray, F: np.ndarray) -> np.ndarray:

@@ -68,8 +68,10 @@ class Result:
     planarity: polygon results only: (m,) max distance of each face's vertices to its best-fit plane
     holds    : what a warm start (``initial=``) reuses besides the geometry: the closeness
                (``"vertex"``) and anchor (``"anchor"``) weight of each vertex that the run grew, as
-               (n,) arrays multiplied by the closeness.  Not part of the JSON; a Result read back
-               from JSON warm-starts with fresh weights.
+               (n,) arrays multiplied by the closeness, the deviation targets they were grown
+               for (``"target"``, (n,)) and the iterations of the cold solve a chain of warm
+               starts descends from (``"iterations"``).  Not part of the JSON; a Result read
+               back from JSON warm-starts with fresh weights.
     """
     vertices: np.ndarray
     faces: np.ndarray

@@ -50,8 +50,9 @@ history, the preview plot and the Hops report can show which state was kept):
 A warm start (``initial=``, a slider step in Grasshopper) starts the climb from the previous
 result instead of from one class, with the closeness and anchor weights that run grew
 (``Result.holds``), skips the baseline, the restart and the loose climbs, adds classes in
-batches, and ends its merge pass at the first failed removal: it answers a step of the
-tolerance, not a new design.  A cold solve can find fewer classes on a looser step (fertility
+batches, and ends its merge pass at the first failed removal once it has used a tenth of the
+iterations of the cold solve it descends from: it answers a step of the tolerance, not a new
+design.  A cold solve can find fewer classes on a looser step (fertility
 at 1.2x: 124 against 164): the warm start keeps the previous answer's structure.
 """
 from __future__ import annotations
@@ -82,6 +83,13 @@ WARM_CAP_WAIT = 6
 #: (tilt-bound, 9.9 degrees) otherwise waits at the limit for 10 iterations (34 -> 21).  Not in
 #: a cold solve: there it moved counts both ways (spot 20 -> 18, fertility 171 -> 179)
 WARM_TILT_HOLD_FROM = 0.95
+#: a warm start's merge pass goes on past its first failed removal (up to ``merge_trials``)
+#: while the run has used less than this share of the iterations of the cold solve it descends
+#: from.  Measured on a looser step (1.2x; classes warm, with one failure -> with the budget, and
+#: a cold solve): BubbleShell 37 -> 35 (36), spot 16 -> 15 (13), Manta 14 -> 13 (11), inspired
+#: 4 -> 3 (3), mountain 32 -> 28 (27), every step within 0.18 of a cold solve's time; 0.15 reached
+#: 0.24 on BubbleShell
+WARM_MERGE_SHARE = 0.1
 #: the undisturbed surface is preferred when the optimizer needs this share of its classes
 BASELINE_PREFERRED = 0.85
 #: the loose climbs run when the climb's state used less than this share of the deviation
@@ -268,8 +276,10 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
             first = name
             if cst.k > 1 and not eng.out_of_time():
                 d = P.start("merge")
-                # a warm start re-solves a slider step: one failed removal ends its merge pass
-                m = _merge_pass(eng, cst, max_failures=1 if warm is not None else opts.merge_trials)
+                # a warm start re-solves a slider step: past its first failed removal it goes on
+                # only while within a share of the iterations of the solve it descends from
+                until = None if warm is None else int(WARM_MERGE_SHARE * eng.cold_iterations)
+                m = _merge_pass(eng, cst, max_failures=opts.merge_trials, until=until)
                 P.end(d, m, True, f"{cst.k - m.k} classes removed from the {name} state")
                 if m.k < cst.k:
                     name, cst = "merge", m
@@ -362,14 +372,17 @@ def _merge_order(eng: Engine, st: State) -> list:
     return [int(j) for j in np.argsort(score, kind="stable") if score[j] < 4.0 * eng.eps]
 
 
-def _merge_pass(eng: Engine, st: State, max_failures: int) -> State:
+def _merge_pass(eng: Engine, st: State, max_failures: int,
+                until: Optional[int] = None) -> State:
     """Try to remove classes (most promising first), re-optimize briefly, keep each removal while
-    the tolerance holds; stop after ``merge_trials`` failures.  A trial stops as soon as the
+    the tolerance holds; stop after ``max_failures`` failures, or after the first once the engine
+    has run ``until`` iterations.  A trial stops as soon as the
     tolerance holds (often after one or two iterations) or as soon as it is clearly failing.
     (Removing several classes per trial was measured slower: failed batches cost more than the
     single removals they replace.)"""
     failed: list = []
-    while st.k > 1 and not eng.out_of_time() and len(failed) < max_failures:
+    while st.k > 1 and not eng.out_of_time() and len(failed) < max_failures and \
+            (until is None or not failed or eng.iterations < until):
         cand = [j for j in _merge_order(eng, st)
                 if not any(np.allclose(st.b[j], f, atol=1e-3 * eng.eps) for f in failed)]
         if not cand:
