@@ -344,10 +344,9 @@ def _focus(w: np.ndarray, gap: np.ndarray, eps: float) -> np.ndarray:
 def _adapt_weights(eng: Engine, dev: np.ndarray, tilt: np.ndarray) -> None:
     """Bounded deviation and no jagged panels (ours): vertices past ``hold_from`` (half) of their
     deviation target are held closer to the surface; faces turned past max_tilt degrees (times
-    ``tilt_hold_from``) hold
-    their vertices closer and stop sliding (on a rough surface a vertex that slides onto other
-    facets tilts its faces while staying on the surface).  Weights only grow within a run of
-    passes."""
+    ``tilt_hold_from``) hold their vertices closer and stop sliding (on a rough surface a vertex
+    that slides onto other facets tilts its faces while staying on the surface).  Weights only
+    grow within a run of passes."""
     opts = eng.opts
     F = eng.F
     # weights are relative to the running pass's closeness: in a looser pass (eng.closeness
@@ -382,9 +381,10 @@ NEAR_ONE_AT_A_TIME = 1.5
 NEAR_MAX_FACES = 60_000
 #: a warm start's climb (a slider step) adds a class per face over the tolerance (faces
 #: congruent to one just added share it), at most this share of the classes there are: it
-#: starts from a good state and answers a step in as few iterations as it can.  A tighter step
-#: (0.8x) measured: BubbleShell 82 -> 21 iterations, Taut 62 -> 24, mountain 53 -> 34, with
-#: class counts within a few of a cold solve's (one at a time: 4 iterations per class).
+#: starts from a good state and answers a step in as few iterations as it can.  Measured on a
+#: tighter step (0.8x) with 2 stalled iterations per addition, against one class at a time after
+#: 4 (iterations, classes, a cold solve's classes): BubbleShell 82 -> 23 (68 -> 77; 77), Taut
+#: 62 -> 24 (70 -> 76; 79), tensile 34 -> 26 (15 -> 12; 13).
 WARM_ADD_SHARE = 1 / 8
 
 

@@ -83,13 +83,16 @@ WARM_CAP_WAIT = 6
 #: (tilt-bound, 9.9 degrees) otherwise waits at the limit for 10 iterations (34 -> 21).  Not in
 #: a cold solve: there it moved counts both ways (spot 20 -> 18, fertility 171 -> 179)
 WARM_TILT_HOLD_FROM = 0.95
-#: a warm start's merge pass goes on past its first failed removal (up to ``merge_trials``)
-#: while the run has used less than this share of the iterations of the cold solve it descends
-#: from.  Measured on a looser step (1.2x; classes warm, with one failure -> with the budget, and
-#: a cold solve): BubbleShell 37 -> 35 (36), spot 16 -> 15 (13), Manta 14 -> 13 (11), inspired
-#: 4 -> 3 (3), mountain 32 -> 28 (27), every step within 0.18 of a cold solve's time; 0.15 reached
-#: 0.24 on BubbleShell
+#: a warm start's merge pass goes on past its first failed removal (up to ``merge_trials``, and
+#: until WARM_FAILURE_STREAK removals in a row failed) while the run has used less than this
+#: share of the iterations of the cold solve it descends from.  Measured on a looser step (1.2x;
+#: classes warm, with one failure -> with the budget, and a cold solve): BubbleShell 37 -> 35
+#: (36), spot 16 -> 15 (13), Manta 14 -> 13 (11), mountain 32 -> 28 (27), every step within 0.18
+#: of a cold solve's time; 0.15 reached 0.24 on BubbleShell.  Without the streak rule the dome
+#: spent 15 iterations (0.22 of a cold solve) on failed removals; with it, 8 (inspired_mesh then
+#: keeps 4 classes where 3 failures in a row led to 3)
 WARM_MERGE_SHARE = 0.1
+WARM_FAILURE_STREAK = 2
 #: the undisturbed surface is preferred when the optimizer needs this share of its classes
 BASELINE_PREFERRED = 0.85
 #: the loose climbs run when the climb's state used less than this share of the deviation
@@ -375,14 +378,17 @@ def _merge_order(eng: Engine, st: State) -> list:
 def _merge_pass(eng: Engine, st: State, max_failures: int,
                 until: Optional[int] = None) -> State:
     """Try to remove classes (most promising first), re-optimize briefly, keep each removal while
-    the tolerance holds; stop after ``max_failures`` failures, or after the first once the engine
-    has run ``until`` iterations.  A trial stops as soon as the
+    the tolerance holds; stop after ``max_failures`` failures.  With ``until`` (a warm start), stop
+    at the first failure once the engine has run ``until`` iterations, and at WARM_FAILURE_STREAK
+    failures in a row before.  A trial stops as soon as the
     tolerance holds (often after one or two iterations) or as soon as it is clearly failing.
     (Removing several classes per trial was measured slower: failed batches cost more than the
     single removals they replace.)"""
     failed: list = []
+    streak = 0      # failed removals in a row
     while st.k > 1 and not eng.out_of_time() and len(failed) < max_failures and \
-            (until is None or not failed or eng.iterations < until):
+            (until is None or not failed or (eng.iterations < until and
+                                             streak < WARM_FAILURE_STREAK)):
         cand = [j for j in _merge_order(eng, st)
                 if not any(np.allclose(st.b[j], f, atol=1e-3 * eng.eps) for f in failed)]
         if not cand:
@@ -398,8 +404,10 @@ def _merge_pass(eng: Engine, st: State, max_failures: int,
                                max_classes=len(b2), abort_above=2.0 * eng.eps)
         if reached and new.k <= len(b2):
             st = new
+            streak = 0
         else:
             failed.append(st.b[j].copy())
+            streak += 1
     return st
 
 
