@@ -7,8 +7,9 @@ Identical copies go into the package (``server/equiclass/data/``), where ``equic
 definition when equiclass is installed from a wheel.
 
 Hops re-attaches wires by input/output *Name*, so every name, type and slider range in the files comes
-from ``equiclass.app.hops.component_description("discretize")`` -- the same dict ``GET /discretize``
-returns.  Nothing about the component is written here by hand, so the files cannot drift from the server.
+from ``equiclass.app.hops.component_description(endpoint)`` -- the same dict ``GET /discretize`` (or
+``GET /discretize_polylines``) returns.  Nothing about a component is written here by hand, so the
+files cannot drift from the server.
 
 The XML follows GH_IO's archive layout (Grasshopper's own ``.ghx`` writer): ``<items count=N>`` and
 ``<chunks count=N>`` hold exactly N children, items are sorted by name then index, empty chunks are
@@ -511,6 +512,31 @@ STEPS_NOTE = (
 )
 
 MESH_NOTE = "Set your triangle mesh here:\nright-click > Set one Mesh"
+#: the polylines definition (``/discretize_polylines``): planar quads and n-gons as closed polylines
+STEPS_NOTE_POLYLINES = (
+    "equiclass: turn planar panels (quads, hexagons, any\n"
+    "polygon of 3 to 8 corners) into a few panel types\n"
+    "\n"
+    "1. Start the server: in a terminal, run\n"
+    "       equiclass serve\n"
+    "   (install it once with: pip install equiclass).\n"
+    "   Keep that window open while you work.\n"
+    "\n"
+    "2. Set the panels: right-click the Curve parameter on the\n"
+    "   left, choose 'Set Multiple Curves' and pick the panels'\n"
+    "   closed polylines in Rhino (or wire your panelization's\n"
+    "   output into it; every branch is read, panel i is curve i).\n"
+    "\n"
+    "The Hops component then calls the server; the results are\n"
+    "on the right. If Hops says 'Unable to connect to server',\n"
+    "step 1 is not running. When the file is opened before\n"
+    "equiclass serve runs, Hops remembers the URL as unresponsive\n"
+    "and stays empty until right-click > Path... > OK (a known\n"
+    "Hops behaviour, compute.rhino3d issue 339).\n"
+    "Right-click Hops > Path shows the URL."
+)
+POLYLINES_NOTE = ("Set your panels here: closed\npolylines, 3 to 8 corners each:\n"
+                  "right-click > Set Multiple Curves")
 POINT_NOTE = "Optional: supports that must not move:\nright-click > Set Multiple Points"
 #: Optional geometry inputs get an empty parameter of their type, ready to set, and a note: these
 #: words for the inputs named here, the server's Description for any other (a new input appears by
@@ -534,6 +560,14 @@ MESH_LIST_NOTE = ("Set your meshes here:\nright-click > Set Multiple Meshes.\n"
                   "Each mesh is solved on its own\n(up to 4 at once); results come back\n"
                   "as one branch per mesh: {0}, {1}, ...")
 
+RESULTS_NOTE_POLYLINES = (
+    "Outlines[i] and Counts[i] belong to class i, the id used in Labels.\n"
+    "Each outline is the class's polygon laid flat (a closed polyline).\n"
+    "Mesh: the panels welded, as Rhino mesh faces; Panels: placed, by class.\n"
+    "MaxGap: the largest gap between a panel and the surface (model units).\n"
+    "Sheets: every panel nested on 3210 x 6000 mm sheets, ready to cut."
+)
+
 RESULTS_NOTE = (
     "Outlines[i] and Counts[i] belong to class i, the id used in Labels.\n"
     "Each outline is the class's triangle laid flat (a closed polyline).\n"
@@ -543,40 +577,52 @@ RESULTS_NOTE = (
 )
 
 
-def component_url(port: int) -> str:
-    return f"http://localhost:{port}/{ENDPOINT}"
+def component_url(port: int, endpoint: str = ENDPOINT) -> str:
+    return f"http://localhost:{port}/{endpoint}"
 
 
-def build(description: dict, filename: str, *, port: int, many: bool = False) -> str:
-    """The .ghx text of one definition.  ``many``: the Mesh parameter holds a list of meshes."""
+def build(description: dict, filename: str, *, port: int, many: bool = False,
+          endpoint: str = ENDPOINT) -> str:
+    """The .ghx text of one definition of the component at ``endpoint``.  Its geometry is its one
+    required Mesh input (``many``: the parameter holds a list of meshes) or Curve input (closed
+    polylines, the panels of ``/discretize_polylines``)."""
     inputs = {i["Name"]: i for i in description["Inputs"]}
     outputs = description["Outputs"]
     for name in SLIDER_INPUTS + TOGGLE_INPUTS:
         if name not in inputs:
             raise ValueError(f"the server's component has no input {name!r} "
                              f"(it has {', '.join(inputs)}); update SLIDER_INPUTS / TOGGLE_INPUTS")
-    mesh_inputs = [i for i in description["Inputs"] if i["ParamType"].lower() == "mesh"]
-    if len(mesh_inputs) != 1:
-        raise ValueError(f"expected exactly one Mesh input, found {len(mesh_inputs)}")
-    mesh_name = mesh_inputs[0]["Name"]
+    main = [i for i in description["Inputs"]
+            if i["ParamType"].lower() in ("mesh", "curve") and i.get("AtLeast", 1) >= 1]
+    if len(main) != 1:
+        raise ValueError(f"expected exactly one required Mesh or Curve input, found {len(main)}")
+    main_name, main_kind = main[0]["Name"], main[0]["ParamType"].lower()
+    panels = main_kind == "curve"
+    steps_text = STEPS_NOTE_POLYLINES if panels else STEPS_NOTE
 
     d = Definition(filename)
-    note_h = 14 * (STEPS_NOTE.count("\n") + 1) + 16
-    note = d.add_panel("note/steps", "How to use", 20, 20, 360, note_h, text=STEPS_NOTE,
+    note_h = 14 * (steps_text.count("\n") + 1) + 16
+    note = d.add_panel("note/steps", "How to use", 20, 20, 360, note_h, text=steps_text,
                        colour=COLOURS["note"])
 
-    # 1. the mesh, left empty for the user
+    # 1. the mesh (or the panels' polylines), left empty for the user
     y0 = 20 + note_h + 40
-    mesh_note = d.add_panel("note/mesh", "Mesh", 20, y0, 200, 70 if many else 40,
-                            text=MESH_LIST_NOTE if many else MESH_NOTE, colour=COLOURS["note"])
-    mesh = d.add_param("input/mesh", "mesh", "Input meshes" if many else "Input mesh", 240, y0 + 8)
-    sources = {mesh_name: mesh}
+    if panels:
+        mesh_note = d.add_panel("note/polylines", main_name, 20, y0, 200, 56, text=POLYLINES_NOTE,
+                                colour=COLOURS["note"])
+        mesh = d.add_param("input/polylines", "curve", "Input panels", 240, y0 + 8)
+    else:
+        mesh_note = d.add_panel("note/mesh", "Mesh", 20, y0, 200, 70 if many else 40,
+                                text=MESH_LIST_NOTE if many else MESH_NOTE, colour=COLOURS["note"])
+        mesh = d.add_param("input/mesh", "mesh", "Input meshes" if many else "Input mesh", 240,
+                           y0 + 8)
+    sources = {main_name: mesh}
     # optional geometry inputs (e.g. supports that must not move): an empty parameter, ready to set
     point_ids = []
     py0 = y0 + 80
     for inp in description["Inputs"]:
         kind = inp["ParamType"].lower()
-        if inp["Name"] == mesh_name or kind not in OPTIONAL_GEOMETRY or inp.get("AtLeast", 1) != 0:
+        if inp["Name"] == main_name or kind not in OPTIONAL_GEOMETRY or inp.get("AtLeast", 1) != 0:
             continue
         text = optional_note(inp)
         h = max(34, 12 * (text.count("\n") + 1) + 10)
@@ -616,7 +662,8 @@ def build(description: dict, filename: str, *, port: int, many: bool = False) ->
 
     # the Hops component
     hx, hy = 420, y0
-    out_ids = d.add_hops("hops", description, component_url(port), "equiclass", hx, hy, sources)
+    out_ids = d.add_hops("hops", description, component_url(port, endpoint), "equiclass", hx, hy,
+                         sources)
 
     # 3. results: one parameter per output, the Report in a panel
     result_ids = []
@@ -643,37 +690,44 @@ def build(description: dict, filename: str, *, port: int, many: bool = False) ->
                 px += 190
         py += 180
     result_ids.append(d.add_panel("note/results", "About the results", ox, max(oy, py) + 10, 450, 84,
-                                  text=RESULTS_NOTE, colour=COLOURS["note"]))
+                                  text=RESULTS_NOTE_POLYLINES if panels else RESULTS_NOTE,
+                                  colour=COLOURS["note"]))
 
     d.add_group("group/steps", "Read me first", [note], COLOURS["note"])
-    d.add_group("group/mesh", "1. Your mesh" + ("es" if many else ""), [mesh_note, mesh] + point_ids,
-                COLOURS["input"])
+    d.add_group("group/mesh", "1. Your panels" if panels else "1. Your mesh" + ("es" if many else ""),
+                [mesh_note, mesh] + point_ids, COLOURS["input"])
     d.add_group("group/options", "2. Options", option_ids, COLOURS["options"])
-    d.add_group("group/server", f"equiclass server ({component_url(port)})", [d.guid("hops")],
-                COLOURS["server"])
+    d.add_group("group/server", f"equiclass server ({component_url(port, endpoint)})",
+                [d.guid("hops")], COLOURS["server"])
     d.add_group("group/results", "3. Results", result_ids, COLOURS["results"])
 
-    what = "a list of meshes, one solve each" if many else "one mesh"
+    what = ("planar panels given as closed polylines" if panels
+            else "a list of meshes, one solve each" if many else "one mesh")
     return d.archive(filename, f"equiclass: discretize {what} into congruent panel classes through the "
-                               f"local server (Hops -> {component_url(port)})")
+                               f"local server (Hops -> {component_url(port, endpoint)})")
 
 
-#: file name -> whether its Mesh parameter holds a list of meshes
+#: file name -> (the component's endpoint, whether its Mesh parameter holds a list of meshes)
 DEFINITIONS = {
-    "equiclass_discretize.ghx": False,
-    "equiclass_discretize_list.ghx": True,
+    "equiclass_discretize.ghx": (ENDPOINT, False),
+    "equiclass_discretize_list.ghx": (ENDPOINT, True),
+    "equiclass_discretize_polylines.ghx": ("discretize_polylines", False),
 }
 
 
-def render_all(description: dict, port: int) -> dict:
-    """File name -> .ghx text, for every definition in this folder."""
-    return {name: build(description, name, port=port, many=many) for name, many in DEFINITIONS.items()}
+def render_all(descriptions: dict, port: int) -> dict:
+    """File name -> .ghx text, for every definition in this folder; ``descriptions`` maps each
+    endpoint to the component description the server answers there."""
+    return {name: build(descriptions[endpoint], name, port=port, many=many, endpoint=endpoint)
+            for name, (endpoint, many) in DEFINITIONS.items()}
 
 
 def server_description() -> tuple[dict, int]:
+    """The server's component descriptions by endpoint, and its default port."""
     from equiclass.app import DEFAULT_PORT
     from equiclass.app.hops import component_description
-    return component_description(name=ENDPOINT), DEFAULT_PORT
+    return {e: component_description(name=e) for e in sorted({e for e, _ in DEFINITIONS.values()})}, \
+        DEFAULT_PORT
 
 
 def main(argv: Optional[list] = None) -> int:
@@ -688,9 +742,9 @@ def main(argv: Optional[list] = None) -> int:
     folders = [args.out or HERE]
     if args.data is not None or args.out is None:
         folders.append(args.data or PACKAGE_DATA)
-    description, port = server_description()
+    descriptions, port = server_description()
     stale = []
-    for name, text in render_all(description, port).items():
+    for name, text in render_all(descriptions, port).items():
         new = text.encode("utf-8-sig")  # GH_IO writes UTF-8 with a byte-order mark
         for folder in folders:
             path = folder / name

@@ -257,14 +257,6 @@ def client():
     return create_app().test_client()
 
 
-@pytest.fixture(scope="module")
-def served(client):
-    r = client.get("/discretize")
-    assert r.status_code == 200
-    assert "json" in r.headers["Content-Type"]  # Hops sniffs the media type
-    return r.get_json()
-
-
 def load_generator():
     spec = importlib.util.spec_from_file_location("gh_generate", GH_DIR / "generate.py")
     mod = importlib.util.module_from_spec(spec)
@@ -273,9 +265,32 @@ def load_generator():
     return mod
 
 
+def endpoint_of(path: Path) -> str:
+    """The component a definition calls, as the generator's table says."""
+    return load_generator().DEFINITIONS[path.name][0]
+
+
+@pytest.fixture(scope="module")
+def descriptions(client):
+    """What the server answers at every endpoint a definition calls (GET, as Hops does)."""
+    out = {}
+    for endpoint, _ in load_generator().DEFINITIONS.values():
+        r = client.get("/" + endpoint)
+        assert r.status_code == 200
+        assert "json" in r.headers["Content-Type"]  # Hops sniffs the media type
+        out[endpoint] = r.get_json()
+    return out
+
+
+@pytest.fixture(scope="module")
+def served(descriptions):
+    return descriptions["discretize"]
+
+
 def test_there_are_definitions():
     names = {p.name for p in GHX_FILES}
-    assert "equiclass_discretize.ghx" in names
+    assert {"equiclass_discretize.ghx", "equiclass_discretize_list.ghx",
+            "equiclass_discretize_polylines.ghx"} <= names
 
 
 @pytest.mark.parametrize("path", GHX_FILES, ids=lambda p: p.name)
@@ -287,13 +302,14 @@ def test_archive_structure(path):
 
 
 @pytest.mark.parametrize("path", GHX_FILES, ids=lambda p: p.name)
-def test_hops_component_matches_the_server(path, client, served):
+def test_hops_component_matches_the_server(path, client, descriptions):
+    served = descriptions[endpoint_of(path)]
     g = Graph(read(path))
     hops = g.of_type(HOPS)
     assert len(hops) == 1
     h = hops[0]
     url = item(h, "RemoteDefinitionLocation")
-    assert url == f"http://localhost:{DEFAULT_PORT}/discretize"
+    assert url == f"http://localhost:{DEFAULT_PORT}/{endpoint_of(path)}"
     u = urlparse(url)
     assert u.scheme == "http" and u.port == DEFAULT_PORT  # Hops solves over http at the root
     # the URL's path is what Hops GETs: it must be this very description
@@ -313,7 +329,8 @@ def test_hops_component_matches_the_server(path, client, served):
 
 
 @pytest.mark.parametrize("path", GHX_FILES, ids=lambda p: p.name)
-def test_inputs_are_driven_as_the_server_declares(path, served):
+def test_inputs_are_driven_as_the_server_declares(path, descriptions):
+    served = descriptions[endpoint_of(path)]
     g = Graph(read(path))
     pd = sub(g.of_type(HOPS)[0], "ParameterData")
     spec = {i["Name"]: i for i in served["Inputs"]}
@@ -323,15 +340,18 @@ def test_inputs_are_driven_as_the_server_declares(path, served):
         if srcs:
             kind, t, ch, _ = g.by_id[srcs[0]]
             source[item(p, "Name")] = (t, ch)
-    # the mesh: an empty Mesh parameter the user sets, with a note in the same group
-    t, mesh = source["Mesh"]
-    assert t == PARAM_GUID["mesh"]
+    # the geometry: an empty Mesh (or, for planar panels, Curve) parameter the user sets, with a
+    # note in the same group saying how
+    (main,) = [i for i in served["Inputs"] if i["ParamType"] in ("Mesh", "Curve") and i["AtLeast"] >= 1]
+    kind = main["ParamType"]
+    t, mesh = source[main["Name"]]
+    assert t == PARAM_GUID[kind.lower()]
     assert chunks_of(mesh, "PersistentData") == [] and item(mesh, "SourceCount") == "0"
     groups = [indexed(c, "ID") for c in g.of_type(GROUP)]
     mesh_group = [ids for ids in groups if item(mesh, "InstanceGuid") in ids]
-    assert mesh_group, "the Mesh parameter is in no group"
+    assert mesh_group, f"the {kind} parameter is in no group"
     notes = [g.by_id[i][2] for i in mesh_group[0] if g.by_id[i][1] == PANEL]
-    assert any("Set" in item(n, "UserText") and "Mesh" in item(n, "UserText") for n in notes)
+    assert any("Set" in item(n, "UserText") and kind in item(n, "UserText") for n in notes)
     # sliders: the server's default, inside the server's declared range
     for name in ("Tolerance", "Classes", "MaxClasses"):
         t, s = source[name]
@@ -358,7 +378,8 @@ def test_inputs_are_driven_as_the_server_declares(path, served):
 
 
 @pytest.mark.parametrize("path", GHX_FILES, ids=lambda p: p.name)
-def test_every_output_is_shown_and_the_steps_are_written(path, served):
+def test_every_output_is_shown_and_the_steps_are_written(path, descriptions):
+    served = descriptions[endpoint_of(path)]
     g = Graph(read(path))
     pd = sub(g.of_type(HOPS)[0], "ParameterData")
     grouped = {i for c in g.of_type(GROUP) for i in indexed(c, "ID")}
@@ -378,7 +399,8 @@ def test_every_output_is_shown_and_the_steps_are_written(path, served):
     assert all(labels) and len(set(labels)) == len(labels)
     notes = [item(c, "UserText") for c in g.of_type(PANEL) if item(c, "SourceCount") == "0"]
     steps = [n for n in notes if "equiclass serve" in n]
-    assert steps and "1." in steps[0] and "2." in steps[0] and "mesh" in steps[0].lower()
+    assert steps and "1." in steps[0] and "2." in steps[0]
+    assert ("polylines" if endpoint_of(path) == "discretize_polylines" else "mesh") in steps[0].lower()
     for t, c in g.objects:  # every object on the canvas sits in a labelled group
         if t != GROUP:
             assert item(c, "InstanceGuid") in grouped, item(c, "NickName")
@@ -418,9 +440,10 @@ def _hops_item(param_type: str, value) -> dict:
 
 
 @pytest.mark.parametrize("path", GHX_FILES, ids=lambda p: p.name)
-def test_a_solve_with_the_definitions_own_values(path, client, served):
+def test_a_solve_with_the_definitions_own_values(path, client, descriptions):
     """What Hops sends for this file once a mesh is set: the slider and toggle values, empty trees for
     unwired inputs.  The server must accept it and answer every output of the file, by name."""
+    served = descriptions[endpoint_of(path)]
     import json
     import rhino3dm
     mesh = rhino3dm.Mesh()
@@ -449,6 +472,14 @@ def test_a_solve_with_the_definitions_own_values(path, client, served):
                 items = [_hops_item("Boolean", item(src, "ToggleValue") == "true")]
             elif t == PARAM_GUID["mesh"]:
                 items = [{"type": "Rhino.Geometry.Mesh", "data": json.dumps(mesh.Encode())}]
+            elif t == PARAM_GUID["curve"] and spec[name]["AtLeast"] >= 1:   # planar panels
+                for j in range(n):
+                    for i in range(n):
+                        c = rhino3dm.PolylineCurve([rhino3dm.Point3d(x * 100.0, y * 100.0, 0.0)
+                                                    for x, y in ((i, j), (i + 1, j), (i + 1, j + 1),
+                                                                 (i, j + 1), (i, j))])
+                        items.append({"type": "Rhino.Geometry.PolylineCurve",
+                                      "data": json.dumps(c.Encode())})
         values.append({"ParamName": name, "InnerTree": {"{0}": items} if items else {}})
     body = {"absolutetolerance": 0.01, "angletolerance": 1.0, "modelunits": "Millimeters",
             "dataversion": 7, "algo": None,
@@ -464,9 +495,9 @@ def test_a_solve_with_the_definitions_own_values(path, client, served):
         assert any(v["InnerTree"].values()), f"output {v['ParamName']} came back empty"
 
 
-def test_no_drift_from_the_served_description(served):
+def test_no_drift_from_the_served_description(descriptions):
     gen = load_generator()
-    built = gen.render_all(served, DEFAULT_PORT)
+    built = gen.render_all(descriptions, DEFAULT_PORT)
     assert set(built) == {p.name for p in GHX_FILES}, "a .ghx in gh_definitions/ is not generated"
     for name, text in built.items():
         assert (GH_DIR / name).read_bytes() == text.encode("utf-8-sig"), \
@@ -501,17 +532,17 @@ def test_the_generator_writes_both_places_and_check_sees_a_stale_copy(tmp_path, 
     assert gen.main(["--check"]) == 0               # the committed files and copies are up to date
 
 
-def test_the_checks_catch_a_definition_that_drifted(served):
+def test_the_checks_catch_a_definition_that_drifted(descriptions, served):
     """A server that renamed an input, and an archive with a broken wire or count, are both caught."""
     gen = load_generator()
     renamed = copy.deepcopy(served)
     renamed["Inputs"][1]["Name"] = "Tol"
     renamed["Inputs"][1]["ParamType"] = "Number"
-    with pytest.raises(ValueError, match="Tolerance"):
-        gen.render_all(renamed, DEFAULT_PORT)  # the generator refuses to drive an input it lost
+    with pytest.raises(ValueError, match="Tolerance"):   # the generator refuses to drive an input
+        gen.render_all(dict(descriptions, discretize=renamed), DEFAULT_PORT)   # it lost
     extra = copy.deepcopy(served)
     extra["Outputs"].append({"Name": "Offcuts", "Nickname": "X", "ParamType": "Curve"})
-    text = gen.render_all(extra, DEFAULT_PORT)["equiclass_discretize.ghx"]
+    text = gen.render_all(dict(descriptions, discretize=extra), DEFAULT_PORT)["equiclass_discretize.ghx"]
     root = ET.fromstring(text.encode())
     assert structure_problems(root) == [] and wire_problems(Graph(root)) == []
     outs = chunks_of(sub(Graph(root).of_type(HOPS)[0], "ParameterData"), "OutputParam")
@@ -560,10 +591,11 @@ def bounds_and_pivot(c: ET.Element):
 
 
 @pytest.mark.parametrize("path", GHX_FILES, ids=lambda p: p.name)
-def test_hops_inputs_hold_the_server_defaults(path, served):
+def test_hops_inputs_hold_the_server_defaults(path, descriptions):
     """As Hops stores them: the server's Default as each input's PersistentData (one branch {0}, one
     item), so that the canvas shows values before the server answers; none where there is no
     Default."""
+    served = descriptions[endpoint_of(path)]
     pd = sub(Graph(read(path)).of_type(HOPS)[0], "ParameterData")
     for p, spec in zip(chunks_of(pd, "InputParam"), served["Inputs"]):
         data = chunks_of(p, "PersistentData")
@@ -595,7 +627,7 @@ def test_the_note_says_what_to_do_when_hops_stays_empty(path):
     assert "right-click > Path... > OK" in after and "compute.rhino3d issue 339" in after
 
 
-def test_a_new_input_on_the_server_is_just_a_rerun(served):
+def test_a_new_input_on_the_server_is_just_a_rerun(descriptions, served):
     """The next input the server grows (say an optional list of closed polylines, a number with a
     default) lands in the definition by re-running the generator: wired, shown, valid, no overlap;
     a Boolean with a default (as Polygons was) gets a toggle."""
@@ -607,7 +639,9 @@ def test_a_new_input_on_the_server_is_just_a_rerun(served):
                             "TreeAccess": False})
     grown["Inputs"].append({"Name": "Weight", "Nickname": "W", "ParamType": "Number", "AtLeast": 1,
                             "AtMost": 1, "TreeAccess": False, "Default": 0.25, "Description": "x"})
-    for name, text in gen.render_all(grown, DEFAULT_PORT).items():
+    for name, text in gen.render_all(dict(descriptions, discretize=grown), DEFAULT_PORT).items():
+        if gen.DEFINITIONS[name][0] != "discretize":
+            continue
         root = ET.fromstring(text.encode())
         assert structure_problems(root) == [] and wire_problems(Graph(root)) == []
         g = Graph(root)

@@ -19,7 +19,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 EXPECTED = ("equiclass/data/equiclass_discretize.ghx", "equiclass/data/equiclass_discretize_list.ghx",
-            "equiclass/data/membrane.obj")
+            "equiclass/data/equiclass_discretize_polylines.ghx", "equiclass/data/membrane.obj")
 
 
 def _build_wheel(tmp: Path) -> Path:
