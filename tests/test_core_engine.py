@@ -105,6 +105,23 @@ def test_a_warm_climb_adds_a_class_per_face_over_in_batches():
     assert n_to_add(gap, eps, 82, 82, warm=True) == 0
 
 
+def test_a_looser_step_from_a_result_that_failed_its_tolerance_starts_over():
+    V, F = examples.paraboloid_dome(10)
+    failed = equiclass.discretize(V, F, tolerance=0.01, max_classes=2, merge_trials=1)
+    assert not failed.converged
+    looser = equiclass.discretize(V, F, tolerance=0.2, max_classes=2, initial=failed)
+    cold = equiclass.discretize(V, F, tolerance=0.2, max_classes=2)
+    assert any("did not reach its tolerance" in w for w in looser.warnings), looser.warnings
+    assert looser.stats["iterations"] == cold.stats["iterations"]
+    np.testing.assert_array_equal(looser.vertices, cold.vertices)
+    # a tighter step from it is still a warm start (it cannot do better from the start either)
+    seen = []
+    tighter = equiclass.discretize(V, F, tolerance=0.008, max_classes=2, initial=failed,
+                                   progress=lambda p: seen.append(p["pass"]))
+    assert not any("did not reach" in w for w in tighter.warnings)
+    assert seen[0] == "warm start"
+
+
 def test_warm_start_of_another_mesh_is_ignored_with_a_warning(dome_result):
     V, F, r = dome_result
     V2, F2 = examples.paraboloid_dome(10)

@@ -93,6 +93,12 @@ WARM_TILT_HOLD_FROM = 0.95
 #: keeps 4 classes where 3 failures in a row led to 3)
 WARM_MERGE_SHARE = 0.1
 WARM_FAILURE_STREAK = 2
+#: past this many vertices an iteration near the tolerance refactors every time (its min-max
+#: weights change), 1.6x a cold solve's average iteration on grid100k: the share is halved
+#: there and bounds the first removal too (grid100k's steps: 0.21 and 0.23 of a cold solve ->
+#: 0.17 and 0.17, classes 79 -> 79 and 41 -> 43)
+WARM_LARGE_VERTICES = 30_000
+WARM_MERGE_SHARE_LARGE = 0.05
 #: the undisturbed surface is preferred when the optimizer needs this share of its classes
 BASELINE_PREFERRED = 0.85
 #: the loose climbs run when the climb's state used less than this share of the deviation
@@ -281,8 +287,11 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
                 d = P.start("merge")
                 # a warm start re-solves a slider step: past its first failed removal it goes on
                 # only while within a share of the iterations of the solve it descends from
-                until = None if warm is None else int(WARM_MERGE_SHARE * eng.cold_iterations)
-                m = _merge_pass(eng, cst, max_failures=opts.merge_trials, until=until)
+                large = len(V0) > WARM_LARGE_VERTICES
+                until = None if warm is None else int(
+                    (WARM_MERGE_SHARE_LARGE if large else WARM_MERGE_SHARE) * eng.cold_iterations)
+                m = _merge_pass(eng, cst, max_failures=opts.merge_trials, until=until,
+                                strict=large)
                 P.end(d, m, True, f"{cst.k - m.k} classes removed from the {name} state")
                 if m.k < cst.k:
                     name, cst = "merge", m
@@ -376,19 +385,23 @@ def _merge_order(eng: Engine, st: State) -> list:
 
 
 def _merge_pass(eng: Engine, st: State, max_failures: int,
-                until: Optional[int] = None) -> State:
+                until: Optional[int] = None, strict: bool = False) -> State:
     """Try to remove classes (most promising first), re-optimize briefly, keep each removal while
     the tolerance holds; stop after ``max_failures`` failures.  With ``until`` (a warm start), stop
     at the first failure once the engine has run ``until`` iterations, and at WARM_FAILURE_STREAK
-    failures in a row before.  A trial stops as soon as the
+    failures in a row before (``strict``: no trial starts past ``until``).  A trial stops as soon
+    as the
     tolerance holds (often after one or two iterations) or as soon as it is clearly failing.
     (Removing several classes per trial was measured slower: failed batches cost more than the
     single removals they replace.)"""
     failed: list = []
     streak = 0      # failed removals in a row
-    while st.k > 1 and not eng.out_of_time() and len(failed) < max_failures and \
-            (until is None or not failed or (eng.iterations < until and
-                                             streak < WARM_FAILURE_STREAK)):
+    def within_budget() -> bool:
+        if until is None or (not failed and not strict):
+            return True
+        return eng.iterations < until and streak < WARM_FAILURE_STREAK
+
+    while st.k > 1 and not eng.out_of_time() and len(failed) < max_failures and within_budget():
         cand = [j for j in _merge_order(eng, st)
                 if not any(np.allclose(st.b[j], f, atol=1e-3 * eng.eps) for f in failed)]
         if not cand:
