@@ -490,18 +490,15 @@ def slider_range(inp: dict) -> dict:
 
 
 # --- the definitions ---------------------------------------------------------------------------------
-STEPS_NOTE = (
-    "equiclass: turn a triangle mesh into a few panel types\n"
-    "\n"
+#: the steps every definition's note shares: starting the server, and what Hops does when it cannot
+#: reach it
+_SERVER_STEP = (
     "1. Start the server: in a terminal, run\n"
     "       equiclass serve\n"
     "   (install it once with: pip install equiclass).\n"
     "   Keep that window open while you work.\n"
-    "\n"
-    "2. Set the mesh: right-click the Mesh parameter on the left,\n"
-    "   choose 'Set one Mesh' and pick a triangle mesh in Rhino\n"
-    "   (or wire your own mesh into it).\n"
-    "\n"
+)
+_HOPS_HINTS = (
     "The Hops component then calls the server; the results are\n"
     "on the right. If Hops says 'Unable to connect to server',\n"
     "step 1 is not running. When the file is opened before\n"
@@ -510,30 +507,26 @@ STEPS_NOTE = (
     "Hops behaviour, compute.rhino3d issue 339).\n"
     "Right-click Hops > Path shows the URL."
 )
+STEPS_NOTE = (
+    "equiclass: turn a triangle mesh into a few panel types\n"
+    "\n" + _SERVER_STEP + "\n"
+    "2. Set the mesh: right-click the Mesh parameter on the left,\n"
+    "   choose 'Set one Mesh' and pick a triangle mesh in Rhino\n"
+    "   (or wire your own mesh into it).\n"
+    "\n" + _HOPS_HINTS
+)
 
 MESH_NOTE = "Set your triangle mesh here:\nright-click > Set one Mesh"
 #: the polylines definition (``/discretize_polylines``): planar quads and n-gons as closed polylines
 STEPS_NOTE_POLYLINES = (
     "equiclass: turn planar panels (quads, hexagons, any\n"
     "polygon of 3 to 8 corners) into a few panel types\n"
-    "\n"
-    "1. Start the server: in a terminal, run\n"
-    "       equiclass serve\n"
-    "   (install it once with: pip install equiclass).\n"
-    "   Keep that window open while you work.\n"
-    "\n"
+    "\n" + _SERVER_STEP + "\n"
     "2. Set the panels: right-click the Curve parameter on the\n"
     "   left, choose 'Set Multiple Curves' and pick the panels'\n"
     "   closed polylines in Rhino (or wire your panelization's\n"
     "   output into it; every branch is read, panel i is curve i).\n"
-    "\n"
-    "The Hops component then calls the server; the results are\n"
-    "on the right. If Hops says 'Unable to connect to server',\n"
-    "step 1 is not running. When the file is opened before\n"
-    "equiclass serve runs, Hops remembers the URL as unresponsive\n"
-    "and stays empty until right-click > Path... > OK (a known\n"
-    "Hops behaviour, compute.rhino3d issue 339).\n"
-    "Right-click Hops > Path shows the URL."
+    "\n" + _HOPS_HINTS
 )
 POLYLINES_NOTE = ("Set your panels here: closed\npolylines, 3 to 8 corners each:\n"
                   "right-click > Set Multiple Curves")
