@@ -311,7 +311,7 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
         # stall detection (section 4): add classes at the worst faces
         # (a state within the tolerance that breaks a limit, e.g. tilted faces, is not helped
         # by more classes: its weights grow instead; on the bench's cold runs this never
-        # changed a count, on a warm step of mountain it saved 2 classes and 10 iterations)
+        # changed a count; on a warm step of mountain it saved 2 classes, 57 -> 55)
         since_add += 1
         if allow_add and since_add >= patience and max_gap > eng.eps:
             stalled = recent[-1] > 0.97 * min(recent[:-patience + 1])

@@ -51,9 +51,10 @@ A warm start (``initial=``, a slider step in Grasshopper) starts the climb from 
 result instead of from one class, with the closeness and anchor weights that run grew
 (``Result.holds``), skips the baseline, the restart and the loose climbs, adds classes in
 batches, and ends its merge pass at the first failed removal once it has used a tenth of the
-iterations of the cold solve it descends from: it answers a step of the tolerance, not a new
-design.  A cold solve can find fewer classes on a looser step (fertility
-at 1.2x: 124 against 164): the warm start keeps the previous answer's structure.
+iterations of the cold solve it descends from (or at two in a row): it answers a step of the
+tolerance, not a new design.  A cold solve can find fewer classes on a looser step (fertility at
+1.2x: 124 against 163): the warm start keeps the previous answer's structure.  A looser step
+from a result that did not reach its tolerance is solved from the start (``pipeline``).
 """
 from __future__ import annotations
 
@@ -94,9 +95,9 @@ WARM_TILT_HOLD_FROM = 0.95
 WARM_MERGE_SHARE = 0.1
 WARM_FAILURE_STREAK = 2
 #: past this many vertices an iteration near the tolerance refactors every time (its min-max
-#: weights change), 1.6x a cold solve's average iteration on grid100k: the share is halved
+#: weights change), about 1.5x a cold solve's average iteration on grid100k: the share is halved
 #: there and bounds the first removal too (grid100k's steps: 0.21 and 0.23 of a cold solve ->
-#: 0.17 and 0.17, classes 79 -> 79 and 41 -> 43)
+#: 0.17 and 0.18 in the bench, classes 79 -> 79 and 41 -> 43)
 WARM_LARGE_VERTICES = 30_000
 WARM_MERGE_SHARE_LARGE = 0.05
 #: the undisturbed surface is preferred when the optimizer needs this share of its classes
@@ -390,12 +391,13 @@ def _merge_pass(eng: Engine, st: State, max_failures: int,
     the tolerance holds; stop after ``max_failures`` failures.  With ``until`` (a warm start), stop
     at the first failure once the engine has run ``until`` iterations, and at WARM_FAILURE_STREAK
     failures in a row before (``strict``: no trial starts past ``until``).  A trial stops as soon
-    as the
-    tolerance holds (often after one or two iterations) or as soon as it is clearly failing.
+    as the tolerance holds (often after one or two iterations) or as soon as it is clearly
+    failing.
     (Removing several classes per trial was measured slower: failed batches cost more than the
     single removals they replace.)"""
     failed: list = []
     streak = 0      # failed removals in a row
+
     def within_budget() -> bool:
         if until is None or (not failed and not strict):
             return True
