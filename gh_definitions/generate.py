@@ -298,13 +298,15 @@ class Definition:
         c.int32("SourceCount", len(sources))
 
     def add_param(self, key: str, ptype: str, nickname: str, x: float, y: float,
-                  sources: list = ()) -> str:
-        """A floating parameter (e.g. a Mesh param), wired from ``sources``."""
+                  sources: list = (), optional: bool = False) -> str:
+        """A floating parameter (e.g. a Mesh param), wired from ``sources``.  ``optional``: left
+        empty on purpose (an optional input's parameter), so Grasshopper shows no "failed to collect
+        data" warning on it."""
         type_guid, type_name, description = param_type(ptype)
         iid = self.guid(key)
         c = self._object(type_guid, type_name)
         c.string("Description", description).guid("InstanceGuid", iid).string("Name", type_name)
-        c.string("NickName", nickname).boolean("Optional", False)
+        c.string("NickName", nickname).boolean("Optional", optional)
         self._sources(c, list(sources))
         self._attributes(c, x, y, 50, 24)
         return iid
@@ -530,13 +532,35 @@ STEPS_NOTE_POLYLINES = (
 )
 POLYLINES_NOTE = ("Set your panels here: closed\npolylines, 3 to 8 corners each:\n"
                   "right-click > Set Multiple Curves")
-POINT_NOTE = "Optional: supports that must not move:\nright-click > Set Multiple Points"
+POINT_NOTE = "Optional: supports that must not\nmove: right-click > Set Multiple\nPoints"
 #: Optional geometry inputs get an empty parameter of their type, ready to set, and a note: these
 #: words for the inputs named here, the server's Description for any other (a new input appears by
 #: re-running this script).
 OPTIONAL_NOTES = {"Fixed": POINT_NOTE}
 OPTIONAL_GEOMETRY = ("point", "curve", "mesh", "brep", "surface")
 NOTE_WIDTH_CHARS = 36  # what fits on a line of a 200 px note in Segoe UI 8
+#: a note's line height and top + bottom margins in pixels (Segoe UI 8 in a Grasshopper panel)
+NOTE_LINE_PX, NOTE_MARGIN_PX = 14, 16
+#: pixels between the members of two groups: each group draws its border and label a few pixels
+#: outside its members, so less than this and two groups touch
+GROUP_GAP_PX = 40
+
+
+def note_chars(width: float) -> int:
+    """How many characters fit on a line of a note ``width`` pixels wide (36 at 200 px)."""
+    return max(1, int(width * NOTE_WIDTH_CHARS / 200.0))
+
+
+def note_lines(text: str, width: float) -> int:
+    """The lines a note of ``width`` pixels shows ``text`` on: each line of the text wrapped at
+    word boundaries, as the panel wraps it (``Wrap`` is on)."""
+    n = note_chars(width)
+    return sum(max(1, len(textwrap.wrap(line, n))) for line in text.split("\n"))
+
+
+def note_height(text: str, width: float) -> int:
+    """The height of a note that shows all of ``text`` at ``width`` pixels, wrapped lines counted."""
+    return NOTE_LINE_PX * note_lines(text, width) + NOTE_MARGIN_PX
 
 
 def optional_note(inp: dict) -> str:
@@ -571,7 +595,9 @@ RESULTS_NOTE = (
 
 
 def component_url(port: int, endpoint: str = ENDPOINT) -> str:
-    return f"http://localhost:{port}/{endpoint}"
+    # 127.0.0.1, not localhost: the server listens on IPv4 loopback only, and on Windows "localhost"
+    # may be tried as ::1 first (Hops opens a connection per solve)
+    return f"http://127.0.0.1:{port}/{endpoint}"
 
 
 def build(description: dict, filename: str, *, port: int, many: bool = False,
@@ -594,40 +620,43 @@ def build(description: dict, filename: str, *, port: int, many: bool = False,
     steps_text = STEPS_NOTE_POLYLINES if panels else STEPS_NOTE
 
     d = Definition(filename)
-    note_h = 14 * (steps_text.count("\n") + 1) + 16
+    note_h = note_height(steps_text, 360)
     note = d.add_panel("note/steps", "How to use", 20, 20, 360, note_h, text=steps_text,
                        colour=COLOURS["note"])
 
     # 1. the mesh (or the panels' polylines), left empty for the user
-    y0 = 20 + note_h + 40
+    y0 = 20 + note_h + GROUP_GAP_PX
     if panels:
-        mesh_note = d.add_panel("note/polylines", main_name, 20, y0, 200, 56, text=POLYLINES_NOTE,
-                                colour=COLOURS["note"])
+        mesh_note_h = note_height(POLYLINES_NOTE, 200)
+        mesh_note = d.add_panel("note/polylines", main_name, 20, y0, 200, mesh_note_h,
+                                text=POLYLINES_NOTE, colour=COLOURS["note"])
         mesh = d.add_param("input/polylines", "curve", "Input panels", 240, y0 + 8)
     else:
-        mesh_note = d.add_panel("note/mesh", "Mesh", 20, y0, 200, 70 if many else 40,
-                                text=MESH_LIST_NOTE if many else MESH_NOTE, colour=COLOURS["note"])
+        text = MESH_LIST_NOTE if many else MESH_NOTE
+        mesh_note_h = note_height(text, 200)
+        mesh_note = d.add_panel("note/mesh", "Mesh", 20, y0, 200, mesh_note_h, text=text,
+                                colour=COLOURS["note"])
         mesh = d.add_param("input/mesh", "mesh", "Input meshes" if many else "Input mesh", 240,
                            y0 + 8)
     sources = {main_name: mesh}
     # optional geometry inputs (e.g. supports that must not move): an empty parameter, ready to set
     point_ids = []
-    py0 = y0 + 80
+    py0 = y0 + max(mesh_note_h, 32) + 10
     for inp in description["Inputs"]:
         kind = inp["ParamType"].lower()
         if inp["Name"] == main_name or kind not in OPTIONAL_GEOMETRY or inp.get("AtLeast", 1) != 0:
             continue
         text = optional_note(inp)
-        h = max(34, 12 * (text.count("\n") + 1) + 10)
+        h = max(34, note_height(text, 200))
         point_ids.append(d.add_panel(f"note/{inp['Name']}", inp["Name"], 20, py0, 200, h,
                                      text=text, colour=COLOURS["note"]))
-        pid = d.add_param(f"input/{inp['Name']}", kind, inp["Name"], 240, py0 + 5)
+        pid = d.add_param(f"input/{inp['Name']}", kind, inp["Name"], 240, py0 + 5, optional=True)
         point_ids.append(pid)
         sources[inp["Name"]] = pid
-        py0 += h + 6
+        py0 += h + 10
 
-    # 2. options: sliders and toggle, ranges from the server
-    y = max(y0 + 120, py0 + 10)
+    # 2. options: sliders and toggle, ranges from the server, a group's gap below the inputs
+    y = py0 - 10 + GROUP_GAP_PX
     option_ids = []
     for name in SLIDER_INPUTS:
         r = slider_range(inputs[name])
@@ -647,10 +676,11 @@ def build(description: dict, filename: str, *, port: int, many: bool = False,
         sources[name] = tid
         option_ids.append(tid)
         y += 30
-    options_note = d.add_panel(
-        "note/options", "Options", 40, y + 4, 220, 56, colour=COLOURS["note"],
-        text="Tolerance: max panel gap, % of the\nbounding-box diagonal. The other\n"
-             "inputs keep the server's defaults.")
+    options_text = ("Tolerance: max panel gap, % of the\nbounding-box diagonal. The other\n"
+                    "inputs keep the server's defaults.")
+    options_note = d.add_panel("note/options", "Options", 40, y + 4, 220,
+                               note_height(options_text, 220), colour=COLOURS["note"],
+                               text=options_text)
     option_ids.append(options_note)
 
     # the Hops component
@@ -682,8 +712,9 @@ def build(description: dict, filename: str, *, port: int, many: bool = False,
                                               170, 160, sources=[out_ids[name]]))
                 px += 190
         py += 180
-    result_ids.append(d.add_panel("note/results", "About the results", ox, max(oy, py) + 10, 450, 84,
-                                  text=RESULTS_NOTE_POLYLINES if panels else RESULTS_NOTE,
+    results_text = RESULTS_NOTE_POLYLINES if panels else RESULTS_NOTE
+    result_ids.append(d.add_panel("note/results", "About the results", ox, max(oy, py) + 10, 450,
+                                  note_height(results_text, 450), text=results_text,
                                   colour=COLOURS["note"]))
 
     d.add_group("group/steps", "Read me first", [note], COLOURS["note"])

@@ -78,7 +78,7 @@ class BadAddress(TransportError, ValueError):
 # addresses and HTTP
 
 def server_root(url=DEFAULT_URL):
-    """``"127.0.0.1:8750"``, ``"http://localhost:8750/discretize"`` -> ``"http://localhost:8750"``.
+    """``"127.0.0.1:8750"``, ``"http://127.0.0.1:8750/discretize"`` -> ``"http://127.0.0.1:8750"``.
 
     Hops always solves at the root of the server over plain http, so the command does too.  Raises
     BadAddress (a TransportError and a ValueError) for what is not a server address."""

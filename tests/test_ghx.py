@@ -309,7 +309,8 @@ def test_hops_component_matches_the_server(path, client, descriptions):
     assert len(hops) == 1
     h = hops[0]
     url = item(h, "RemoteDefinitionLocation")
-    assert url == f"http://localhost:{DEFAULT_PORT}/{endpoint_of(path)}"
+    # 127.0.0.1, where the server listens (IPv4 loopback only); "localhost" may resolve to ::1 first
+    assert url == f"http://127.0.0.1:{DEFAULT_PORT}/{endpoint_of(path)}"
     u = urlparse(url)
     assert u.scheme == "http" and u.port == DEFAULT_PORT  # Hops solves over http at the root
     # the URL's path is what Hops GETs: it must be this very description
@@ -426,6 +427,76 @@ def test_objects_do_not_overlap_on_the_canvas(path):
         assert w1 > 0 and h1 > 0
         for n2, x2, y2, w2, h2 in boxes[i + 1:]:
             assert not (x1 < x2 + w2 and x2 < x1 + w1 and y1 < y2 + h2 and y2 < y1 + h1), (n1, n2)
+
+
+def _members_box(g: "Graph", group: ET.Element):
+    boxes = [bounds_and_pivot(g.by_id[i][2])[0] for i in indexed(group, "ID")]
+    boxes = [b for b in boxes if b]
+    return (min(b[0] for b in boxes), min(b[1] for b in boxes),
+            max(b[0] + b[2] for b in boxes), max(b[1] + b[3] for b in boxes))
+
+
+@pytest.mark.parametrize("path", GHX_FILES, ids=lambda p: p.name)
+def test_groups_leave_room_between_them(path):
+    """A group draws its border and label a little outside its members: members of two groups at
+    least 30 px apart, so that no two group frames touch (they were 16 px apart)."""
+    g = Graph(read(path))
+    groups = [(item(c, "NickName"), _members_box(g, c)) for c in g.of_type(GROUP)]
+    assert len(groups) >= 4
+    for i, (n1, (ax0, ay0, ax1, ay1)) in enumerate(groups):
+        for n2, (bx0, by0, bx1, by1) in groups[i + 1:]:
+            apart = max(bx0 - ax1, ax0 - bx1, by0 - ay1, ay0 - by1)
+            assert apart >= 30, (n1, n2, apart)
+
+
+def _wrapped_lines(text: str, chars: int) -> int:
+    """Lines of ``text`` in a panel that wraps at word boundaries after ``chars`` characters."""
+    n = 0
+    for line in text.split("\n"):
+        words, width, k = line.split(), 0, 1
+        for w in words:
+            if width and width + 1 + len(w) > chars:
+                k, width = k + 1, len(w)
+            else:
+                width += (1 if width else 0) + len(w)
+        n += k
+    return n
+
+
+@pytest.mark.parametrize("path", GHX_FILES, ids=lambda p: p.name)
+def test_notes_are_tall_enough_for_their_wrapped_lines(path):
+    """Every note (an unwired panel) shows all its text: its lines wrapped at its width (36
+    characters of Segoe UI 8 per 200 px), 14 px a line, fit in its height.  The Fixed note of 38
+    characters wrapped past its 34 px panel."""
+    g = Graph(read(path))
+    notes = [c for c in g.of_type(PANEL) if item(c, "SourceCount") == "0"]
+    assert len(notes) >= 4
+    for c in notes:
+        _, _, w, h = bounds_and_pivot(c)[0]
+        lines = _wrapped_lines(item(c, "UserText"), int(w * 36 / 200))
+        assert 14 * lines + 8 <= h, (item(c, "NickName"), lines, h)
+
+
+@pytest.mark.parametrize("path", GHX_FILES, ids=lambda p: p.name)
+def test_the_parameters_of_optional_inputs_are_optional(path, descriptions):
+    """The empty Point parameter feeding the optional Fixed input is written Optional=true: an empty
+    parameter that is not optional shows Grasshopper's orange "failed to collect data"."""
+    served = descriptions[endpoint_of(path)]
+    g = Graph(read(path))
+    pd_in = chunks_of(sub(g.of_type(HOPS)[0], "ParameterData"), "InputParam")
+    seen = 0
+    for p, spec in zip(pd_in, served["Inputs"]):
+        srcs = indexed(p, "Source")
+        if not srcs or g.by_id[srcs[0]][1] not in PARAM_GUID.values():
+            continue
+        param = g.by_id[srcs[0]][2]
+        if item(param, "SourceCount") != "0":
+            continue  # a parameter wired from upstream
+        want = "true" if spec["AtLeast"] == 0 else "false"
+        assert item(param, "Optional") == want, spec["Name"]
+        seen += spec["AtLeast"] == 0
+    if any(s["ParamType"] == "Point" and s["AtLeast"] == 0 for s in served["Inputs"]):
+        assert seen >= 1
 
 
 def _hops_item(param_type: str, value) -> dict:
