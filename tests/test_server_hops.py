@@ -12,10 +12,14 @@ import rhino3dm
 from equiclass.app import create_app
 from equiclass.app.hops import component_description
 from equiclass.core.options import SPEC_BY_NAME
+from answer_checks import check_rhino_answer, diagonal, mesh_arrays
+from conftest import MOVING_MAX_CLASSES, MOVING_TOLERANCE
 from hops_emulator import HopsEmulator, HopsFailure, flask_transport, grid_mesh, rhino_mesh
 
 URL = "http://127.0.0.1:8750/discretize"
 FAST = {"Tolerance": 1.0, "MaxClasses": 4}  # loose tolerance, few classes: quick solves
+# the options at which the engine iterates on the moving mesh (conftest)
+MOVING = {"Tolerance": MOVING_TOLERANCE, "MaxClasses": MOVING_MAX_CLASSES}
 
 INPUTS = ["Mesh", "Tolerance", "AbsTolerance", "Classes", "MaxClasses", "Oriented", "Fixed",
           "MaxDeviation", "Polygons"]
@@ -42,14 +46,16 @@ def hops(client):
 
 
 @pytest.fixture(scope="module")
-def mesh3():
-    V, F = grid_mesh(3)
+def mesh3(moving_mesh):
+    """The mesh most tests solve (always at MOVING, so that this app never warm-starts it from
+    another answer): 128 different triangles the engine moves."""
+    V, F = moving_mesh
     return V, F, rhino_mesh(V, F)
 
 
 @pytest.fixture(scope="module")
 def solved(hops, mesh3):
-    return hops.solve({"Mesh": mesh3[2], **FAST})
+    return hops.solve({"Mesh": mesh3[2], **MOVING})
 
 
 # --------------------------------------------------------------------------------------------
@@ -136,7 +142,23 @@ def test_solve_returns_every_output_consistently(solved, mesh3):
         assert colours.setdefault(lab, col) == col
     assert len(set(colours.values())) == len(colours)
     gap = r.single("MaxGap")
-    assert isinstance(gap, float) and math.isfinite(gap) and gap >= 0
+    assert isinstance(gap, float) and math.isfinite(gap)
+
+
+def test_the_hops_answer_is_the_engines_and_every_panel_holds(solved, mesh3, moving_reference):
+    """Checked against a computation of its own: the Mesh output is discretize's vertices for the
+    same options, a Kabsch fit of each face's Outline onto the returned face is within the
+    tolerance, the Panels are the Outlines placed that close, MaxGap is the largest of those."""
+    V, F, _ = mesh3
+    r = solved
+    ref = moving_reference
+    assert ref.stats["iterations"] > 0 and len(ref.classes) >= 2       # a mesh that moves
+    gaps = check_rhino_answer(V, F, r.single("Mesh"), r.values("Labels"), r.values("Outlines"),
+                              r.single("Panels"), tolerance=MOVING_TOLERANCE / 100 * diagonal(V),
+                              reference=ref.vertices, max_gap=r.single("MaxGap"),
+                              counts=r.values("Counts"))
+    assert r.values("Labels") == ref.labels.tolist()
+    assert np.allclose(gaps, ref.gaps, rtol=1e-6, atol=1e-9 * diagonal(V))
 
 
 def _points(curve) -> np.ndarray:
@@ -173,7 +195,7 @@ def test_sheets_are_the_nested_parts_beside_the_outlines(solved, mesh3):
 
 def test_sheets_are_empty_with_a_warning_when_a_panel_does_not_fit(hops, mesh3, monkeypatch):
     # the same mesh in a model in metres: panels of 333 m do not go on a 3.21 x 6 m sheet
-    r = hops.solve({"Mesh": mesh3[2], **FAST}, modelunits="Meters")
+    r = hops.solve({"Mesh": mesh3[2], **MOVING}, modelunits="Meters")
     assert r.status == 200 and r.errors == []
     assert r.values("Sheets") == [] and [t["ParamName"] for t in r.body["values"]] == OUTPUTS
     assert any("no sheet layout on 3.21 x 6 m sheets" in w for w in r.warnings)
@@ -181,7 +203,7 @@ def test_sheets_are_empty_with_a_warning_when_a_panel_does_not_fit(hops, mesh3, 
     # more panels than a Hops solve nests
     from equiclass.app import runner
     monkeypatch.setattr(runner, "HOPS_MAX_NESTED_PANELS", 4)
-    r = hops.solve({"Mesh": mesh3[2], **FAST}, modelunits="Centimeters")
+    r = hops.solve({"Mesh": mesh3[2], **MOVING}, modelunits="Centimeters")
     assert r.values("Sheets") == [] and any("equiclass nest" in w for w in r.warnings)
 
 
@@ -205,11 +227,11 @@ def test_report_uses_the_document_units_and_tolerance(solved):
 def test_any_path_key_is_accepted(hops, mesh3, solved, style):
     mesh = mesh3[2]
     if style == "{0;3}":
-        inputs = {"Mesh": {(0, 3): [mesh]}, "Tolerance": {(0, 3): [1.0]},
-                  "MaxClasses": {(0, 3): [4]}}
+        inputs = {"Mesh": {(0, 3): [mesh]}, "Tolerance": {(0, 3): [MOVING["Tolerance"]]},
+                  "MaxClasses": {(0, 3): [MOVING["MaxClasses"]]}}
         r = hops.solve(inputs)
     else:
-        r = hops.solve({"Mesh": mesh, **FAST}, path_style=style)
+        r = hops.solve({"Mesh": mesh, **MOVING}, path_style=style)
     assert r.status == 200, r.errors
     assert r.values("Labels") == solved.values("Labels")
     assert r.values("Counts") == solved.values("Counts")
@@ -231,9 +253,9 @@ def test_empty_trees_take_the_defaults(hops, client):
 def test_several_meshes_in_one_solve_come_back_branch_by_branch(hops, mesh3, solved):
     V2, F2 = grid_mesh(2)
     m2 = rhino_mesh(V2, F2)
-    single2 = hops.solve({"Mesh": m2, **FAST})
+    single2 = hops.solve({"Mesh": m2, **MOVING})
     # a list of meshes in one branch
-    r = hops.solve({"Mesh": [mesh3[2], m2], **FAST})
+    r = hops.solve({"Mesh": [mesh3[2], m2], **MOVING})
     assert r.status == 200, r.errors
     assert sorted(r.outputs["Labels"]) == [(0, 0), (0, 1)]
     assert r.outputs["Labels"][(0, 0)] == solved.values("Labels")
@@ -241,9 +263,10 @@ def test_several_meshes_in_one_solve_come_back_branch_by_branch(hops, mesh3, sol
     for name in OUTPUTS:
         assert sorted(r.outputs[name]) == [(0, 0), (0, 1)]
     # one mesh per branch, options matched by Grasshopper's longest-list rule
-    r = hops.solve({"Mesh": {(0, 0): [mesh3[2]], (0, 1): [m2]}, **FAST})
+    r = hops.solve({"Mesh": {(0, 0): [mesh3[2]], (0, 1): [m2]}, **MOVING})
     assert r.status == 200
     assert r.outputs["Counts"][(0, 1)] == single2.values("Counts")
+    assert r.outputs["Labels"][(0, 0)] == solved.values("Labels")
 
 
 def test_identical_solve_is_answered_from_the_cache(hops, client):
@@ -263,14 +286,15 @@ def test_identical_solve_is_answered_from_the_cache(hops, client):
     assert t2 - t1 < max(0.5, (t1 - t0) / 2)
 
 
-def test_fixed_points_are_accepted(hops):
-    V, F = grid_mesh(3)
-    pts = [rhino3dm.Point3d(*V[5]), rhino3dm.Point3d(*V[6])]
-    r = hops.solve({"Mesh": rhino_mesh(V, F), "Fixed": pts, **FAST})
+def test_fixed_points_are_accepted(hops, mesh3):
+    V, F, mesh = mesh3
+    pts = [rhino3dm.Point3d(*V[20]), rhino3dm.Point3d(*V[30])]     # two inner vertices
+    r = hops.solve({"Mesh": mesh, "Fixed": pts, **MOVING})
     assert r.status == 200, r.errors
-    out = r.single("Mesh").Vertices.ToPoint3dArray()
-    for i in (5, 6):
-        assert np.allclose([out[i].X, out[i].Y, out[i].Z], V[i], atol=1e-9)
+    X, _ = mesh_arrays(r.single("Mesh"))
+    assert np.array_equal(X[[20, 30]], V[[20, 30]])
+    free = mesh_arrays(hops.solve({"Mesh": mesh, **MOVING}).single("Mesh"))[0]
+    assert np.abs(free[[20, 30]] - V[[20, 30]]).min() > 1e-3 * diagonal(V)  # they would move
 
 
 def test_a_solve_over_budget_returns_the_best_so_far_with_a_warning():
@@ -373,7 +397,7 @@ def test_bad_input_gets_a_json_error_naming_the_problem(hops, client, case):
 def test_one_bad_mesh_among_several_fails_only_its_branch(hops):
     V, F = grid_mesh(2)
     flat = _mesh_from([(0, 0, 0), (1, 0, 0), (2, 0, 0)], [(0, 1, 2)])
-    r = hops.solve({"Mesh": [rhino_mesh(V, F), flat], **FAST})
+    r = hops.solve({"Mesh": [rhino_mesh(V, F), flat], **MOVING})
     assert r.status == 422
     assert len(r.outputs["Labels"][(0, 0)]) == len(F) and r.outputs["Labels"][(0, 1)] == []
     assert any("mesh 1" in e and "zero area" in e for e in r.errors)
