@@ -165,14 +165,28 @@ class Response:
 
 
 class HopsEmulator:
-    """One Hops component pointed at ``url``."""
+    """One Hops component pointed at ``url``.  ``api_key``: Hops' *API key* setting, sent as
+    ``RhinoComputeKey`` on the solve POSTs only (``Solve`` adds it to a new HttpClient, RD:463-464);
+    the GETs of the component URL go through the shared client without it (RD:105-121, 244-250),
+    as does the function manager's ``GET /`` (HC:568)."""
 
-    def __init__(self, transport: Transport, url: str):
+    def __init__(self, transport: Transport, url: str, api_key: Optional[str] = None):
         self.transport = transport
         self.url = url
+        self.api_key = api_key
         self.description: Optional[Description] = None
 
-    # -- GetPathType + GetRemoteDescription
+    def function_list(self) -> list:
+        """The function manager's ``GET /`` (HopsComponent.GenerateFunctionPathMenu): a JSON array
+        of components, fetched without the API key."""
+        root = "http://" + urlparse(self.url).netloc + "/"
+        status, ctype, body = self.transport("GET", root, None, {})
+        d = _parse_json(body, "function list")
+        if status != 200 or not isinstance(d, list):
+            raise HopsFailure(f"GET /: status {status}, the function manager lists nothing")
+        return d
+
+    # -- GetPathType + GetRemoteDescription (both GETs without the API key)
     def connect(self) -> Description:
         status, ctype, body = self.transport("GET", self.url, None, {})
         if "json" not in ctype.split(";")[0]:
@@ -251,8 +265,10 @@ class HopsEmulator:
 
     def post(self, body: Any, raw: Optional[bytes] = None) -> Response:
         data = raw if raw is not None else json.dumps(body, separators=(",", ":")).encode("utf-8")
-        status, ctype, resp = self.transport(
-            "POST", self.solve_url(), data, {"Content-Type": "application/json; charset=utf-8"})
+        headers = {"Content-Type": "application/json; charset=utf-8"}
+        if self.api_key:   # if (!String.IsNullOrEmpty(HopsAppSettings.APIKey)) ...
+            headers["RhinoComputeKey"] = self.api_key
+        status, ctype, resp = self.transport("POST", self.solve_url(), data, headers)
         return self.decode_response(status, resp)
 
     def solve(self, inputs: dict, **kw) -> Response:

@@ -83,31 +83,51 @@ def test_compute_rhino3d_with_the_api_key_solves(compute):
     assert len(res["labels"]) == len(F)
 
 
-def test_hops_requests_with_and_without_the_key(keyed):
-    def transport(key):
-        send = http_transport()
-        return lambda m, u, b, h: send(m, u, b, {**h, **({"RhinoComputeKey": key} if key else {})})
+def test_hops_reads_the_description_without_the_key_and_solves_with_it(keyed):
+    """Hops sends its GETs (the component URL twice, the function manager's ``GET /``) without
+    ``RhinoComputeKey`` and only its solve POSTs with it: the descriptions are open, the solves
+    are not."""
     inputs = {"Mesh": rhino_mesh(V, F), "Tolerance": 1.0, "MaxClasses": 4}
-    # without the key Hops cannot even read the component description; the answer is JSON
-    st, hd, body = _raw(keyed, "GET", "/discretize")
-    assert st == 401 and body["error"]["code"] == "missing_api_key"
-    assert hd.get("www-authenticate", "").startswith("RhinoComputeKey")
-    h = HopsEmulator(transport(KEY), keyed.url + "/discretize")
-    h.connect()
+    h = HopsEmulator(http_transport(), keyed.url + "/discretize", api_key=KEY)
+    assert [c["Uri"] for c in h.function_list()] == ["/discretize", "/discretize_polylines"]
+    d = h.connect()                              # GET, GET: no key, and the inputs are built
+    assert d.input_names[0] == "Mesh" and d.raw["Errors"] == []
+    for method in ("GET", "HEAD", "OPTIONS"):
+        for path in ("/", "/discretize", "/discretize_polylines", "/discretize/"):
+            c = http.client.HTTPConnection("127.0.0.1", keyed.port, timeout=30)
+            try:
+                c.request(method, path)
+                r = c.getresponse()
+                r.read()
+            finally:
+                c.close()
+            assert r.status == 200, (method, path, r.status)
     body = h.build_request(inputs)
     r = h.post(body)
     assert r.status == 200 and r.errors == [] and len(r.values("Labels")) == len(F)
     for key in (None, "wrong"):
-        h.transport = transport(key)
+        h.api_key = key
         r = h.post(body)
         assert r.status == 401 and r.body["values"] == [] and "API key" in r.errors[0]
-        # the component description too: shaped so that Hops shows the message
-        st, _, raw = h.transport("GET", keyed.url + "/discretize", None, {})
-        d = json.loads(raw)
-        assert st == 401 and d["Inputs"] == [] and "API key" in d["Errors"][0]
+        assert not r.cacheable
+    # every other route keeps the key: the POSTs of compute_rhino3d and REST, /api/*, /version
+    for method, path, payload in (("POST", "/grasshopper", {}), ("POST", "/equiclass/discretize", []),
+                                  ("POST", "/api/v1/discretize", {}), ("POST", "/api/v1/jobs", {}),
+                                  ("GET", "/api/v1/jobs", None), ("GET", "/api/v1/openapi.json", None),
+                                  ("GET", "/version", None), ("POST", "/discretize", {})):
+        st, hd, out = _raw(keyed, method, path, payload)
+        assert st == 401 and "API key" in json.dumps(out), (method, path, st, out)
+        assert hd.get("www-authenticate", "").startswith("RhinoComputeKey")
     # /health stays open (monitoring), and says nothing secret
     st, _, body = _raw(keyed, "GET", "/health")
     assert st == 200 and body["status"] == "ok" and KEY not in json.dumps(body)
+    # and the OpenAPI document says which routes are open
+    st, _, doc = _raw(keyed, "GET", "/api/v1/openapi.json", headers={"RhinoComputeKey": KEY})
+    open_ops = {p for p, ops in doc["paths"].items() for op in ops.values()
+                if op.get("security") == [] and "401" not in op["responses"]}
+    assert st == 200 and open_ops == {"/", "/{name}", "/health"}
+    assert doc["paths"]["/{name}"]["get"]["parameters"][0]["schema"]["enum"] == \
+        ["discretize", "discretize_polylines"]
 
 
 def test_a_foreign_origin_gets_a_json_403_even_with_the_key(keyed):
@@ -172,6 +192,31 @@ def test_serve_refuses_an_unreadable_or_empty_key_file(tmp_path):
     assert r.returncode == 2 and "is empty" in r.stderr
 
 
+def _read_until(proc, done, timeout: float = 60.0) -> str:
+    """The subprocess's output until ``done(text so far)`` holds; fails at the deadline or when
+    the output ends first (a reader thread, so that no read blocks past the deadline)."""
+    import queue
+    import threading
+    q: queue.Queue = queue.Queue()
+
+    def pump():
+        for line in proc.stdout:
+            q.put(line)
+        q.put(None)   # end of file
+    threading.Thread(target=pump, daemon=True).start()
+    text, deadline = "", time.monotonic() + timeout
+    while not done(text):
+        left = deadline - time.monotonic()
+        assert left > 0, f"no expected output within {timeout:g} s:\n{text}"
+        try:
+            line = q.get(timeout=left)
+        except queue.Empty:
+            continue
+        assert line is not None, f"the output ended (exit code {proc.poll()}):\n{text}"
+        text += line
+    return text
+
+
 @pytest.mark.parametrize("how", ["file", "env"])
 def test_serve_with_a_key_requires_it(tmp_path, how):
     args, env = ["--port", "0", "--threads", "2", "--workers", "1"], {}
@@ -185,23 +230,18 @@ def test_serve_with_a_key_requires_it(tmp_path, how):
     proc = subprocess.Popen([sys.executable, "-m", "equiclass", "serve", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=e)
     try:
-        lines, url = [], None
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and url is None:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            lines.append(line)
-            m = re.search(r"(http://127\.0\.0\.1:\d+)/discretize", line)
-            url = m.group(1) if m else None
-        assert url, "".join(lines)
-        while not any("API key is required" in x for x in lines):
-            lines.append(proc.stdout.readline())
+        lines = _read_until(proc, lambda text: re.search(
+            r"(http://127\.0\.0\.1:\d+)/discretize", text) and "API key is required" in text)
+        url = re.search(r"(http://127\.0\.0\.1:\d+)/discretize", lines).group(1)
         send = http_transport()
-        st, ctype, body = send("GET", url + "/discretize", None, {})
+        st, ctype, body = send("GET", url + "/discretize", None, {})   # as Hops: no key
+        assert st == 200 and ctype.startswith("application/json") and json.loads(body)["Inputs"]
+        solve = json.dumps({"pointer": "discretize", "values": []}).encode()
+        st, ctype, body = send("POST", url + "/solve", solve, {})
         assert st == 401 and ctype.startswith("application/json")
-        st, _, body = send("GET", url + "/discretize", None, {"RhinoComputeKey": KEY})
-        assert st == 200 and json.loads(body)["Inputs"]
+        assert "API key" in json.loads(body)["errors"][0]
+        st, _, body = send("POST", url + "/solve", solve, {"RhinoComputeKey": KEY})
+        assert st == 400 and "no mesh" in json.loads(body)["errors"][0]   # past the key check
     finally:
         proc.terminate()
         try:

@@ -13,8 +13,10 @@ method, 413 request or mesh too large, 422 a mesh or option value the engine ref
 full, 503 every solver busy and the waiting queue full (with ``Retry-After``) or a solver process
 that died mid-solve, 500 a bug (logged with its traceback; the server keeps serving).
 
-Who may call: with ``EQUICLASS_API_KEY`` set, every route but ``/health`` needs the key in the
-``RhinoComputeKey`` header (what Hops and compute_rhino3d send), compared in constant time.  A
+Who may call: with ``EQUICLASS_API_KEY`` set, every POST, ``/version`` and ``/api/*`` need the key
+in the ``RhinoComputeKey`` header (what Hops and compute_rhino3d send), compared in constant time;
+``/health`` and the component descriptions (GET, HEAD or OPTIONS of ``/`` and ``/<component>``, which
+Hops fetches without its key) need none.  A
 request with an ``Origin`` header (a web page) is refused unless that origin is allowed, and one
 whose ``Host`` is not an allowed name (a DNS-rebinding page) too.
 """
@@ -214,6 +216,13 @@ def create_app(config: Optional[Mapping[str, Any]] = None) -> Flask:
             resp.headers["WWW-Authenticate"] = 'RhinoComputeKey realm="equiclass"'
         return resp
 
+    def _describes_components() -> bool:
+        """GET/HEAD/OPTIONS of ``/`` or ``/<component>``: a component description, which Hops
+        fetches without its API key (only its POSTs carry ``RhinoComputeKey``), so it needs none."""
+        rule = request.url_rule
+        return request.method in ("GET", "HEAD", "OPTIONS") and rule is not None \
+            and rule.endpoint in ("component_list", "component")
+
     @app.before_request
     def check_caller():
         origin = request.headers.get("Origin")
@@ -230,7 +239,7 @@ def create_app(config: Optional[Mapping[str, Any]] = None) -> Flask:
                                f"the Host {request.host[:100]!r} is not a name of this server "
                                f"(accepted: {', '.join(sorted(allowed_hosts))}); connect to "
                                "http://127.0.0.1:PORT, or start the server with --allow-host NAME")
-        if api_key is not None and request.path != "/health":
+        if api_key is not None and request.path != "/health" and not _describes_components():
             given = request.headers.get("RhinoComputeKey")
             if not given:
                 return _refuse(401, "missing_api_key",

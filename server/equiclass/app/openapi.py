@@ -4,6 +4,7 @@ from __future__ import annotations
 from typing import Optional
 
 from ..core.options import options_schema_json
+from .hops import COMPONENTS
 
 _NUM = {"type": "number"}
 _INT = {"type": "integer"}
@@ -158,7 +159,7 @@ def openapi_document(server_url: Optional[str] = None) -> dict:
             "summary": "Hops component description (paste http://HOST:PORT/discretize into Hops)",
             "operationId": "describeComponent",
             "parameters": [{"name": "name", "in": "path", "required": True,
-                            "schema": {"type": "string", "enum": ["discretize"]}}],
+                            "schema": {"type": "string", "enum": sorted(COMPONENTS)}}],
             "responses": {"200": _json("ComponentDescription", "the component's inputs and outputs"),
                           **_errors(404)}}},
         "/solve": {"post": {
@@ -230,16 +231,18 @@ def openapi_document(server_url: Optional[str] = None) -> dict:
         "security": [{}, {"RhinoComputeKey": []}],
     }
     solving = ("/solve", "/grasshopper", "/equiclass/discretize", "/api/v1/discretize")
+    # no key for /health and the component descriptions (Hops reads them without its key)
+    open_paths = ("/health", "/", "/{name}")
     for path, ops in paths.items():
         for op in ops.values():
             hops_route = path in ("/solve", "/grasshopper")
-            extra = (401, 403) if path != "/health" else (403,)
+            extra = (401, 403) if path not in open_paths else (403,)
             if path in solving:
                 extra += (503,)
             more = _hops_errors(*extra) if hops_route else _errors(*extra)
             for code, resp in more.items():
                 op["responses"].setdefault(code, resp)
-        if path == "/health":
+        if path in open_paths:
             ops["get"]["security"] = []
     if server_url:
         doc["servers"] = [{"url": server_url}]
