@@ -77,7 +77,10 @@ def ask_server(doc, url, prompt="equiclass server address"):
         gs.SetDefaultString(url)
         gs.AcceptNothing(True)
         res = gs.Get()
-        if res == GetResult.Nothing:
+        # SetDefaultString: Enter returns GetResult.String with GotDefault() true (RhinoCommon,
+        # GetBaseClass.SetDefaultString), not GetResult.Nothing.  Enter keeps the address where it
+        # came from: only an address typed is remembered as the Server option.
+        if res == GetResult.Nothing or (res == GetResult.String and gs.GotDefault()):
             return url
         if res != GetResult.String:
             return None

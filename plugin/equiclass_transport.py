@@ -34,7 +34,7 @@ START_HINT = ("Start it in a terminal with:  equiclass serve   "
 #: The route compute_rhino3d's ``ComputeFetch("equiclass/discretize", [mesh, options])`` posts to.
 FETCH_PATH = "/equiclass/discretize"
 #: Options the command may send (the server's option names; it checks the values).
-OPTIONS = ("tolerance", "tolerance_abs", "classes", "max_classes", "oriented", "fixed",
+OPTIONS = ("tolerance", "tolerance_abs", "classes", "max_classes", "oriented", "polygons", "fixed",
            "max_deviation", "max_deviation_abs", "time_limit")
 
 
@@ -666,11 +666,62 @@ def _g12(x):
 
 def triangle_area(points):
     """Area of the triangle of an outline's first three corners."""
-    p = [tuple(float(c) for c in q) + (0.0,) * (3 - len(q)) for q in list(points)[:3]]
-    u = [p[1][j] - p[0][j] for j in range(3)]
-    v = [p[2][j] - p[0][j] for j in range(3)]
-    cx = (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
-    return 0.5 * math.sqrt(sum(c * c for c in cx))
+    return polygon_area(list(points)[:3])
+
+
+def outline_corners(points):
+    """The corners of an outline: its points as (x, y, z), without the closing point that repeats
+    the first (an outline of a triangle has 4 points, of a quad 5)."""
+    p = [tuple(float(c) for c in q) + (0.0,) * (3 - len(q)) for q in points]
+    if len(p) > 3 and p[0] == p[-1]:
+        p = p[:-1]
+    return p
+
+
+def _cross(u, v):
+    return (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
+
+
+def _newell(p):
+    """Twice the area vector of the polygon ``p`` (Newell's method): its normal times twice its area,
+    for any simple planar polygon, convex or not."""
+    n = [0.0, 0.0, 0.0]
+    for k in range(len(p)):
+        a, b = p[k], p[(k + 1) % len(p)]
+        n[0] += (a[1] - b[1]) * (a[2] + b[2])
+        n[1] += (a[2] - b[2]) * (a[0] + b[0])
+        n[2] += (a[0] - b[0]) * (a[1] + b[1])
+    return n
+
+
+def polygon_area(points):
+    """Area of the polygon through ``points`` (an outline, closed or not) in its plane."""
+    p = outline_corners(points)
+    if len(p) < 3:
+        return 0.0
+    return 0.5 * math.sqrt(sum(c * c for c in _newell(p)))
+
+
+def polygon_centroid(points):
+    """The area centroid of the polygon through ``points`` in its plane (the corners' mean for a
+    degenerate polygon): the triangles of a fan from the first corner, weighted by their areas
+    signed along the polygon's normal, so a concave polygon's centroid is right too."""
+    p = outline_corners(points)
+    mean = tuple(sum(q[j] for q in p) / float(len(p)) for j in range(3))
+    n = _newell(p)
+    if len(p) < 3 or sum(c * c for c in n) == 0.0:
+        return mean
+    total, acc = 0.0, [0.0, 0.0, 0.0]
+    for k in range(1, len(p) - 1):
+        a, b, c = p[0], p[k], p[k + 1]
+        w = sum(x * y for x, y in zip(_cross([b[j] - a[j] for j in range(3)],
+                                              [c[j] - a[j] for j in range(3)]), n))
+        total += w
+        for j in range(3):
+            acc[j] += w * (a[j] + b[j] + c[j]) / 3.0
+    if total == 0.0:
+        return mean
+    return tuple(x / total for x in acc)
 
 
 # The user strings below are those of the .3dm files ``equiclass discretize model.3dm`` writes, so a
@@ -697,23 +748,26 @@ def class_mesh_user_strings(i, result, faces):
 
 
 def outline_user_strings(i, result):
-    """On the outline of class ``i``: its name, quantity, mirrored count, edge lengths and area."""
+    """On the outline of class ``i``: its name, quantity, mirrored count, edge lengths and area (of
+    the whole polygon), and for polygon panels its number of ``sides``, as the .3dm writer writes
+    them (``equiclass.io.model3dm``)."""
     c = result.classes[i]
     pts = result.outline_points[i]
     lengths = c.get("edge_lengths") or edge_lengths(pts)
     out = {"class": class_name(i), "quantity": str(int(result.counts[i])),
            "mirrored": str(result.mirrored(i)),
            "edge_lengths": json.dumps([_g12(x) for x in lengths]),
-           "area": repr(_g12(triangle_area(pts)))}
+           "area": repr(_g12(polygon_area(pts)))}
+    if c.get("sides") is not None:  # a polygon result (Polygons=Yes): every class has its sides
+        out["sides"] = str(int(c["sides"]))
     if c.get("custom"):
         out["custom"] = "true"
     return out
 
 
 def label_point(result, i):
-    """Where the label of outline ``i`` goes: the centroid of its triangle."""
-    p = result.outline_points[i][:3]
-    return tuple(sum(q[j] for q in p) / 3.0 for j in range(3))
+    """Where the label of outline ``i`` goes: the centroid of its polygon (triangle, quad, ...)."""
+    return polygon_centroid(result.outline_points[i])
 
 
 UNIT_ABBREVIATIONS = {"millimeters": "mm", "centimeters": "cm", "meters": "m", "kilometers": "km",

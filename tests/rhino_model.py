@@ -10,13 +10,28 @@ cannot be deleted; layer paths compare without regard to case.  Geometry crosses
 rhino3dm, as RhinoCommon's ``ToJSON``/``FromJSON`` would.  Passing here shows the command's own logic
 works against this model; it does not show that Rhino behaves like the model.
 
+The pages each behaviour follows (RhinoCommon API reference, developer.rhino3d.com/api/rhinocommon):
+
+- ``GetBaseClass.SetDefaultString`` / ``SetDefaultNumber``: "If the user presses ENTER to accept the
+  default string, GetResult.String is returned and RhinoGet.GotDefault() will return true" (Number
+  for a default number); ``GetBaseClass.GotDefault``.  Enter gives ``GetResult.Nothing`` only on a
+  get with no default (``AcceptNothing``).
+- ``ObjectTable.FindByUserString(key, value, caseSensitive, searchGeometry, searchAttributes,
+  filter)``: key and value are "search patterns ... supported wildcards are: ? = any single
+  character, * = any sequence of characters" -- nothing else is special (no ``[...]`` sets).
+- ``Mesh.ClosestPoint(Point3d)``: "Gets the point on the mesh that is closest to a given test
+  point" -- on a face, not the nearest vertex.
+- ``MeshFaceList.ConvertQuadsToTriangles`` and ``MeshFace``: a quad face keeps its four indices
+  (``IsQuad``) until converted; opennurbs splits each quad along its shorter diagonal (0-2 on a
+  tie), which rhino3dm 8 (the same opennurbs) shows: ``tests/test_plugin_command.py`` checks the
+  model against it.
+
 ``install(answers)`` puts fake ``Rhino`` and ``System`` modules in ``sys.modules``; ``answers`` is the
 list of what the user types, in order: ``("objects", [obj, ...])`` for a selection, ``("number", x)``,
 ``("string", s)``, ``("option", "Name")``, ``("enter",)`` or ``("escape",)``.
 """
 from __future__ import annotations
 
-import fnmatch
 import json
 import sys
 import types
@@ -129,10 +144,15 @@ class _Faces:
     def QuadCount(self):
         return sum(1 for f in self.m.faces if len(f) == 4)
 
+    @property
+    def TriangleCount(self):
+        return sum(1 for f in self.m.faces if len(f) == 3)
+
     def ConvertQuadsToTriangles(self):
+        """Each quad split along its shorter diagonal, 0-2 on a tie (what opennurbs does)."""
         out = []
         for f in self.m.faces:
-            out += [f] if len(f) == 3 else [(f[0], f[1], f[2]), (f[0], f[2], f[3])]
+            out += [f] if len(f) == 3 else list(split_quad(self.m.vertices, f))
         self.m.faces = out
         return True
 
@@ -146,6 +166,78 @@ class _Faces:
             self.m.vertices = [self.m.vertices[v] for v in used]
             self.m.faces = [tuple(new[v] for v in f) for f in self.m.faces]
         return len(drop)
+
+
+def _d2(p, q):
+    return sum((a - b) ** 2 for a, b in zip(p, q))
+
+
+def split_quad(vertices, f):
+    """The two triangles opennurbs makes of quad ``f``: along 1-3 when it is shorter than 0-2."""
+    a, b, c, d = f
+    if _d2(vertices[b], vertices[d]) < _d2(vertices[a], vertices[c]):
+        return (a, b, d), (b, c, d)
+    return (a, b, c), (a, c, d)
+
+
+def _sub(p, q):
+    return (p[0] - q[0], p[1] - q[1], p[2] - q[2])
+
+
+def _dot(p, q):
+    return p[0] * q[0] + p[1] * q[1] + p[2] * q[2]
+
+
+def closest_on_triangle(p, a, b, c):
+    """The point of triangle abc nearest to p (Ericson, Real-Time Collision Detection, 5.1.5)."""
+    ab, ac, ap = _sub(b, a), _sub(c, a), _sub(p, a)
+    d1, d2 = _dot(ab, ap), _dot(ac, ap)
+    if d1 <= 0 and d2 <= 0:
+        return a
+    bp = _sub(p, b)
+    d3, d4 = _dot(ab, bp), _dot(ac, bp)
+    if d3 >= 0 and d4 <= d3:
+        return b
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0 and d1 >= 0 and d3 <= 0:
+        t = d1 / (d1 - d3)
+        return tuple(a[k] + t * ab[k] for k in range(3))
+    cp = _sub(p, c)
+    d5, d6 = _dot(ab, cp), _dot(ac, cp)
+    if d6 >= 0 and d5 <= d6:
+        return c
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0 and d2 >= 0 and d6 <= 0:
+        t = d2 / (d2 - d6)
+        return tuple(a[k] + t * ac[k] for k in range(3))
+    va = d3 * d6 - d5 * d4
+    if va <= 0 and (d4 - d3) >= 0 and (d5 - d6) >= 0:
+        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        return tuple(b[k] + t * (c[k] - b[k]) for k in range(3))
+    denom = 1.0 / (va + vb + vc)
+    v, w = vb * denom, vc * denom
+    return tuple(a[k] + ab[k] * v + ac[k] * w for k in range(3))
+
+
+def wildcard_match(pattern, text, case_sensitive):
+    """FindByUserString's patterns: ``?`` one character, ``*`` any run of them, everything else
+    (``[``, ``]`` included) only itself."""
+    if not case_sensitive:
+        pattern, text = pattern.lower(), text.lower()
+    p, t, star, mark = 0, 0, -1, 0
+    while t < len(text):
+        if p < len(pattern) and (pattern[p] == "?" or pattern[p] == text[t]):
+            p, t = p + 1, t + 1
+        elif p < len(pattern) and pattern[p] == "*":
+            star, mark, p = p, t, p + 1
+        elif star >= 0:
+            p, mark = star + 1, mark + 1
+            t = mark
+        else:
+            return False
+    while p < len(pattern) and pattern[p] == "*":
+        p += 1
+    return p == len(pattern)
 
 
 class _Normals:
@@ -187,8 +279,16 @@ class Mesh(GeometryBase):
         d = sum((max(c) - min(c)) ** 2 for c in xs) ** 0.5
         return types.SimpleNamespace(Diagonal=types.SimpleNamespace(Length=d))
 
-    def ClosestPoint(self, p):  # nearest vertex: enough for the support points
-        return min((Point3d(*v) for v in self.vertices), key=lambda q: q.DistanceTo(p))
+    def ClosestPoint(self, p):
+        """The point on the mesh's faces nearest to ``p`` (a quad as opennurbs' two triangles)."""
+        q = (p.X, p.Y, p.Z)
+        best = None
+        for f in self.faces:
+            for tri in ([f] if len(f) == 3 else split_quad(self.vertices, f)):
+                c = closest_on_triangle(q, *(self.vertices[i] for i in tri))
+                if best is None or _d2(c, q) < _d2(best, q):
+                    best = c
+        return Point3d(*best)
 
 
 class Curve(GeometryBase):
@@ -215,8 +315,11 @@ class TextDot(GeometryBase):
 def from_json(text):
     g = rhino3dm.CommonObject.Decode(json.loads(text))
     if isinstance(g, rhino3dm.Mesh):
-        m = Mesh([(p.X, p.Y, p.Z) for p in g.Vertices.ToPoint3dArray()],
-                 [tuple(g.Faces[i])[:3] for i in range(len(g.Faces))])
+        faces = []
+        for i in range(len(g.Faces)):  # rhino3dm writes a triangle as (a, b, c, c)
+            f = tuple(g.Faces[i])
+            faces.append(f[:3] if len(f) == 3 or f[2] == f[3] else f[:4])
+        m = Mesh([(p.X, p.Y, p.Z) for p in g.Vertices.ToPoint3dArray()], faces)
     elif isinstance(g, rhino3dm.PolylineCurve):
         m = PolylineCurve([Point3d(g.Point(k).X, g.Point(k).Y, g.Point(k).Z) for k in range(g.PointCount)])
     else:
@@ -370,7 +473,8 @@ class ObjectTable:
         return s.LayerIndexFilter < 0 or obj.Attributes.LayerIndex == s.LayerIndexFilter
 
     def FindByUserString(self, key, value, case_sensitive, geometry, attributes, settings):
-        match = fnmatch.fnmatchcase if case_sensitive else fnmatch.fnmatch
+        def match(text, pattern):
+            return wildcard_match(pattern, text, case_sensitive)
         found = []
         for obj in self.objects:
             if not self._passes(obj, settings):
@@ -445,24 +549,30 @@ class _Get:
         self.options = []
         self.prompt = ""
         self._number = self._string = self._option = None
+        self._default = None       # ("number", x) or ("string", s): what Enter returns
+        self._got_default = False
+        self.accept_nothing = False
 
     def SetCommandPrompt(self, p):
         self.prompt = p
 
     def AcceptNothing(self, on):
-        pass
+        self.accept_nothing = bool(on)
 
     def SetLowerLimit(self, *a):
         pass
 
     def SetDefaultNumber(self, x):
-        pass
+        self._default = ("number", x)
 
     def SetDefaultInteger(self, x):
-        pass
+        self._default = ("number", int(x))
 
     def SetDefaultString(self, s):
-        pass
+        self._default = ("string", str(s))
+
+    def GotDefault(self):
+        return self._got_default
 
     def _add(self, name, option=None):
         self.options.append((name, option))
@@ -486,6 +596,11 @@ class _Get:
     def Get(self):
         answer = USER.next(self.prompt)
         kind = answer[0]
+        self._got_default = False
+        if kind == "enter" and self._default is not None:  # SetDefault*: Enter returns the default
+            self._got_default = True
+            answer = self._default
+            kind = answer[0]
         if kind == "number":
             self._number = answer[1]
             return GetResult.Number

@@ -195,3 +195,130 @@ def test_labels_and_nesting_can_be_left_out(server, monkeypatch):
     assert result == "success", user.lines
     assert "membrane::labels" not in doc.layer_paths() and "membrane::nesting" not in doc.layer_paths()
     assert doc.Strings.GetValue("equiclass", "labels") == "False"
+
+
+def test_enter_on_the_address_prompt_tries_again_without_saving_the_address(server, monkeypatch):
+    """RhinoCommon answers Enter on a GetString with a default as GetResult.String (GotDefault true):
+    "press Enter to try again" must not save the address as the document's Server option, which
+    would override EQUICLASS_URL from then on."""
+    dead = f"http://127.0.0.1:{free_port()}"
+    monkeypatch.setenv("EQUICLASS_URL", dead)
+    doc = rm.Doc()
+    doc.Objects.add_mesh_object(grid(), "roof")
+    result, user = run(doc, [("enter",), ("escape",)])
+    assert result == "cancel"
+    assert sum("not running" in line for line in user.lines) == 2  # tried twice
+    assert doc.Strings.GetValue("equiclass", "server") is None
+    # the environment variable still decides: pointed at the running server, the command finds it
+    monkeypatch.setenv("EQUICLASS_URL", server)
+    obj = doc.Objects.add_mesh_object(grid(), "roof2")
+    result, user = run(doc, solve_answers(obj))
+    assert result == "success", user.lines
+
+
+def test_the_model_answers_enter_as_rhinocommon_does():
+    """GetBaseClass.SetDefaultString / SetDefaultNumber: Enter returns the default as a String /
+    Number result with GotDefault() true; without a default, Nothing."""
+    rm.install(rm.Doc(), [("enter",), ("enter",), ("enter",), ("string", "x")])
+    gs = rm._Get()
+    gs.SetDefaultString("http://127.0.0.1:8750")
+    gs.AcceptNothing(True)
+    assert gs.Get() == rm.GetResult.String and gs.GotDefault()
+    assert gs.StringResult() == "http://127.0.0.1:8750"
+    gn = rm._Get()
+    gn.SetDefaultNumber(0.05)
+    assert gn.Get() == rm.GetResult.Number and gn.GotDefault() and gn.Number() == 0.05
+    plain = rm._Get()
+    plain.AcceptNothing(True)
+    assert plain.Get() == rm.GetResult.Nothing and not plain.GotDefault()
+    assert gs.Get() == rm.GetResult.String and not gs.GotDefault()
+
+
+def test_the_model_splits_quads_as_opennurbs_does():
+    """rhino3dm 8 is opennurbs: each quad is split along its shorter diagonal (0-2 on a tie), as
+    ConvertQuadsToTriangles does in Rhino; the model must do the same, and keep 4 indices per quad
+    until then (a quad coming back from the server stays a quad)."""
+    import rhino3dm
+    import random
+    rnd = random.Random(5)
+    for _ in range(40):
+        pts = [(0.0, 0.0, 0.0), (rnd.uniform(0.5, 3), rnd.uniform(-0.5, 0.5), rnd.uniform(-1, 1)),
+               (rnd.uniform(0.5, 3), rnd.uniform(0.5, 3), rnd.uniform(-1, 1)),
+               (rnd.uniform(-0.5, 0.5), rnd.uniform(0.5, 3), rnd.uniform(-1, 1))]
+        for quad in ([pts], [[(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)]])[rnd.random() < 0.1]:
+            real = rhino3dm.Mesh()
+            for p in quad:
+                real.Vertices.AddPoint3d(*p)
+            real.Faces.AddFace(0, 1, 2, 3)
+            model = rm.from_json(json.dumps(real.Encode()))
+            assert model.faces == [(0, 1, 2, 3)] and model.Faces.QuadCount == 1
+            real.Faces.ConvertQuadsToTriangles()
+            model.Faces.ConvertQuadsToTriangles()
+            assert [tuple(real.Faces[i])[:3] for i in range(len(real.Faces))] == model.faces
+
+
+def test_the_model_finds_the_closest_point_on_the_surface_and_matches_wildcards_only():
+    m = rm.Mesh([(0, 0, 0), (10, 0, 0), (10, 10, 0), (0, 10, 0)], [(0, 1, 2, 3)])
+    p = m.ClosestPoint(rm.Point3d(4, 5, 2))   # above the middle of the face, far from any vertex
+    assert (p.X, p.Y, p.Z) == pytest.approx((4, 5, 0))
+    q = m.ClosestPoint(rm.Point3d(12, 5, 0))  # beside an edge
+    assert (q.X, q.Y, q.Z) == pytest.approx((10, 5, 0))
+    match = rm.wildcard_match
+    assert match("equiclass.*", "equiclass.source", True) and match("C0?", "C07", True)
+    assert not match("C0?", "C070", True) and match("*", "", True)
+    assert match("EQUICLASS.*", "equiclass.x", False) and not match("EQUICLASS.*", "equiclass.x", True)
+    assert not match("[ab]", "a", True) and match("[ab]", "[ab]", True)  # no fnmatch sets
+
+
+def quad_grid(nx=4, ny=3, w=2000.0, h=1000.0, radius=4000.0):
+    """2:1 rectangles on a cylinder (every quad planar), as a quad mesh."""
+    import math
+    vertices = []
+    for j in range(ny + 1):
+        for i in range(nx + 1):
+            t = (i * w / nx) / radius
+            vertices.append((radius * math.sin(t), j * h / ny, radius * (math.cos(t) - 1.0)))
+    faces = [(j * (nx + 1) + i, j * (nx + 1) + i + 1, (j + 1) * (nx + 1) + i + 1, (j + 1) * (nx + 1) + i)
+             for j in range(ny) for i in range(nx)]
+    return rm.Mesh(vertices, faces)
+
+
+def test_a_quad_mesh_with_polygons_yes_bakes_quad_panels(server, monkeypatch):
+    """Polygons=Yes keeps the quads: the panels and class meshes come back as quads (4 indices), the
+    outlines are closed 4-corner polylines with the rectangle's whole area and ``sides`` = 4, the
+    label at its centre; the option is remembered."""
+    monkeypatch.setenv("EQUICLASS_URL", server)
+    doc = rm.Doc()
+    obj = doc.Objects.add_mesh_object(quad_grid(), "facade")
+    result, user = run(doc, [("objects", [obj]), ("option", "Polygons", True), ("number", 0.5),
+                             ("number", 1), ("enter",)])
+    assert result == "success", user.lines
+    assert not any("split the quads" in line for line in user.lines)
+    (panels,) = doc.on("facade::panels")
+    assert panels.Geometry.faces and all(len(f) == 4 for f in panels.Geometry.faces)
+    assert len(panels.Geometry.faces) == 12
+    labels = json.loads(panels.Geometry.GetUserString("equiclass.labels"))
+    assert len(labels) == 12
+    for path in [p for p in doc.layer_paths() if p.startswith("facade::classes::")]:
+        for o in doc.on(path):
+            assert all(len(f) == 4 for f in o.Geometry.faces)
+    outlines = [o for o in doc.on("facade::outlines") if isinstance(o.Geometry, rm.PolylineCurve)]
+    dots = [o for o in doc.on("facade::outlines") if isinstance(o.Geometry, rm.TextDot)]
+    assert outlines and len(outlines) == len(dots)
+    for o, dot in zip(outlines, dots):
+        pts = [(p.X, p.Y, p.Z) for p in o.Geometry.points]
+        assert len(pts) == 5 and pts[0] == pts[-1]
+        assert o.Attributes.GetUserString("sides") == "4"
+        assert float(o.Attributes.GetUserString("area")) == pytest.approx(2000.0 * 1000.0 / 12, rel=0.02)
+        mid = [sum(p[k] for p in pts[:4]) / 4 for k in range(3)]  # a rectangle's centre
+        d = dot.Geometry.Point
+        assert (d.X, d.Y, d.Z) == pytest.approx(tuple(mid), abs=1e-6)
+    assert doc.Strings.GetValue("equiclass", "polygons") == "True"
+    # Polygons=No on the same quads: split along the shorter diagonals, as Rhino splits them
+    doc2 = rm.Doc()
+    obj2 = doc2.Objects.add_mesh_object(quad_grid(), "facade")
+    result, user = run(doc2, solve_answers(obj2, tolerance=0.5, classes=1))
+    assert result == "success", user.lines
+    assert any("split the quads" in line for line in user.lines)
+    (panels,) = doc2.on("facade::panels")
+    assert len(panels.Geometry.faces) == 24 and all(len(f) == 3 for f in panels.Geometry.faces)

@@ -563,3 +563,84 @@ def test_the_extra_layers_are_asked_for_by_name(server):
     xs = [p[0] for p in border["points"]]
     assert max(xs) - min(xs) == pytest.approx(3.21)  # the 3210 mm sheet, in the document's metres
     assert border["user"]["units"] == "m"
+
+
+def quad_mesh(nx: int = 4, ny: int = 3, w: float = 2000.0, h: float = 1000.0) -> rhino3dm.Mesh:
+    """A grid of 2:1 rectangles on a cylinder (every quad planar), as quads."""
+    m = rhino3dm.Mesh()
+    radius = 4000.0
+    for j in range(ny + 1):
+        for i in range(nx + 1):
+            t = (i * w / nx) / radius
+            m.Vertices.AddPoint3d(radius * math.sin(t), j * h / ny, radius * (math.cos(t) - 1.0))
+    for j in range(ny):
+        for i in range(nx):
+            a = j * (nx + 1) + i
+            m.Faces.AddFace(a, a + 1, a + nx + 2, a + nx + 1)
+    m.Normals.ComputeNormals()
+    return m
+
+
+def plane_area_and_centroid(points):
+    """Area and area centroid of a planar polygon, computed in its own 2D frame (shoelace)."""
+    import numpy as np
+    P = np.asarray(points, float)
+    if len(P) > 3 and np.allclose(P[0], P[-1]):
+        P = P[:-1]
+    o = P[0]
+    u = P[1] - o
+    u /= np.linalg.norm(u)
+    n = np.cross(P[1] - o, P[2] - o)
+    n /= np.linalg.norm(n)
+    v = np.cross(n, u)
+    xy = np.stack([(P - o) @ u, (P - o) @ v], 1)
+    x, y = xy[:, 0], xy[:, 1]
+    x1, y1 = np.roll(x, -1), np.roll(y, -1)
+    cross = x * y1 - x1 * y
+    a = cross.sum() / 2
+    cx, cy = ((x + x1) * cross).sum() / (6 * a), ((y + y1) * cross).sum() / (6 * a)
+    return abs(a), o + cx * u + cy * v
+
+
+def test_polygon_panels_have_their_real_area_centroid_and_sides(server):
+    """Polygons=Yes: a 2:1 rectangle's outline says its area (not that of its first three corners,
+    half of it), its label sits at its centre, and it carries ``sides`` as the .3dm writer writes."""
+    from equiclass.core.result import result_from_json
+    from equiclass.io.model3dm import add_result_to_model
+    mesh = quad_mesh()
+    opts = {"tolerance": 0.5, "classes": 1, "polygons": True, "time_limit": 20}
+    r = transport.solve(to_json(mesh), opts, server, timeout=60)
+    assert all(c.get("sides") == 4 for c in r.classes)
+    for i in range(r.n_classes):
+        area, centre = plane_area_and_centroid(r.outline_points[i])
+        ous = transport.outline_user_strings(i, r)
+        assert ous["sides"] == "4"
+        assert float(ous["area"]) == pytest.approx(area, rel=1e-9)
+        assert float(ous["area"]) == pytest.approx(2000.0 * 1000.0 / 12, rel=0.02)  # one rectangle
+        assert transport.label_point(r, i) == pytest.approx(tuple(centre), abs=1e-6)
+    # the same result through the .3dm writer: the very same user strings on the outlines
+    import urllib.request
+    vertices = [[p.X, p.Y, p.Z] for p in mesh.Vertices.ToPoint3dArray()]
+    faces = [list(mesh.Faces[i]) for i in range(len(mesh.Faces))]
+    req = urllib.request.Request(server + "/api/v1/discretize", method="POST",
+                                 data=json.dumps({"vertices": vertices, "faces": faces,
+                                                  "options": opts}).encode(),
+                                 headers={"Content-Type": "application/json"})
+    with urllib.request.urlopen(req, timeout=60) as resp:
+        rest = json.loads(resp.read())
+    assert rest["labels"] == r.labels
+    f = rhino3dm.File3dm()
+    add_result_to_model(f, result_from_json(rest), "roof")
+    names = [transport.class_name(i) for i in range(r.n_classes)]
+    curves = [o for o in f.Objects if isinstance(o.Geometry, rhino3dm.PolylineCurve)
+              and o.Attributes.Name in names]
+    assert [c.Attributes.Name for c in curves] == names
+    for i, curve in enumerate(curves):
+        theirs = dict(curve.Attributes.GetUserStrings())
+        ours = transport.outline_user_strings(i, r)
+        assert set(theirs) == set(ours)
+        for key in ours:
+            if key in ("area", "edge_lengths"):
+                assert json.loads(ours[key]) == pytest.approx(json.loads(theirs[key]), rel=1e-9), key
+            else:
+                assert ours[key] == theirs[key], key
