@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "server"))
 import numpy as np  # noqa: E402
 
 from equiclass.core import polygon_examples as E  # noqa: E402
-from equiclass.core.polypipeline import discretize_polygons  # noqa: E402
+from equiclass import discretize  # noqa: E402
 
 CASES = {
     # the quad grids are turned 25 degrees in plan: on an elliptic or hyperbolic paraboloid an
@@ -69,7 +69,7 @@ def main(argv=None) -> int:
     for name in args.cases.split(","):
         title, make = CASES[name]
         V, F = make()
-        r = discretize_polygons(V, F, tolerance=args.tolerance, time_limit=args.time_limit)
+        r = discretize(V, F, polygons=True, tolerance=args.tolerance, time_limit=args.time_limit)
         s = r.stats
         by_n = " ".join(f"{k}:{v}" for k, v in s["faces_by_sides"].items())
         base = s.get("baseline_classes")
@@ -79,7 +79,6 @@ def main(argv=None) -> int:
                f"{s['max_normal_change_deg']:.2f}", f"{s['seconds']:.1f}",
                "yes" if s["converged"] else "NO"]
         if args.triangles:
-            from equiclass import discretize
             T = _split(F)
             t0 = time.perf_counter()
             rt = discretize(V, T, tolerance=args.tolerance, time_limit=args.time_limit)

@@ -281,3 +281,17 @@ def test_same_answer_in_another_process(loose_result):
     digest, k = out.stdout.split()
     assert digest == hashlib.sha256(r.vertices.tobytes()).hexdigest()
     assert int(k) == r.stats["classes"]
+
+
+def test_a_result_says_its_face_model_and_keeps_it_through_json(dome_result):
+    from equiclass.core import polygon_examples as E
+    from equiclass.core.result import result_from_json, result_to_json
+    V, F, r = dome_result
+    assert r.face_model == "triangles" and r.sides is None
+    Vq, Q = E.quad_grid(4, 4, "dome")
+    p = equiclass.discretize(Vq, Q, tolerance=0.5, polygons=True)
+    assert p.face_model == "polygons" and np.array_equal(p.sides, np.full(len(Q), 4))
+    for res in (r, p):
+        back = result_from_json(result_to_json(res))
+        assert back.face_model == res.face_model
+        assert back.polygons() == res.polygons()

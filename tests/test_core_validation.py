@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import equiclass
 from equiclass import MeshError, OptionsError, parse_options, validate_mesh
@@ -265,6 +267,41 @@ def test_clean_mesh_passes_without_warnings():
     assert vm.warnings == [] and vm.n_parts == 1
     assert np.array_equal(vm.faces, F) and vm.faces.dtype == np.int64
     assert not vm.flipped.any()
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.booleans(), min_size=32, max_size=32), st.lists(st.integers(0, 31), max_size=4),
+       st.booleans())
+def test_both_face_models_repair_a_triangle_mesh_alike(flips, dups, two_parts):
+    """One validator: the same triangles through ``polygons=True`` get the same duplicates
+    removed, the same faces re-wound and the same warnings as through the triangle door."""
+    V, F = square_grid(4)
+    Fb = F.copy()
+    Fb[np.asarray(flips)] = Fb[np.asarray(flips)][:, ::-1]
+    Fb = np.concatenate([Fb, Fb[dups]])
+    if two_parts:
+        Fb = np.concatenate([Fb, Fb + len(V)])
+        V = np.concatenate([V, V + [5.0, 0, 0]])
+    vm = validate_mesh(V, Fb)
+    vp = validate_mesh(V, Fb, polygons=True)
+    assert vp.face_model == "polygons" and vm.face_model == "triangles"
+    assert np.array_equal(vp.sides, np.full(len(vm.faces), 3))
+    assert np.array_equal(vp.faces[:, :3], vm.faces) and (vp.faces[:, 3:] == -1).all()
+    assert np.array_equal(vp.flipped, vm.flipped) and np.array_equal(vp.face_source, vm.face_source)
+    assert vp.warnings == vm.warnings and vp.n_parts == vm.n_parts
+    assert consistently_wound(vm.faces)
+
+
+def test_polygon_winding_repaired_by_reversing_each_face_in_place():
+    V, Q = quad_grid(3)
+    Qb = Q.copy()
+    Qb[[1, 5]] = Qb[[1, 5]][:, ::-1]
+    vp = validate_mesh(V, Qb, polygons=True)
+    assert np.array_equal(np.nonzero(vp.flipped)[0], [1, 5])
+    # reversed faces start at their last vertex: the same cycle as the input's, other way round
+    for f in (1, 5):
+        assert vp.faces[f, :4].tolist() == Qb[f, ::-1].tolist()
+    assert any("reversed the winding of 2 faces" in w for w in vp.warnings)
 
 
 # ---------------------------------------------------------------------------------------------

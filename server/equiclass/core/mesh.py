@@ -62,6 +62,8 @@ class ValidatedMesh:
     flipped: Optional[np.ndarray] = None
     n_parts: int = 1
 
+    face_model = "triangles"
+
 
 def _as_polygons(faces: Any) -> tuple[np.ndarray, Optional[list]]:
     """Return (array (m,k) int64, None) for rectangular input, or (None, list of lists) for ragged."""
@@ -215,14 +217,6 @@ def _half_edge_pairs(faces: np.ndarray, n_vertices: int):
     return he, order[same], order[same + 1]
 
 
-def _face_adjacency(faces: np.ndarray, n_vertices: int):
-    """Pairs of faces sharing a manifold edge, and whether their windings agree across it."""
-    he, i, j = _half_edge_pairs(faces, n_vertices)
-    # consistent winding: the shared edge is walked in opposite directions
-    agree = he[i, 0] != he[j, 0]
-    return i // 3, j // 3, agree
-
-
 def faces_across_edges(faces: np.ndarray, n_vertices: int) -> np.ndarray:
     """(m, 3) int64: the face across edge k (corner k to k + 1) of every face, -1 on the
     boundary (on a non-manifold edge, one of the others)."""
@@ -243,26 +237,8 @@ def vertex_faces(faces: np.ndarray, n_vertices: int):
     return ptr, idx
 
 
-def validate_mesh(vertices: Any, faces: Any, *, quads: str = "split",
-                  max_faces: Optional[int] = None) -> ValidatedMesh:
-    """Check a mesh and repair what can be repaired safely.
-
-    Parameters
-    vertices : (n, 3) array-like of float
-    faces    : (m, 3) or (m, 4) array-like of int, or a list of polygons.  rhino3dm's (a, b, c, c)
-               triangles are accepted.  Quads are split along the shorter diagonal with a warning
-               (``quads="split"``) or refused (``quads="refuse"``).
-    max_faces: refuse meshes with more triangles than this.
-
-    Refused (MeshError): wrong shapes, no faces, NaN/inf coordinates, out-of-range indices, faces
-    with a repeated vertex or zero area, non-manifold edges (more than two faces), non-orientable
-    surfaces.  Repaired with a warning: quads/polygons (split), duplicate faces (removed),
-    inconsistent winding (faces flipped to agree with their neighbours), several connected parts
-    (processed together, sharing classes), unreferenced vertices (kept, never moved).
-    """
-    if quads not in ("split", "refuse"):
-        raise ValueError(f"quads must be 'split' or 'refuse', got {quads!r}")
-    warnings: list = []
+def _checked_vertices(vertices: Any) -> np.ndarray:
+    """(n, 3) finite float64 vertices, else MeshError ("shape", "nan")."""
     try:
         V = np.asarray(vertices, dtype=np.float64)
     except (TypeError, ValueError):
@@ -273,6 +249,52 @@ def validate_mesh(vertices: Any, faces: Any, *, quads: str = "split",
     if len(bad):
         raise MeshError("nan", f"{len(bad)} vertices have NaN or infinite coordinates "
                                f"(vertices {_listed(bad)})", bad, "vertex")
+    return V
+
+
+def validate_mesh(vertices: Any, faces: Any, *, polygons: bool = False, quads: str = "split",
+                  max_faces: Optional[int] = None) -> "ValidatedMesh":
+    """Check a mesh and repair what can be repaired safely.
+
+    Parameters
+    vertices : (n, 3) array-like of float
+    faces    : (m, 3) or (m, 4) array-like of int, or a list of polygons.  rhino3dm's (a, b, c, c)
+               triangles are accepted.  Quads are split along the shorter diagonal with a warning
+               (``quads="split"``) or refused (``quads="refuse"``).
+    polygons : keep every face as it is (planar-panel polygons of 3..8 vertices, an (m, k) array
+               padded with -1 at the end or a list): returns a :class:`ValidatedPolygons`.
+    max_faces: refuse meshes with more faces (triangles after splitting) than this.
+
+    Refused (MeshError): wrong shapes, no faces, NaN/inf coordinates, out-of-range indices, faces
+    with a repeated vertex or zero area, non-manifold edges (more than two faces), non-orientable
+    surfaces; with ``polygons`` also polygons with fewer than 3 or more than 8 vertices
+    ("polygon_size"), a zero-length edge ("degenerate"), edges that cross ("non_simple") or touch
+    or overlap ("self_overlapping") in the face's best-fit plane.  Repaired with a warning:
+    quads/polygons (split, triangles only), duplicate faces (removed), inconsistent winding (faces
+    flipped to agree with their neighbours), several connected parts (processed together, sharing
+    classes), unreferenced vertices (kept, never moved).
+    """
+    if quads not in ("split", "refuse"):
+        raise ValueError(f"quads must be 'split' or 'refuse', got {quads!r}")
+    warnings: list = []
+    V = _checked_vertices(vertices)
+    if polygons:
+        F, sides = _polygon_faces(V, faces, max_faces)
+        src = np.arange(len(F), dtype=np.int64)
+    else:
+        F, src = _triangle_faces(V, faces, quads, max_faces, warnings)
+        sides = np.full(len(F), 3, np.int64)
+    F, sides, src, flip, n_parts = _repair_topology(V, F, sides, src, warnings)
+    if polygons:
+        return ValidatedPolygons(vertices=V, faces=F, sides=sides, warnings=warnings,
+                                 face_source=src, flipped=flip, n_parts=n_parts)
+    return ValidatedMesh(vertices=V, faces=F.astype(np.int64), warnings=warnings, face_source=src,
+                         flipped=flip, n_parts=n_parts)
+
+
+def _triangle_faces(V, faces, quads, max_faces, warnings):
+    """The triangles (m, 3) of the input faces (quads and polygons split or refused) and the input
+    face of each; refuses bad indices, repeated vertices and zero areas."""
     arr, ragged = _as_polygons(faces)
     n = len(V)
     polys_for_check = ragged if ragged is not None else arr
@@ -311,6 +333,15 @@ def validate_mesh(vertices: Any, faces: Any, *, quads: str = "split",
     if len(zero) or diag == 0:
         s = np.unique(src[zero]) if len(zero) else np.arange(n_input_faces)
         raise MeshError("zero_area", f"{len(s)} faces have zero area (faces {_listed(s)})", s, "face")
+    return F, src
+
+
+def _repair_topology(V, F, sides, src, warnings):
+    """The steps both face models share, on faces (m, k) padded with -1 past ``sides``: duplicate
+    faces removed, non-manifold edges refused, winding made to agree per connected part (or the
+    surface refused as non-orientable), parts and unreferenced vertices reported.
+    Returns F, sides, src, flipped (m,) bool, the number of parts."""
+    n = len(V)
     # duplicate faces (same vertex set): keep the first
     key = np.sort(F, axis=1)
     _, first, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
@@ -319,19 +350,28 @@ def validate_mesh(vertices: Any, faces: Any, *, quads: str = "split",
     if len(dup):
         keep = np.sort(first)
         warnings.append(f"removed {len(dup)} duplicate faces (input faces {_listed(src[dup])})")
-        F, src = F[keep], src[keep]
+        F, sides, src = F[keep], sides[keep], src[keep]
+    m = len(F)
     # non-manifold edges
-    edges, fe, counts = edge_topology(F, n)
+    he, hf = polygon_half_edges(F, sides)
+    ekey = np.sort(he, axis=1)
+    code = ekey[:, 0] * np.int64(n) + ekey[:, 1]
+    uniq, inv, counts = np.unique(code, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
     nm = np.nonzero(counts > 2)[0]
     if len(nm):
-        nmf = np.unique(src[np.nonzero(np.isin(fe, nm).any(axis=1))[0]])
+        edges = np.stack([uniq[nm] // n, uniq[nm] % n], axis=1)
+        nmf = np.unique(src[hf[np.isin(inv, nm)]])
         raise MeshError("non_manifold",
                         f"{len(nm)} edges are shared by more than two faces (edges "
-                        f"{_listed(edges[nm].tolist())}; faces {_listed(nmf)})",
-                        edges[nm].tolist(), "edge")
+                        f"{_listed(edges.tolist())}; faces {_listed(nmf)})", edges.tolist(), "edge")
     # winding: make neighbours agree, per connected part
-    m = len(F)
-    fi, fj, agree = _face_adjacency(F, n)
+    order = np.argsort(code, kind="stable")
+    cs = code[order]
+    same = np.nonzero(cs[1:] == cs[:-1])[0]
+    i, j = order[same], order[same + 1]
+    fi, fj = hf[i], hf[j]
+    agree = he[i, 0] != he[j, 0]   # consistent winding walks the shared edge both ways
     adj = sp.coo_matrix((np.ones(len(fi)), (fi, fj)), shape=(m, m)).tocsr()
     adj = adj + adj.T
     n_parts, comp = connected_components(adj, directed=False)
@@ -339,14 +379,11 @@ def validate_mesh(vertices: Any, faces: Any, *, quads: str = "split",
     if not np.all(agree):
         wt = sp.coo_matrix((np.where(agree, 1, 2), (fi, fj)), shape=(m, m)).tocsr()
         wt = wt.maximum(wt.T)
-        visited = np.zeros(m, bool)
         for c in range(n_parts):
             root = int(np.nonzero(comp == c)[0][0])
-            order, pred = breadth_first_order(adj, root, directed=False, return_predecessors=True)
-            for f in order[1:]:  # BFS order: the predecessor is always decided first
-                p = pred[f]
-                flip[f] = flip[p] ^ (wt[f, p] == 2)
-            visited[order] = True
+            bfs, pred = breadth_first_order(adj, root, directed=False, return_predecessors=True)
+            for f in bfs[1:]:  # BFS order: the predecessor is always decided first
+                flip[f] = flip[pred[f]] ^ (wt[f, pred[f]] == 2)
         ok = agree ^ (flip[fi] != flip[fj])
         if not np.all(ok):
             badf = np.unique(src[np.concatenate([fi[~ok], fj[~ok]])])
@@ -358,19 +395,19 @@ def validate_mesh(vertices: Any, faces: Any, *, quads: str = "split",
             sel = comp == c
             if flip[sel].sum() * 2 > sel.sum():
                 flip[sel] = ~flip[sel]
-        F = F.copy()
-        F[flip] = F[flip][:, ::-1]
+        k = np.arange(F.shape[1])[None, :]
+        rev = np.where(k < sides[:, None], sides[:, None] - 1 - k, k)   # the first sides reversed
+        F = np.where(flip[:, None], np.take_along_axis(F, rev, axis=1), F)
         warnings.append(f"reversed the winding of {int(flip.sum())} faces to agree with their "
                         f"neighbours (input faces {_listed(src[flip])})")
     if n_parts > 1:
         warnings.append(f"the mesh has {n_parts} connected parts; they are processed together and "
                         "share panel classes")
-    unref = np.setdiff1d(np.arange(n), F.reshape(-1))
+    unref = np.setdiff1d(np.arange(n), F[F >= 0])
     if len(unref):
         warnings.append(f"{len(unref)} vertices are used by no face; they are kept and never moved "
                         f"(vertices {_listed(unref)})")
-    return ValidatedMesh(vertices=V, faces=F.astype(np.int64), warnings=warnings, face_source=src,
-                         flipped=flip, n_parts=int(n_parts))
+    return F, sides, src, flip, int(n_parts)
 
 
 # ------------------------------------------------------------------ polygon meshes (polygons=True)
@@ -379,25 +416,26 @@ MAX_POLYGON_SIDES = 8
 
 
 @dataclass
-class ValidatedPolygons:
-    """A polygon mesh that passed ``validate_polygons``.
+class ValidatedPolygons(ValidatedMesh):
+    """A polygon mesh that passed ``validate_mesh(..., polygons=True)``.
 
     faces       : (m, 8) int64, vertex indices padded with -1
     sides       : (m,) int64, 3..8
     face_source : (m,) int64, the input face each face came from (duplicates removed)
     flipped     : (m,) bool, faces whose winding was reversed to agree with their neighbours
     """
-    vertices: np.ndarray
-    faces: np.ndarray
-    sides: np.ndarray
-    warnings: list = field(default_factory=list)
-    face_source: Optional[np.ndarray] = None
-    flipped: Optional[np.ndarray] = None
-    n_parts: int = 1
+    sides: np.ndarray = None
+
+    face_model = "polygons"
 
     def polygons(self) -> list:
         """The faces as lists of vertex indices (variable length)."""
         return [f[:s].tolist() for f, s in zip(self.faces, self.sides)]
+
+
+def validate_polygons(vertices: Any, faces: Any, *, max_faces: Optional[int] = None) -> ValidatedPolygons:
+    """``validate_mesh(vertices, faces, polygons=True, max_faces=max_faces)`` (the former name)."""
+    return validate_mesh(vertices, faces, polygons=True, max_faces=max_faces)
 
 
 def polygon_half_edges(faces: np.ndarray, sides: np.ndarray):
@@ -432,29 +470,9 @@ def _segments_cross(p1, p2, p3, p4):
     return proper, touch & ~proper
 
 
-def validate_polygons(vertices: Any, faces: Any, *, max_faces: Optional[int] = None) -> ValidatedPolygons:
-    """Check a mesh of planar-panel polygons (3..8 vertices each) and keep every face as it is.
-
-    faces : a list of polygons (lists of vertex indices), or an (m, k) array padded with -1 at the
-            end; rhino3dm's (a, b, c, c) triangles are accepted.
-    Refused (MeshError, naming the faces): wrong shapes, NaN coordinates, out-of-range indices,
-    polygons with fewer than 3 or more than 8 vertices ("polygon_size"), a vertex used twice or
-    zero area or a zero-length edge ("degenerate"), edges that cross ("non_simple") or touch or
-    overlap ("self_overlapping") in the face's best-fit plane, non-manifold edges, non-orientable
-    surfaces.  Repaired with a warning: duplicate faces, inconsistent winding, several parts,
-    unreferenced vertices -- as ``validate_mesh`` does for triangles.
-    """
-    warnings: list = []
-    try:
-        V = np.asarray(vertices, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise MeshError("shape", "vertices must be an (n, 3) array of numbers") from None
-    if V.ndim != 2 or V.shape[1] != 3:
-        raise MeshError("shape", f"vertices must have shape (n, 3), got {V.shape}")
-    bad = np.nonzero(~np.all(np.isfinite(V), axis=1))[0]
-    if len(bad):
-        raise MeshError("nan", f"{len(bad)} vertices have NaN or infinite coordinates "
-                               f"(vertices {_listed(bad)})", bad, "vertex")
+def _polygon_faces(V, faces, max_faces):
+    """The polygons of the input as (m, 8) padded with -1 and their sides (m,); refuses bad sizes
+    and indices, degenerate, non-simple and self-overlapping polygons."""
     if isinstance(faces, np.ndarray) and faces.ndim == 2 and faces.shape[1] >= 3:
         arr, _ = _as_polygons(faces)
         polys = arr.tolist()
@@ -502,7 +520,6 @@ def validate_polygons(vertices: Any, faces: Any, *, max_faces: Optional[int] = N
     F = -np.ones((m, MAX_POLYGON_SIDES), np.int64)
     for fi, p in enumerate(clean):
         F[fi, :len(p)] = p
-    src = np.arange(m, dtype=np.int64)
     # degenerate: a repeated vertex, a zero-length edge or zero area
     rep = [fi for fi, p in enumerate(clean) if len(set(p)) < len(p)]
     if rep:
@@ -563,77 +580,7 @@ def validate_polygons(vertices: Any, faces: Any, *, max_faces: Optional[int] = N
         touching = sorted(touching)
         raise MeshError("self_overlapping", f"{len(touching)} polygons overlap themselves: edges touch "
                                             f"or fold back (faces {_listed(touching)})", touching, "face")
-    # duplicate faces (same vertex set): keep the first
-    key = [tuple(sorted(p)) for p in clean]
-    seen: dict = {}
-    keep = []
-    for fi, kk in enumerate(key):
-        if kk in seen:
-            continue
-        seen[kk] = fi
-        keep.append(fi)
-    if len(keep) < m:
-        dup = sorted(set(range(m)) - set(keep))
-        warnings.append(f"removed {len(dup)} duplicate faces (input faces {_listed(dup)})")
-        keep = np.asarray(keep, np.int64)
-        F, sides, src = F[keep], sides[keep], src[keep]
-        m = len(F)
-    # non-manifold edges
-    he, hf = polygon_half_edges(F, sides)
-    ekey = np.sort(he, axis=1)
-    code = ekey[:, 0] * np.int64(n) + ekey[:, 1]
-    uniq, inv, counts = np.unique(code, return_inverse=True, return_counts=True)
-    inv = inv.reshape(-1)
-    nm = np.nonzero(counts > 2)[0]
-    if len(nm):
-        edges = np.stack([uniq[nm] // n, uniq[nm] % n], axis=1)
-        nmf = np.unique(src[hf[np.isin(inv, nm)]])
-        raise MeshError("non_manifold",
-                        f"{len(nm)} edges are shared by more than two faces (edges "
-                        f"{_listed(edges.tolist())}; faces {_listed(nmf)})", edges.tolist(), "edge")
-    # winding: make neighbours agree, per connected part
-    order = np.argsort(code, kind="stable")
-    cs = code[order]
-    same = np.nonzero(cs[1:] == cs[:-1])[0]
-    i, j = order[same], order[same + 1]
-    fi_, fj_ = hf[i], hf[j]
-    agree = he[i, 0] != he[j, 0]
-    adj = sp.coo_matrix((np.ones(len(fi_)), (fi_, fj_)), shape=(m, m)).tocsr()
-    adj = adj + adj.T
-    n_parts, comp = connected_components(adj, directed=False)
-    flip = np.zeros(m, bool)
-    if not np.all(agree):
-        wt = sp.coo_matrix((np.where(agree, 1, 2), (fi_, fj_)), shape=(m, m)).tocsr()
-        wt = wt.maximum(wt.T)
-        for c_ in range(n_parts):
-            root = int(np.nonzero(comp == c_)[0][0])
-            bfs, pred = breadth_first_order(adj, root, directed=False, return_predecessors=True)
-            for f in bfs[1:]:
-                flip[f] = flip[pred[f]] ^ (wt[f, pred[f]] == 2)
-        ok = agree ^ (flip[fi_] != flip[fj_])
-        if not np.all(ok):
-            badf = np.unique(src[np.concatenate([fi_[~ok], fj_[~ok]])])
-            raise MeshError("non_orientable",
-                            f"the surface is not orientable (like a Moebius strip); winding cannot "
-                            f"be made consistent around faces {_listed(badf)}", badf, "face")
-        for c_ in range(n_parts):
-            sel = comp == c_
-            if flip[sel].sum() * 2 > sel.sum():
-                flip[sel] = ~flip[sel]
-        F = F.copy()
-        for f in np.nonzero(flip)[0]:
-            F[f, :sides[f]] = F[f, :sides[f]][::-1]
-        warnings.append(f"reversed the winding of {int(flip.sum())} faces to agree with their "
-                        f"neighbours (input faces {_listed(src[flip])})")
-    if n_parts > 1:
-        warnings.append(f"the mesh has {n_parts} connected parts; they are processed together and "
-                        "share panel classes")
-    unref = np.setdiff1d(np.arange(n), F[F >= 0])
-    if len(unref):
-        warnings.append(f"{len(unref)} vertices are used by no face; they are kept and never moved "
-                        f"(vertices {_listed(unref)})")
-    return ValidatedPolygons(vertices=V, faces=F, sides=sides, warnings=warnings, face_source=src,
-                             flipped=flip, n_parts=int(n_parts))
+    return F, sides
 
 
 def fan_triangles(faces: np.ndarray, sides: np.ndarray):

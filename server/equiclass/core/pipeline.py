@@ -16,7 +16,6 @@ import time
 from typing import Callable, Optional
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from . import schedule
 from .assign import ClassIndex
@@ -24,9 +23,11 @@ from .clustering import seed_clusters
 from .congruence import face_frames, normal_form, outline_coords, place, to_3d
 from .iterate import Cancelled, Engine, State, clustering_only, measure  # noqa: F401 (re-exported)
 from .mesh import bbox_diagonal, face_areas, face_normals, validate_mesh
-from .options import Options, OptionsError, parse_options, same_request
+from .options import Options, parse_options, same_request
+from .polypipeline import discretize_polygons
 from .result import CanonicalClass, Result
-from .solve import GlobalSolver, SurfaceProjector, corner_vertices
+from .setup import model_lengths, pinned_and_boundary, previous_vertices
+from .solve import GlobalSolver, SurfaceProjector
 
 #: vertex closeness at the start, relative to ``closeness``: loose, raised per vertex as it nears its
 #: deviation target (iterate._adapt_weights), so the deviation budget is spent where it buys classes
@@ -34,28 +35,6 @@ VERTEX_CLOSENESS_START = 1.0
 
 #: the normal-change limit (degrees) when ``max_tilt`` is off
 DEFAULT_NORMAL_LIMIT = 10.0
-
-
-def _snap_fixed(fixed, V, warnings) -> np.ndarray:
-    if not fixed:
-        return np.zeros(0, np.int64)
-    if isinstance(fixed[0], tuple):
-        pts = np.asarray(fixed, float)
-        d, idx = cKDTree(V).query(pts)
-        if not np.all(np.isfinite(d)) or (len(idx) and int(np.max(idx)) >= len(V)):
-            raise OptionsError(["fixed points could not be snapped to a vertex (coordinates out "
-                                "of range for this model)"])
-        far = d > 1e-6 * max(bbox_diagonal(V), 1e-300)
-        if far.any():
-            warnings.append(f"snapped {int(far.sum())} fixed points to their nearest vertices "
-                            f"(max distance {d.max():.6g})")
-        return np.unique(idx).astype(np.int64)
-    idx = np.asarray(fixed, np.int64)
-    if idx.size and idx.max() >= len(V):
-        bad = idx[idx >= len(V)]
-        raise OptionsError([f"fixed vertex indices must be < {len(V)} (the vertex count), got "
-                            f"{bad[:10].tolist()}"])
-    return np.unique(idx)
 
 
 def certify(X: np.ndarray, F: np.ndarray, b: np.ndarray, custom: np.ndarray, oriented: bool):
@@ -73,34 +52,6 @@ def certify(X: np.ndarray, F: np.ndarray, b: np.ndarray, custom: np.ndarray, ori
     best_gap[custom] = 0.0
     mirrored = (best_code % 2 == 1) & ~custom
     return best_lab, panels, best_gap, mirrored
-
-
-def model_lengths(opts: Options, diag: float):
-    """The tolerance and the enforced deviation (None when not given) in model units, refusing
-    values below what double precision can certify for a model of this size (OptionsError)."""
-    eps = opts.tolerance_length(diag)
-    dev_limit = opts.deviation_length(diag)
-    if not (np.isfinite(eps) and eps > 1e-12 * max(diag, 1e-300)):
-        raise OptionsError([f"tolerance is too small for this model: {eps:.3g} model units, "
-                            f"below 1e-12 of the bounding-box diagonal ({diag:.6g}); no "
-                            "computation in double precision can certify it"])
-    if dev_limit is not None and not (np.isfinite(dev_limit) and dev_limit > 1e-12 * max(diag, 1e-300)):
-        raise OptionsError([f"max_deviation is too small for this model ({dev_limit:.3g} model "
-                            "units)"])
-    return eps, dev_limit
-
-
-def pinned_and_boundary(V0, used, proj: SurfaceProjector, opts: Options, warnings):
-    """Vertices that do not move (unreferenced, ``fixed``, boundary corners) and the free boundary
-    vertices held to the original boundary polylines.  Returns pinned (n,) bool, boundary (b,)."""
-    pinned = np.zeros(len(V0), bool)
-    pinned[~used] = True
-    pinned[_snap_fixed(list(opts.fixed), V0, warnings)] = True
-    bverts = np.unique(np.concatenate([np.asarray(lp, np.int64) for lp in proj.loops])) \
-        if proj.loops else np.zeros(0, np.int64)
-    if opts.pin_corners and len(bverts):
-        pinned[corner_vertices(V0, proj.loops)] = True
-    return pinned, bverts[~pinned[bverts]]
 
 
 def _setup(V0, F, opts: Options, progress, cancel, t0, warnings) -> Engine:
@@ -122,28 +73,6 @@ def _setup(V0, F, opts: Options, progress, cancel, t0, warnings) -> Engine:
                   cancel=cancel, vertex_weight=np.full(n, VERTEX_CLOSENESS_START),
                   anchor_weight=np.zeros(n),
                   n0=face_normals(V0, F))
-
-
-def previous_vertices(initial, V0: np.ndarray, F: np.ndarray, sides=None,
-                      what: str = "mesh", warnings: Optional[list] = None):
-    """The vertices of a previous Result when it is of this mesh (the same faces, and ``sides``
-    for polygons, finite vertices of the same count), else None with a warning."""
-    try:
-        X = np.asarray(initial.vertices, float)
-        F1 = np.asarray(initial.faces)
-        ok = X.shape == V0.shape and F1.shape == F.shape and np.array_equal(F1, F) \
-            and bool(np.isfinite(X).all())
-        if sides is not None:
-            s1 = getattr(initial, "sides", None)
-            ok = ok and s1 is not None and np.array_equal(np.asarray(s1), sides)
-    except (AttributeError, TypeError, ValueError):
-        ok = False
-    if not ok:
-        if warnings is not None:
-            warnings.append(f"initial: the previous result is not of this {what} (other "
-                            "vertices or faces); solved from the start")
-        return None
-    return X
 
 
 def _warm_state(eng: Engine, initial, warnings) -> Optional[State]:
@@ -233,7 +162,6 @@ def discretize(vertices, faces, *, progress: Optional[Callable] = None, cancel=N
     """
     opts = parse_options(options, **kwargs)
     if opts.polygons:  # planar quads and n-gons: their own face model (polypipeline.py)
-        from .polypipeline import discretize_polygons
         return discretize_polygons(vertices, faces, progress=progress, cancel=cancel,
                                    max_faces=max_faces, options=opts, initial=initial)
     t0 = time.perf_counter()

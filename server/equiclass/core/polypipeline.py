@@ -33,11 +33,10 @@ from typing import Callable, Optional
 import numpy as np
 
 from . import polygons as P
-from .mesh import bbox_diagonal, fan_triangles, polygon_half_edges, validate_polygons
-from .options import Options, OptionsError, parse_options, same_request
 from .iterate import raise_if_cancelled
-from .pipeline import (Cancelled, model_lengths, pinned_and_boundary,  # shared with triangles
-                       previous_vertices)
+from .mesh import bbox_diagonal, fan_triangles, polygon_half_edges, validate_mesh
+from .options import Options, parse_options, same_request
+from .setup import model_lengths, pinned_and_boundary, previous_vertices
 from .polysolve import PolygonSolver, SolveTerms
 from .result import CanonicalClass, Result
 from .solve import SurfaceProjector, adaptive_pull, rotate_toward
@@ -694,7 +693,7 @@ def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None,
     kwargs.pop("quads", None)
     opts = parse_options(options, **kwargs)
     t0 = time.perf_counter()
-    vp = validate_polygons(vertices, faces, max_faces=max_faces)
+    vp = validate_mesh(vertices, faces, polygons=True, max_faces=max_faces)
     warnings = list(vp.warnings)
     V0, F, sides = vp.vertices, vp.faces, vp.sides
     mesh = _Mesh.of(F, sides)

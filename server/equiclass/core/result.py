@@ -13,6 +13,9 @@ from typing import Any, Optional
 
 import numpy as np
 
+#: the two face models (``Result.face_model``)
+TRIANGLES, POLYGONS = "triangles", "polygons"
+
 
 @dataclass
 class CanonicalClass:
@@ -62,6 +65,7 @@ class Result:
     gaps     : (m,) float64, certified panel gap of each face (model units)
     deviation: (n,) float64, distance of each vertex from the original surface (model units)
     stats    : dict, see DESIGN.md
+    face_model: "triangles" or "polygons" (read-only, from ``sides``): what the faces are
     warnings : list of str, repairs and notices (validation, caps reached, ...)
     sides    : polygon results only (``polygons=True``): (m,) int64 number of sides of each face;
                ``faces`` is then (m, 8) padded with -1, ``panels`` (m, 8, 3) padded with NaN
@@ -89,18 +93,24 @@ class Result:
     holds: Optional[dict] = field(default=None, repr=False)
 
     @property
+    def face_model(self) -> str:
+        """``"triangles"``, or ``"polygons"`` for a ``polygons=True`` result (planar panels of
+        3..8 sides: ``sides`` and ``planarity`` are set, ``faces`` and ``panels`` padded)."""
+        return POLYGONS if self.sides is not None else TRIANGLES
+
+    @property
     def is_polygonal(self) -> bool:
-        return self.sides is not None
+        return self.face_model == POLYGONS
 
     def polygons(self) -> list:
         """Faces as lists of vertex indices (variable length for polygon results)."""
-        if self.sides is None:
+        if self.face_model == TRIANGLES:
             return np.asarray(self.faces).tolist()
         return [f[:s].tolist() for f, s in zip(np.asarray(self.faces), self.sides)]
 
     def panel_polygons(self) -> list:
         """Placed panels as a list of (n_i, 3) arrays."""
-        if self.sides is None:
+        if self.face_model == TRIANGLES:
             return list(np.asarray(self.panels))
         return [p[:s] for p, s in zip(np.asarray(self.panels), self.sides)]
 
@@ -149,7 +159,7 @@ def result_to_json(result: Result) -> dict:
     """The result JSON of DESIGN.md (plus ``warnings``, ``mirrored`` and per-face ``gaps``).
     Polygon results (DESIGN.md, "Polygon panels") carry variable-length ``faces`` and ``panels``,
     classes with ``sides`` and a per-face ``planarity``."""
-    if result.sides is not None:
+    if result.face_model == POLYGONS:
         return _plain({
             "vertices": np.asarray(result.vertices, float),
             "faces": result.polygons(),
