@@ -23,16 +23,17 @@ def add_option_flags(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("discretization options (defaults as in the Python API)")
     for s in OPTION_SPECS:
         flag = "--" + s.name.replace("_", "-")
-        helptext = s.help + ("" if s.default in (None, ()) else f" (default {s.default})")
+        text = s.help.replace("%", "%%")   # argparse formats help with %: "60%" is text
+        helptext = text + ("" if s.default in (None, ()) else f" (default {s.default})")
         if s.type == "bool":
             if s.default:
                 g.add_argument("--no-" + s.name.replace("_", "-"), dest=s.name, action="store_false",
-                               default=None, help="do not " + s.help)
+                               default=None, help="do not " + text)
             else:
-                g.add_argument(flag, dest=s.name, action="store_true", default=None, help=s.help)
+                g.add_argument(flag, dest=s.name, action="store_true", default=None, help=text)
         elif s.type == "fixed":
             g.add_argument(flag, dest=s.name, nargs="+", default=None, metavar="V",
-                           help=s.help + ": vertex indices (0 5 17) or points x,y,z")
+                           help=text + ": vertex indices (0 5 17) or points x,y,z")
         else:
             g.add_argument(flag, dest=s.name, type=str, default=None,
                            metavar="N" if s.type == "int" else "X",

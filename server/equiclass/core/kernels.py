@@ -45,6 +45,10 @@ if os.environ.get("EQUICLASS_NO_COMPILE", "").strip() not in ("1", "true", "yes"
 # imports this module, so the table stands here again: a test checks the two are equal)
 _PERMS = np.array([[0, 1, 2], [1, 2, 0], [2, 0, 1], [0, 2, 1], [2, 1, 0], [1, 0, 2]], dtype=np.int64)
 
+#: -1 ("no class") read from an array inside the kernels, so numba types it int64 rather than
+#: compiling a second specialization for the literal
+_NONE = np.array([-1], dtype=np.int64)
+
 #: the same slack and rounding allowances as ``assign``
 SLACK = 1e-9
 ROUND = 1e-12
@@ -261,9 +265,10 @@ if AVAILABLE:
         code = np.empty(m, np.int64)
         sa = np.empty(3)
         key = s_sorted[:, 2].copy()
+        none = _NONE[0]   # -1 as a value, not a literal: one compiled _nearest_one, not two
         evaluated = 0
         for i in range(m):
-            lab[i], D[i], code[i], n = _nearest_one(a, i, b, s_sorted, order, key, hint[i], -1,
+            lab[i], D[i], code[i], n = _nearest_one(a, i, b, s_sorted, order, key, hint[i], none,
                                                     nperm, sa)
             evaluated += n
         return lab, D, code, evaluated
@@ -318,8 +323,9 @@ if AVAILABLE:
         out = np.empty(m)
         sa = np.empty(3)
         key = s_sorted[:, 2].copy()
+        none = _NONE[0]
         for i in range(m):
-            _, out[i], _, _ = _nearest_one(a, i, b, s_sorted, order, key, -1, labels[i], nperm,
+            _, out[i], _, _ = _nearest_one(a, i, b, s_sorted, order, key, none, labels[i], nperm,
                                            sa)
         return out
 
@@ -545,6 +551,14 @@ if AVAILABLE:
         return _to(p0, p1, p2, a0, a1, a2, out), 1   # a degenerate triangle: its first vertex
 
     @njit
+    def _copy3(src, dst):
+        # three stores, not ``dst[:] = src``: a slice assignment pulls numba's broadcasting and
+        # error-message machinery into the compile (most of closest_walk_k's first-run time)
+        dst[0] = src[0]
+        dst[1] = src[1]
+        dst[2] = src[2]
+
+    @njit
     def closest_walk_k(V, F, vf_ptr, vf_idx, TT, P, hint, max_steps):
         """Closest points on the surface (V, F) by a walk from each query's previous closest
         face: a face whose closest point is interior is compared with its three edge
@@ -577,7 +591,7 @@ if AVAILABLE:
                         dg, fg = _pt_tri(p, V, F, g, cg)
                         if dg < nb:
                             nb, nf, nfeat = dg, g, fg
-                            cn[:] = cg
+                            _copy3(cg, cn)
                 else:           # a vertex or an edge: every face around its vertices
                     e = feat - 4
                     v0 = F[f, feat - 1] if feat <= 3 else F[f, e]
@@ -591,13 +605,13 @@ if AVAILABLE:
                             dg, fg = _pt_tri(p, V, F, g, cg)
                             if dg < nb:
                                 nb, nf, nfeat = dg, g, fg
-                                cn[:] = cg
+                                _copy3(cg, cn)
                 if nf == f:
                     settled = True
                     break
                 f, best, feat = nf, nb, nfeat
-                cp[:] = cn
-            C[i] = cp
+                _copy3(cn, cp)
+            _copy3(cp, C[i])
             d2[i] = best
             fi[i] = f
             ok[i] = settled

@@ -1,0 +1,75 @@
+"""Start-up: ``import equiclass`` and ``equiclass --help`` load none of the heavy libraries, the
+package's public names load the engine on first use, and the engine compiles one specialization
+of each kernel.  (How long start-up takes is measured in ``bench/bench_startup.py``, not here.)"""
+import json
+import subprocess
+import sys
+
+import pytest
+
+import equiclass
+
+HEAVY = ("numpy", "scipy", "numba", "llvmlite", "igl", "rhino3dm", "flask", "werkzeug", "ezdxf",
+         "matplotlib", "waitress", "rectpack", "qdldl", "distributed", "dask")
+
+
+def _loaded_after(code: str) -> list:
+    probe = (code + "\nimport sys, json\n"
+             f"print(json.dumps([m for m in {list(HEAVY)!r} if m in sys.modules]))\n")
+    p = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def test_import_equiclass_loads_no_heavy_library():
+    assert _loaded_after("import equiclass") == []
+
+
+def test_help_loads_no_heavy_library():
+    code = ("import contextlib, io\nfrom equiclass.cli import main\n"
+            "with contextlib.redirect_stdout(io.StringIO()):\n"
+            "    try:\n        main(['--help'])\n    except SystemExit:\n        pass\n"
+            "    for c in ('discretize', 'demo', 'batch', 'serve', 'nest'):\n"
+            "        try:\n            main([c, '--help'])\n        except SystemExit:\n"
+            "            pass\n")
+    assert _loaded_after(code) == []
+
+
+def test_public_names_are_those_of_their_modules():
+    from equiclass.core import mesh, options, pipeline, result
+    assert equiclass.discretize is pipeline.discretize
+    assert equiclass.Cancelled is pipeline.Cancelled
+    assert equiclass.MeshError is mesh.MeshError and equiclass.validate_mesh is mesh.validate_mesh
+    assert equiclass.OptionsError is options.OptionsError
+    assert equiclass.OPTION_SPECS is options.OPTION_SPECS
+    assert equiclass.result_to_json is result.result_to_json
+    from equiclass import Result, parse_options  # noqa: F401  (from-imports resolve too)
+    for name in equiclass.__all__:
+        assert name in dir(equiclass) and getattr(equiclass, name) is not None
+
+
+def test_an_unknown_name_is_an_attribute_error():
+    with pytest.raises(AttributeError, match="no attribute 'discretise'"):
+        equiclass.discretise  # noqa: B018
+    assert not hasattr(equiclass, "_not_there")
+
+
+def test_the_engine_compiles_one_specialization_per_kernel():
+    """A literal argument or a second array layout would make numba compile (and load) a kernel
+    twice: every kernel the engine calls has one signature after warm_up and a solve."""
+    code = (
+        "import json, equiclass\n"
+        "from equiclass.core import kernels as K, examples\n"
+        "K.warm_up()\n"
+        "V, F = examples.paraboloid_dome(8)\n"
+        "equiclass.discretize(V, F, tolerance=0.1)\n"
+        "equiclass.discretize(V, F, tolerance=0.1, oriented=True)\n"
+        "print(json.dumps({n: len(d.signatures) for n, d in vars(K).items()\n"
+        "                  if hasattr(d, 'signatures') and d.signatures}))\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    counts = json.loads(p.stdout.strip().splitlines()[-1])
+    if not counts:
+        pytest.skip("numba is not installed")
+    assert "nearest_k" in counts and "_nearest_one" in counts
+    assert {n: c for n, c in counts.items() if c != 1} == {}
