@@ -2,6 +2,7 @@
 package's public names load the engine on first use, and the engine compiles one specialization
 of each kernel.  (How long start-up takes is measured in ``bench/bench_startup.py``, not here.)"""
 import json
+import os
 import subprocess
 import sys
 
@@ -54,22 +55,29 @@ def test_an_unknown_name_is_an_attribute_error():
     assert not hasattr(equiclass, "_not_there")
 
 
-def test_the_engine_compiles_one_specialization_per_kernel():
-    """A literal argument or a second array layout would make numba compile (and load) a kernel
-    twice: every kernel the engine calls has one signature after warm_up and a solve."""
+def test_the_searches_compile_one_specialization_of_their_helpers(tmp_path):
+    """A literal argument (such as -1 for "no class") makes numba compile a helper once more for
+    that literal: the searches share one compiled ``_nearest_one`` and one ``_d_one``.  Compiled
+    into an empty cache, since kernels loaded from the disk cache do not compile their helpers."""
     code = (
-        "import json, equiclass\n"
-        "from equiclass.core import kernels as K, examples\n"
-        "K.warm_up()\n"
-        "V, F = examples.paraboloid_dome(8)\n"
-        "equiclass.discretize(V, F, tolerance=0.1)\n"
-        "equiclass.discretize(V, F, tolerance=0.1, oriented=True)\n"
+        "import json, numpy as np\n"
+        "from equiclass.core import kernels as K\n"
+        "rng = np.random.default_rng(0)\n"
+        "a = rng.normal(size=(5, 3)) + 1j * rng.normal(size=(5, 3))\n"
+        "a -= a.mean(1, keepdims=True)\n"
+        "b = a[:2].copy()\n"
+        "s, order = K.class_keys(b)\n"
+        "lab = K.nearest_k(a, b, s, order, np.full(5, -1, np.int64), False)[0]\n"
+        "K.second_nearest_k(a, b, s, order, lab, False)\n"
+        "K.smallest_gap_k(a, b, s, order, lab, True)\n"
         "print(json.dumps({n: len(d.signatures) for n, d in vars(K).items()\n"
         "                  if hasattr(d, 'signatures') and d.signatures}))\n")
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600,
+                       env=env)
     assert p.returncode == 0, p.stderr
     counts = json.loads(p.stdout.strip().splitlines()[-1])
     if not counts:
         pytest.skip("numba is not installed")
-    assert "nearest_k" in counts and "_nearest_one" in counts
+    assert {"nearest_k", "second_nearest_k", "_nearest_one", "_d_one", "_gap_one"} <= set(counts)
     assert {n: c for n, c in counts.items() if c != 1} == {}
