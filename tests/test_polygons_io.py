@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 import rhino3dm
 
+from answer_checks import check_answer, check_rhino_answer, diagonal, planarity
+from conftest import QUADS_MAX_CLASSES, QUADS_TOLERANCE
 from equiclass import discretize
 from equiclass.cli import EXIT_NOT_CONVERGED, EXIT_OK, main
 from equiclass.core import polygon_examples as E
@@ -19,6 +21,10 @@ FAST = {"tolerance": 0.1, "max_classes": 8, "time_limit": 30}
 
 def _quads(n=6):
     return E.quad_grid(n, n, "dome", angle=25, size=1000.0)
+
+
+def _quads_tolerance(V):
+    return QUADS_TOLERANCE / 100 * diagonal(V)
 
 
 def _write_obj(path, V, F):
@@ -114,12 +120,33 @@ def test_rest_polygons(app):
     assert bad.get_json()["error"]["mesh"]["indices"] == [0]
 
 
-def test_hops_polygons_input(app):
+def test_rest_polygons_are_discretizes_answer_and_every_panel_holds(app, moving_quads,
+                                                                     moving_quads_reference):
+    """The quads the engine moves, through REST: discretize's vertices, each panel its class's shape
+    (sides and diagonals) placed within the tolerance of its face, each face planar within it."""
+    V, F = moving_quads
+    ref = moving_quads_reference
+    assert ref.converged and ref.stats["iterations"] > 0 and len(ref.classes) >= 2
+    r = app.test_client().post("/api/v1/discretize", json={
+        "vertices": V.tolist(), "faces": F,
+        "options": {"tolerance": QUADS_TOLERANCE, "max_classes": QUADS_MAX_CLASSES, "polygons": True}})
+    assert r.status_code == 200, r.get_json()
+    d = r.get_json()
+    assert d["faces"] == F
+    check_answer(V, F, d["vertices"], d["labels"], [c["outline"] for c in d["classes"]],
+                 tolerance=_quads_tolerance(V), reference=ref.vertices, panels=d["panels"],
+                 gaps=d["gaps"], max_gap=d["stats"]["max_gap"],
+                 counts=[c["count"] for c in d["classes"]], planar=True)
+    X = np.asarray(d["vertices"])
+    assert np.allclose(d["planarity"], [planarity(X[f]) for f in F], atol=1e-9 * diagonal(V))
+
+
+def test_hops_polygons_input(app, moving_quads_reference):
     from hops_emulator import HopsEmulator, flask_transport
     V, F = _quads()
     h = HopsEmulator(flask_transport(app.test_client()), "http://localhost:8750/discretize")
-    r = h.solve({"Mesh": R.polygons_to_mesh(V, F), "Tolerance": 0.1, "MaxClasses": 8,
-                 "Polygons": True})
+    r = h.solve({"Mesh": R.polygons_to_mesh(V, F), "Tolerance": QUADS_TOLERANCE,
+                 "MaxClasses": QUADS_MAX_CLASSES, "Polygons": True})
     assert r.status == 200, r.errors
     mesh = r.single("Mesh")
     t = R.mesh_face_tuples(mesh)
@@ -129,9 +156,12 @@ def test_hops_polygons_input(app):
     assert len(r.values("Labels")) == len(F) and sum(r.values("Counts")) == len(F)
     panels = r.single("Panels")
     assert len(panels.Faces) == len(F)
+    check_rhino_answer(V, F, mesh, r.values("Labels"), outlines, panels,
+                       tolerance=_quads_tolerance(V), reference=moving_quads_reference.vertices,
+                       max_gap=r.single("MaxGap"), counts=r.values("Counts"), planar=True)
 
 
-def test_compute_rhino3d_client_keeps_quads(app):
+def test_compute_rhino3d_client_keeps_quads(app, moving_quads_reference):
     import compute_rhino3d.Util as cu
     from hops_emulator import LiveServer
     s = LiveServer(app)
@@ -145,6 +175,10 @@ def test_compute_rhino3d_client_keeps_quads(app):
         t = R.mesh_face_tuples(out)
         assert len(t) == len(F) and np.all(t[:, 2] != t[:, 3])
         assert len(res["labels"]) == len(F)
+        check_rhino_answer(V, F, out, res["labels"], cu.DecodeToCommonObject(res["outlines"]),
+                           cu.DecodeToCommonObject(res["panels"]), tolerance=_quads_tolerance(V),
+                           reference=moving_quads_reference.vertices, max_gap=res["max_gap"],
+                           counts=res["counts"], planar=True)
     finally:
         cu.url = old
         s.close()

@@ -17,10 +17,13 @@ import rhino3dm
 
 import compute_rhino3d.Grasshopper as gh
 import compute_rhino3d.Util as cu
+from answer_checks import check_rhino_answer, diagonal
+from conftest import MOVING_MAX_CLASSES, MOVING_TOLERANCE, read_line_until
 from equiclass.app import create_app
 from hops_emulator import HopsEmulator, LiveServer, grid_mesh, http_transport, rhino_mesh
 
 FAST = {"Tolerance": 1.0, "MaxClasses": 4}
+MOVING = {"Tolerance": MOVING_TOLERANCE, "MaxClasses": MOVING_MAX_CLASSES}
 
 
 @pytest.fixture(scope="module")
@@ -38,39 +41,55 @@ def _get_json(url: str):
         return r.status, r.headers.get("Content-Type"), json.loads(r.read())
 
 
-def test_hops_over_http(server):
-    h = HopsEmulator(http_transport(), server.url + "/discretize")
+def _tolerance(V):
+    return MOVING_TOLERANCE / 100 * diagonal(V)
+
+
+def test_hops_over_http(server, moving_mesh, moving_reference):
+    """The moving mesh is solved at MOVING only on this server (so never warm-started from
+    another answer): Hops, EvaluateDefinition and ComputeFetch all get discretize's answer."""
+    s = server
+    h = HopsEmulator(http_transport(), s.url + "/discretize")
     h.connect()
-    V, F = grid_mesh(3)
-    r = h.solve({"Mesh": rhino_mesh(V, F), **FAST})
+    V, F = moving_mesh
+    r = h.solve({"Mesh": rhino_mesh(V, F), **MOVING})
     assert r.status == 200, r.errors
-    assert len(r.values("Labels")) == len(F)
     assert isinstance(r.single("Mesh"), rhino3dm.Mesh)
-    assert sum(r.values("Counts")) == len(F)
+    check_rhino_answer(V, F, r.single("Mesh"), r.values("Labels"), r.values("Outlines"),
+                       r.single("Panels"), tolerance=_tolerance(V),
+                       reference=moving_reference.vertices, max_gap=r.single("MaxGap"),
+                       counts=r.values("Counts"))
+    assert r.values("Labels") == moving_reference.labels.tolist()
 
 
-def test_compute_rhino3d_evaluate_definition(server):
+def test_compute_rhino3d_evaluate_definition(server, moving_mesh, moving_reference):
     """Brace-less path keys, items without "type", numbers as raw JSON values."""
-    V, F = grid_mesh(3)
+    s = server
+    V, F = moving_mesh
     mesh = rhino_mesh(V, F)
     t_mesh = gh.DataTree("Mesh")
     t_mesh.Append([0], [json.dumps(mesh.Encode())])
     t_tol = gh.DataTree("Tolerance")
-    t_tol.Append([0], [1.0])
+    t_tol.Append([0], [MOVING_TOLERANCE])
     t_max = gh.DataTree("MaxClasses")
-    t_max.Append([0], [4])
+    t_max.Append([0], [MOVING_MAX_CLASSES])
     t_or = gh.DataTree("Oriented")
     t_or.Append([0], [False])
-    res = gh.EvaluateDefinition(server.url + "/discretize", [t_mesh, t_tol, t_max, t_or])
+    res = gh.EvaluateDefinition(s.url + "/discretize", [t_mesh, t_tol, t_max, t_or])
     assert res["errors"] == [], res["errors"]
     trees = {v["ParamName"]: v["InnerTree"] for v in res["values"]}
-    out_mesh = rhino3dm.CommonObject.Decode(json.loads(trees["Mesh"]["{0}"][0]["data"]))
+
+    def decode(name):
+        return [rhino3dm.CommonObject.Decode(json.loads(it["data"])) for it in trees[name]["{0}"]]
+    out_mesh = decode("Mesh")[0]
     assert isinstance(out_mesh, rhino3dm.Mesh) and len(out_mesh.Faces) == len(F)
     labels = [int(it["data"]) for it in trees["Labels"]["{0}"]]
     counts = [int(it["data"]) for it in trees["Counts"]["{0}"]]
-    assert len(labels) == len(F) and counts == [labels.count(i) for i in range(len(counts))]
-    curves = [rhino3dm.CommonObject.Decode(json.loads(it["data"])) for it in trees["Outlines"]["{0}"]]
+    curves = decode("Outlines")
     assert len(curves) == len(counts) and all(c.IsClosed and c.PointCount == 4 for c in curves)
+    check_rhino_answer(V, F, out_mesh, labels, curves, decode("Panels")[0],
+                       tolerance=_tolerance(V), reference=moving_reference.vertices,
+                       max_gap=float(trees["MaxGap"]["{0}"][0]["data"]), counts=counts)
 
 
 def test_compute_rhino3d_evaluate_definition_with_a_bad_input(server):
@@ -83,11 +102,13 @@ def test_compute_rhino3d_evaluate_definition_with_a_bad_input(server):
     assert "no component named 'nothing'" in res["errors"][0]
 
 
-def test_compute_rhino3d_compute_fetch(server):
-    """A JSON list [mesh, options] with no Content-Type; geometry comes back decodable."""
-    V, F = grid_mesh(3)
+def test_compute_rhino3d_compute_fetch(server, moving_mesh, moving_reference):
+    """A JSON list [mesh, options] with no Content-Type; geometry comes back decodable, and is
+    discretize's answer, every panel within the tolerance of its face."""
+    V, F = moving_mesh
     mesh = rhino_mesh(V, F)
-    res = cu.ComputeFetch("equiclass/discretize", [mesh, {"tolerance": 1.0, "max_classes": 4}])
+    res = cu.ComputeFetch("equiclass/discretize",
+                          [mesh, {"tolerance": MOVING_TOLERANCE, "max_classes": MOVING_MAX_CLASSES}])
     out = cu.DecodeToCommonObject(res["mesh"])
     assert isinstance(out, rhino3dm.Mesh) and len(out.Vertices) == len(V)
     panels = cu.DecodeToCommonObject(res["panels"])
@@ -95,8 +116,19 @@ def test_compute_rhino3d_compute_fetch(server):
     outlines = cu.DecodeToCommonObject(res["outlines"])
     assert len(outlines) == len(res["counts"]) and all(c.IsClosed for c in outlines)
     assert len(res["labels"]) == len(F) and sum(res["counts"]) == len(F)
-    assert res["max_gap"] >= 0 and res["stats"]["max_gap"] == res["max_gap"]
-    # the mesh alone takes the default options; a bad option is a JSON error, not a crash
+    assert res["stats"]["max_gap"] == res["max_gap"]
+    check_rhino_answer(V, F, out, res["labels"], outlines, panels, tolerance=_tolerance(V),
+                       reference=moving_reference.vertices, max_gap=res["max_gap"],
+                       counts=res["counts"])
+    assert res["labels"] == moving_reference.labels.tolist()
+    # the outline points beside the curves are the same outlines
+    assert len(res["outline_points"]) == len(outlines)
+
+
+def test_compute_rhino3d_compute_fetch_errors(server):
+    V, F = grid_mesh(3)
+    mesh = rhino_mesh(V, F)
+    # a bad option is a JSON error, not a crash
     bad = cu.ComputeFetch("equiclass/discretize", [mesh, {"tolerance": -1}])
     assert "tolerance must be > 0" in bad["error"]["message"]
     bad = cu.ComputeFetch("equiclass/discretize", [{"data": "AAAA"}, {}])
@@ -173,35 +205,18 @@ def test_http_errors_are_json_not_html(server):
     assert status == 200
 
 
-def test_equiclass_serve_prints_the_component_url_and_serves():
+def test_equiclass_serve_prints_the_component_url_and_serves(processes):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, "-m", "equiclass", "serve", "--port", "0",
-                             "--threads", "4"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, env=env)
-    try:
-        lines = []
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and not any("Grasshopper definition" in x for x in lines):
-            line = proc.stdout.readline()
-            if not line:
-                break
-            lines.append(line)
-        text = "".join(lines)
-        m = re.search(r"Hops component URL.*?(http://127\.0\.0\.1:(\d+)/discretize)", text)
-        assert m, text
-        url = m.group(1)
-        assert "equiclass_discretize.ghx" in text, text
-        status, ctype, body = _get_json(url)
-        assert status == 200 and ctype.startswith("application/json")
-        assert [p["Name"] for p in body["Inputs"]][0] == "Mesh"
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=10)
-        proc.stdout.close()
+    proc = processes([sys.executable, "-m", "equiclass", "serve", "--port", "0", "--threads", "4"],
+                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    text = read_line_until(proc, lambda t: "Grasshopper definition" in t, timeout=60)
+    m = re.search(r"Hops component URL.*?(http://127\.0\.0\.1:(\d+)/discretize)", text)
+    assert m, text
+    url = m.group(1)
+    assert "equiclass_discretize.ghx" in text, text
+    status, ctype, body = _get_json(url)
+    assert status == 200 and ctype.startswith("application/json")
+    assert [p["Name"] for p in body["Inputs"]][0] == "Mesh"
 
 
 def test_equiclass_serve_on_a_busy_port_says_so():

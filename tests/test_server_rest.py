@@ -6,10 +6,14 @@ import time
 
 import pytest
 
+import equiclass
+from answer_checks import check_answer, diagonal
+from conftest import MOVING_MAX_CLASSES, MOVING_TOLERANCE
 from equiclass.app import create_app
 from hops_emulator import grid_mesh
 
 FAST = {"tolerance": 1.0, "max_classes": 4}
+MOVING = {"tolerance": MOVING_TOLERANCE, "max_classes": MOVING_MAX_CLASSES}
 
 
 @pytest.fixture(scope="module")
@@ -38,10 +42,20 @@ def _post(client, path, body):
     return client.post(path, data=data)  # no Content-Type, as compute_rhino3d posts
 
 
-def test_discretize_returns_the_result_json(client):
-    V, F = grid_mesh(3)
+def check_result_json(V, F, d, reference):
+    """The result JSON against discretize's answer and a fit of its own (answer_checks)."""
+    tol = MOVING_TOLERANCE / 100 * diagonal(V)
+    assert d["stats"]["tolerance"] == pytest.approx(tol, rel=1e-9)
+    check_answer(V, F, d["vertices"], d["labels"], [c["outline"] for c in d["classes"]],
+                 tolerance=tol, reference=reference.vertices, panels=d["panels"], gaps=d["gaps"],
+                 max_gap=d["stats"]["max_gap"], counts=[c["count"] for c in d["classes"]])
+    assert d["labels"] == reference.labels.tolist()
+
+
+def test_discretize_returns_the_result_json(client, moving_mesh, moving_reference):
+    V, F = moving_mesh
     r = _post(client, "/api/v1/discretize",
-              {"vertices": V.tolist(), "faces": F.tolist(), "options": FAST})
+              {"vertices": V.tolist(), "faces": F.tolist(), "options": MOVING})
     assert r.status_code == 200
     d = _strict(r)
     for key in ("vertices", "faces", "labels", "classes", "panels", "stats", "warnings"):
@@ -52,8 +66,9 @@ def test_discretize_returns_the_result_json(client):
     assert [c["id"] for c in d["classes"]] == list(range(len(d["classes"])))
     for key in ("tolerance", "max_gap", "max_deviation", "iterations", "converged", "seconds"):
         assert key in d["stats"]
+    check_result_json(V, F, d, moving_reference)
     r2 = _post(client, "/api/v1/discretize",
-               {"vertices": V.tolist(), "faces": F.tolist(), "options": FAST})
+               {"vertices": V.tolist(), "faces": F.tolist(), "options": MOVING})
     assert r2.headers["X-Equiclass-Cache"] == "hit" and _strict(r2)["labels"] == d["labels"]
 
 
@@ -171,8 +186,9 @@ def _poll(client, job_id, until, timeout=30.0):
 
 
 def test_job_runs_in_the_background_and_returns_the_result(client):
-    V, F = grid_mesh(3, seed=5)
-    r = _post(client, "/api/v1/jobs", {"vertices": V.tolist(), "faces": F.tolist(), "options": FAST})
+    V, F = grid_mesh(8, seed=5)                      # not solved by this app before: no warm start
+    r = _post(client, "/api/v1/jobs", {"vertices": V.tolist(), "faces": F.tolist(),
+                                       "options": MOVING})
     assert r.status_code == 202
     job = _strict(r)
     assert r.headers["Location"] == f"/api/v1/jobs/{job['id']}"
@@ -181,6 +197,9 @@ def test_job_runs_in_the_background_and_returns_the_result(client):
     assert j["state"] == "done", j
     assert len(j["result"]["labels"]) == len(F)
     assert j["progress"]["classes"] == len(j["result"]["classes"])
+    ref = equiclass.discretize(V, F, **MOVING)
+    assert ref.stats["iterations"] > 0
+    check_result_json(V, F, j["result"], ref)
     assert _strict(client.get(f"/api/v1/jobs/{job['id']}?result=false")).get("result") is None
     assert job["id"] in [x["id"] for x in _strict(client.get("/api/v1/jobs"))["jobs"]]
     # a finished job is forgotten on DELETE
@@ -205,8 +224,18 @@ def test_job_cancelled_mid_run(client):
     j = _poll(client, job["id"], lambda j: j["state"] != "running", timeout=20)
     assert j["state"] == "cancelled" and "result" not in j
     assert time.monotonic() - t0 < 20
-    # a cancelled run is not cached: the same mesh and options would solve again
-    assert client.get("/health").status_code == 200
+    # a cancelled run is not cached: the same mesh and options solve again (a cached answer
+    # would be done at once, without running)
+    entries = _strict(client.get("/health"))["cache"]["entries"]
+    again = _strict(_post(client, "/api/v1/jobs", body))
+    running = _poll(client, again["id"],
+                    lambda j: j["state"] == "running" and j["progress"].get("iteration") is not None
+                    or j["state"] in ("done", "failed"), timeout=30)
+    assert running["state"] == "running", running
+    assert client.delete(f"/api/v1/jobs/{again['id']}").status_code == 202
+    assert _poll(client, again["id"], lambda j: j["state"] != "running", timeout=20)["state"] == \
+        "cancelled"
+    assert _strict(client.get("/health"))["cache"]["entries"] == entries
 
 
 def test_unknown_job_is_404(client):
