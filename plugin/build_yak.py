@@ -3,17 +3,26 @@
     python plugin/build_yak.py                      # -> dist/rhino/equiclass-<version>-rh8-any.yak
     python plugin/build_yak.py --yak "C:\\Program Files\\Rhino 8\\System\\Yak.exe"
 
-What the package is (manifest.yml says the same): the command's two Python 3 files, an icon and a
-read-me; no compiled plug-in (.rhp).  Installing it through Rhino's Package Manager copies the files
-into Rhino's package folder; it does not register a command by itself, so the read-me tells how to
-add the ``EquiclassDiscretize`` alias once.  (A .rhp that registers the command is built in Rhino 8's
-Script Editor, which this script cannot run: see docs/grasshopper.md.)
+What the package is (manifest.yml says the same): the command's two Python 3 files, a launcher, an
+icon and a read-me; no compiled plug-in (.rhp).  Installing it (``yak install
+equiclass-<version>-rh8-any.yak``, or Rhino's Package Manager) copies the files into Rhino's package
+folder; it does not register a command by itself, so the read-me tells how to add the
+``EquiclassDiscretize`` alias once.  The alias runs the launcher from a folder of the user's own,
+and the launcher runs the newest installed version, so that an update (which replaces the
+versioned package folder) leaves the alias working.  (A .rhp that registers the command is built in
+Rhino 8's Script Editor, which this script cannot run: see docs/grasshopper.md.)
 
 Steps: a fresh folder holding only the files listed in PACKAGE_FILES, the icon and the read-me (no
-``__pycache__``, nothing else from the source folder); the manifest's version checked against
-pyproject.toml; then ``yak build`` in that folder when the Yak tool is found (``--yak``, PATH, or
-Rhino 8's usual install places), else the same folder zipped by this script -- a .yak is a zip
-archive with manifest.yml at its top.
+``__pycache__``, nothing else from the source folder); the manifest's and the scripts' versions
+checked against pyproject.toml; then ``yak build --platform any`` in that folder when the Yak tool
+is found (``--yak``, PATH, or Rhino 8's usual install places), else the same folder zipped by this
+script -- a .yak is a zip archive with manifest.yml at its top.
+
+The distribution tag: ``yak build`` inspects only .rhp and .gha files for the Rhino version, and
+names a package holding neither ``...-any-any.yak`` (Yak CLI reference, "Build").  That would offer
+the scripts to Rhino 7, whose IronPython 2 cannot run them.  So both paths write
+``equiclass-<version>-rh8-any.yak``: the file Yak built is renamed, since the tag is the file name's
+last part.
 """
 from __future__ import annotations
 
@@ -32,7 +41,10 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 #: the files of the package, from this folder
-PACKAGE_FILES = ("manifest.yml", "equiclass_discretize.py", "equiclass_transport.py")
+PACKAGE_FILES = ("manifest.yml", "equiclass_discretize.py", "equiclass_transport.py",
+                 "equiclass_launcher.py")
+#: the scripts that state the package version (``VERSION = "..."``): checked against pyproject.toml
+VERSIONED_SCRIPTS = ("equiclass_discretize.py", "equiclass_transport.py")
 ICON = "icon.png"
 DISTRIBUTION = "rh8-any"  # Rhino 8 (its CPython 3 runs the scripts), Windows and Mac
 YAK_PLACES = (r"C:\Program Files\Rhino 8\System\Yak.exe",
@@ -41,19 +53,24 @@ YAK_PLACES = (r"C:\Program Files\Rhino 8\System\Yak.exe",
 README = """equiclass for Rhino 8: the EquiclassDiscretize command
 =====================================================
 
-This package holds the command's Python 3 script (equiclass_discretize.py) and its helper module
-(equiclass_transport.py).  It holds no compiled plug-in, so Rhino does not list a new command by
-itself: add it once as an alias.
+This package (equiclass-{version}-rh8-any.yak, for Rhino 8 on Windows and Mac) holds the command's
+Python 3 script (equiclass_discretize.py), its helper module (equiclass_transport.py) and a
+launcher (equiclass_launcher.py).  It holds no compiled plug-in, so Rhino does not list a new
+command by itself: add it once as an alias.
 
-0. (Installing from a .yak file: put it in a folder and add that folder to the Rhino setting
-   Tools > Options > Advanced > Rhino.Options.PackageManager.Sources, after a ";"; then
-   _PackageManager finds equiclass.)
-1. Find the folder this package was installed to: Rhino's package folder, usually
+0. Install the package file with Rhino's Yak tool in a terminal (Rhino loads it when it next starts):
+       "C:\\Program Files\\Rhino 8\\System\\Yak.exe" install equiclass-{version}-rh8-any.yak
+       "/Applications/Rhino 8.app/Contents/Resources/bin/yak" install equiclass-{version}-rh8-any.yak
+   (Windows, Mac); a package from a package server installs through _PackageManager.
+1. Copy equiclass_launcher.py from the installed package, in
    %APPDATA%\\McNeel\\Rhinoceros\\packages\\8.0\\equiclass\\{version}  (Windows) or
-   ~/Library/Application Support/McNeel/Rhinoceros/packages/8.0/equiclass/{version}  (Mac).
+   ~/Library/Application Support/McNeel/Rhinoceros/packages/8.0/equiclass/{version}  (Mac),
+   to a folder of your own (for example Documents/Rhino scripts).  The launcher runs the newest
+   installed version of the command, so the alias keeps working after an update (which replaces
+   the folder above by one named after the new version).
 2. Tools > Options > Aliases (Mac: Rhino > Settings > Aliases): add the alias EquiclassDiscretize
    with the macro
-       _-RunPythonScript "<that folder>/equiclass_discretize.py"
+       _-RunPythonScript "<your folder>/equiclass_launcher.py"
 3. Install the equiclass server, which does the work (a Python package: see the project's
    docs/grasshopper.md, step 1), and start it in a terminal:
        equiclass serve
@@ -126,12 +143,23 @@ def assemble(folder: Path) -> Path:
                          f"{version}: make them agree")
     if fields.get("icon") != ICON:
         raise SystemExit(f"plugin/manifest.yml must name the icon {ICON}")
+    for name in VERSIONED_SCRIPTS:
+        found = script_version((HERE / name).read_text(encoding="utf-8"))
+        if found != version:
+            raise SystemExit(f"plugin/{name} says VERSION = {found!r}, pyproject.toml {version}: "
+                             f"make them agree")
     for name in PACKAGE_FILES:
         shutil.copyfile(HERE / name, folder / name)  # the file alone: no __pycache__, no stat
     (folder / ICON).write_bytes(icon_png())
     (folder / "misc").mkdir()
     (folder / "misc" / "README.txt").write_text(README.format(version=version), encoding="utf-8")
     return folder
+
+
+def script_version(text: str):
+    """The ``VERSION = "..."`` of a plugin script, or None."""
+    m = re.search(r'^VERSION\s*=\s*"([^"]+)"', text, re.M)
+    return m.group(1) if m else None
 
 
 def find_yak(explicit: str = None):
@@ -164,16 +192,25 @@ def build(out: Path, yak: str = None, use_yak: bool = True) -> Path:
     with tempfile.TemporaryDirectory(dir=out, prefix="package-") as tmp:
         folder = assemble(Path(tmp))
         tool = find_yak(yak) if use_yak else None
+        target = out / package_name(version)
         if tool:
             subprocess.run([tool, "build", "--platform", "any"], cwd=folder, check=True)
             built = sorted(folder.glob("*.yak"))
             if len(built) != 1:
                 raise SystemExit(f"yak build made {len(built)} packages in {folder}")
-            target = out / built[0].name
+            if not built[0].name.startswith(f"equiclass-{version}-"):
+                raise SystemExit(f"yak build made {built[0].name}, not a package of equiclass {version}")
+            # a package of scripts only is tagged any-any by yak (it inspects .rhp/.gha files only):
+            # the file gets the Rhino 8 tag it is for
             os.replace(built[0], target)
         else:
-            target = zip_package(folder, out / f"equiclass-{version}-{DISTRIBUTION}.yak")
+            zip_package(folder, target)
     return target
+
+
+def package_name(version: str) -> str:
+    """``equiclass-<version>-rh8-any.yak``: the name (and distribution tag) of every build."""
+    return f"equiclass-{version}-{DISTRIBUTION}.yak"
 
 
 def main(argv=None) -> int:

@@ -22,6 +22,7 @@ Rhino 8 CPython 3.9, standard library and RhinoCommon only.  Everything that nee
 (addresses, names, the bookkeeping of earlier results, which faces each class mesh drops) lives in
 ``equiclass_transport.py`` next to this file, where it is tested outside Rhino.
 """
+import importlib.util
 import os
 import sys
 import time
@@ -39,10 +40,35 @@ try:
     _HERE = os.path.dirname(os.path.abspath(__file__))
 except NameError:  # run from an editor buffer without a file
     _HERE = os.getcwd()
-if _HERE not in sys.path:
-    sys.path.insert(0, _HERE)
+#: The package version; the transport module next to this file states the same.
+VERSION = "0.1.0"
 
-import equiclass_transport as transport  # noqa: E402  (found next to this file)
+
+def load_transport(here=_HERE, modules=sys.modules):
+    """The ``equiclass_transport`` module next to this file.  Rhino 8 keeps one CPython process for
+    the session, so after an update ``sys.modules`` may still hold the module an older version
+    imported (from the old package folder, or older code): one of another version or from another
+    file is loaded again from this folder."""
+    path = os.path.join(here, "equiclass_transport.py")
+    cached = modules.get("equiclass_transport")
+    if cached is not None and getattr(cached, "VERSION", None) == VERSION:
+        try:
+            same = os.path.samefile(getattr(cached, "__file__", "") or "", path)
+        except OSError:
+            same = False
+        if same:
+            return cached
+    spec = importlib.util.spec_from_file_location("equiclass_transport", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    if getattr(module, "VERSION", None) != VERSION:
+        raise ImportError("{0} is version {1}, this command {2}: install the package again".format(
+            path, getattr(module, "VERSION", None), VERSION))
+    modules["equiclass_transport"] = module
+    return module
+
+
+transport = load_transport()
 
 SETTINGS = "equiclass"  # document string section remembering the last answers
 

@@ -23,6 +23,9 @@ import urllib.error
 import urllib.parse
 import urllib.request
 
+#: The package version (pyproject.toml's; plugin/build_yak.py checks).  The command checks it: Rhino 8
+#: keeps one CPython process, so a module imported by an older version may still be loaded.
+VERSION = "0.1.0"
 DEFAULT_URL = "http://127.0.0.1:8750"
 COMPONENT = "discretize"
 #: Seconds to wait for a solve.  The server stops a run at its own time limit and answers with the

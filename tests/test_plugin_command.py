@@ -12,6 +12,7 @@ import importlib.util
 import json
 import re
 import uuid
+from pathlib import Path
 
 import pytest
 
@@ -322,3 +323,34 @@ def test_a_quad_mesh_with_polygons_yes_bakes_quad_panels(server, monkeypatch):
     assert any("split the quads" in line for line in user.lines)
     (panels,) = doc2.on("facade::panels")
     assert len(panels.Geometry.faces) == 24 and all(len(f) == 3 for f in panels.Geometry.faces)
+
+
+def test_a_stale_transport_module_in_rhinos_process_is_loaded_again(server, monkeypatch):
+    """Rhino 8 keeps one CPython process: after an update, sys.modules may still hold the transport
+    an older version imported (another version, or another folder).  The command loads the one next
+    to it instead of running against the stale one."""
+    import sys
+    import types
+    monkeypatch.setenv("EQUICLASS_URL", server)
+    stale = types.ModuleType("equiclass_transport")
+    stale.VERSION = "0.0.9"
+    stale.__file__ = "/old/package/0.0.9/equiclass_transport.py"
+    monkeypatch.setitem(sys.modules, "equiclass_transport", stale)
+    doc = rm.Doc()
+    obj = doc.Objects.add_mesh_object(grid(), "roof")
+    result, user = run(doc, solve_answers(obj))
+    assert result == "success", user.lines
+    fresh = sys.modules["equiclass_transport"]
+    assert fresh is not stale and fresh.VERSION != "0.0.9"
+    assert Path(fresh.__file__).resolve() == (PLUGIN / "equiclass_transport.py").resolve()
+    # the same version from another folder (an old copy): loaded again too
+    other = types.ModuleType("equiclass_transport")
+    other.VERSION = fresh.VERSION
+    other.__file__ = "/elsewhere/equiclass_transport.py"
+    monkeypatch.setitem(sys.modules, "equiclass_transport", other)
+    assert run(doc, solve_answers(obj))[0] == "success"
+    assert sys.modules["equiclass_transport"] is not other
+    # and the current one is kept as it is
+    current = sys.modules["equiclass_transport"]
+    assert run(doc, solve_answers(obj))[0] == "success"
+    assert sys.modules["equiclass_transport"] is current

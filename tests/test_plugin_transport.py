@@ -136,13 +136,16 @@ def imports_of(path: Path) -> set:
 def test_plugin_files_are_python39_and_import_only_what_rhino_has():
     command = PLUGIN / "equiclass_discretize.py"
     trans = PLUGIN / "equiclass_transport.py"
-    for path in (command, trans):
+    launcher = PLUGIN / "equiclass_launcher.py"
+    for path in (command, trans, launcher):
         source = path.read_text(encoding="utf-8")
         ast.parse(source, filename=str(path), feature_version=(3, 9))
         compile(source, str(path), "exec")
         assert "from __future__ import annotations" not in source  # plain 3.9 code, no crutches
     assert command.read_text(encoding="utf-8").splitlines()[0] == "#! python 3"
     assert imports_of(trans) <= STDLIB, imports_of(trans) - STDLIB
+    assert imports_of(launcher) - STDLIB <= {"Rhino"}
+    assert launcher.read_text(encoding="utf-8").splitlines()[0] == "#! python 3"
     assert imports_of(command) - STDLIB <= {"Rhino", "System", "equiclass_transport"}
     # a 3.10 feature is refused by the same check (so the check does check)
     with pytest.raises(SyntaxError):
