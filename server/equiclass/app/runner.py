@@ -203,23 +203,29 @@ class MeshAnswer:
 
 def build_geometry(r) -> dict:
     """The encoded geometry outputs of a Result (module level: it runs in a solver process):
-    {"Mesh", "Panels": rhino3dm JSON strings, "Outlines": [str], "outline_points": [[x, y, z]]}."""
+    {"Mesh", "Panels": rhino3dm JSON strings, "Outlines": [str], "outline_points": [[x, y, z]]}.
+
+    The archives are written from the arrays (:mod:`equiclass.io.archive`), not through rhino3dm
+    objects: the Panels mesh of 50k faces has 150k vertices, each a Python call to build and then
+    compressed at zlib's slowest level by ``Encode``."""
+    from ..io import archive
     from ..io import rhino as rh
     from ..io.outlines import layout_outlines
     if getattr(r, "sides", None) is not None:
         return _polygon_geometry(r)
-    mesh = rh.arrays_to_mesh(r.vertices, r.faces)
-    P = np.asarray(r.panels, float).reshape(-1, 3)
-    m = len(r.faces)
-    k = len(r.classes)
-    panels = rh.colored_mesh(P, np.arange(3 * m, dtype=np.int64).reshape(m, 3),
-                             np.asarray(r.labels, np.int64), rh.class_colors(k))
     V = np.asarray(r.vertices, float)
+    F = np.asarray(r.faces, np.int64).reshape(-1, 3)
+    m = len(F)
+    P = np.asarray(r.panels, float).reshape(-1, 3)
+    Fp = np.arange(3 * m, dtype=np.int64).reshape(m, 3)
+    labels = np.asarray(r.labels, np.int64).reshape(-1)
+    palette = np.asarray(rh.class_colors(len(r.classes)), np.uint8).reshape(-1, 4)[:, :3]
     bbox = (V.min(0), V.max(0)) if len(V) else None
     flat = [np.asarray(o, float) for o in layout_outlines(r.classes, bbox=bbox)]
-    outlines = [rh.polyline_curve(o, closed=True) for o in flat]
-    return {"Mesh": rh.encode_json(mesh), "Panels": rh.encode_json(panels),
-            "Outlines": [rh.encode_json(c) for c in outlines],
+    return {"Mesh": archive.mesh_json(V, F, archive.vertex_normals(V, F)),
+            "Panels": archive.mesh_json(P, Fp, archive.vertex_normals(P, Fp),
+                                        palette[np.repeat(labels, 3)]),
+            "Outlines": archive.polylines_json(flat),
             "outline_points": [o.tolist() for o in flat]}
 
 
@@ -227,6 +233,7 @@ def _polygon_geometry(r) -> dict:
     """build_geometry for polygon results: the mesh keeps its quads (n-gons as triangle fans with
     the polygons recorded), Panels are the placed planar polygons, Outlines closed n-point
     polylines."""
+    from ..io import archive
     from ..io import rhino as rh
     from ..io.outlines import layout_outlines
     mesh = rh.polygons_to_mesh(r.vertices, r.polygons())
@@ -236,7 +243,7 @@ def _polygon_geometry(r) -> dict:
     bbox = (V.min(0), V.max(0)) if len(V) else None
     flat = [np.asarray(o, float) for o in layout_outlines(r.classes, bbox=bbox)]
     return {"Mesh": rh.encode_json(mesh), "Panels": rh.encode_json(panels),
-            "Outlines": [rh.encode_json(rh.polyline_curve(o, closed=True)) for o in flat],
+            "Outlines": archive.polylines_json(flat),
             "outline_points": [o.tolist() for o in flat]}
 
 
@@ -244,7 +251,7 @@ def build_sheets(r, units: str, outlines: list, max_panels: int = HOPS_MAX_NESTE
     """The Sheets output of a Result in ``units``, nesting at most ``max_panels`` panels (module
     level: it runs in a solver process):
     {"Sheets": [encoded curves], "summary": nesting summary or None, "warnings": [str]}."""
-    from ..io import rhino as rh
+    from ..io.archive import polylines_json
     from ..io.sheets import default_sheet, mm_per_unit, nest_for_model, placed_sheets, sheet_gap
     warnings = []
     if mm_per_unit(units) is None:
@@ -257,7 +264,7 @@ def build_sheets(r, units: str, outlines: list, max_panels: int = HOPS_MAX_NESTE
     V = np.asarray(r.vertices, float)
     right = [float(V[:, 0].max())] + [max(p[0] for p in o) for o in outlines]
     polys, _ = placed_sheets(layout, max(right) + sheet_gap(layout), float(V[:, 1].min()))
-    return {"Sheets": [rh.encode_json(rh.polyline_curve(p, closed=True)) for p in polys],
+    return {"Sheets": polylines_json(polys),
             "summary": layout.summary(), "warnings": warnings}
 
 
