@@ -23,6 +23,7 @@ Rhino 8 CPython 3.9, standard library and RhinoCommon only.  Everything that nee
 ``equiclass_transport.py`` next to this file, where it is tested outside Rhino.
 """
 import importlib.util
+import json
 import os
 import sys
 import time
@@ -31,7 +32,7 @@ import Rhino
 import System
 import System.Drawing  # Color.FromArgb: not reachable through "import System" alone
 from Rhino.DocObjects import ObjectEnumeratorSettings
-from Rhino.Geometry import Mesh, Point3d
+from Rhino.Geometry import Mesh, MeshType, Point3d
 from Rhino.Input import GetResult
 from Rhino.Input.Custom import (GetInteger, GetNumber, GetObject, GetString, OptionDouble, OptionInteger,
                                 OptionToggle)
@@ -168,17 +169,24 @@ def _prompt(getter, current, on_option=None):
         return None
 
 
-def ask_options(doc, server):
+def ask_options(doc, server, n_faces=0, earlier=False):
     """Tolerance (% of the diagonal) with the options Oriented / Polygons / AbsTolerance / Server,
-    then the initial number of classes with MaxClasses / Labels / Nesting.  Returns (options dict, what to
-    bake dict, server address), or None when cancelled."""
+    then the initial number of classes with MaxClasses / Labels / Nesting and, when a selected mesh
+    has results of an earlier run (``earlier``), PreviousResults (Replace / Keep).  ``n_faces``: the
+    largest selected mesh's faces (Labels defaults to off above transport.LABEL_DOTS_LIMIT).
+    Returns (options dict, what to bake dict, server address), or None when cancelled."""
     tol = _setting(doc, "tolerance", 0.05, float)
     classes = _setting(doc, "classes", 1, int)
     max_classes = OptionInteger(_setting(doc, "max_classes", 200, int), 1, 100000)
     oriented = OptionToggle(_setting(doc, "oriented", "False", str) == "True", "No", "Yes")
     polygons = OptionToggle(_setting(doc, "polygons", "False", str) == "True", "No", "Yes")
     abs_tol = OptionDouble(_setting(doc, "tolerance_abs", 0.0, float), 0.0, 1e12)
-    labels = OptionToggle(_setting(doc, "labels", "True", str) == "True", "No", "Yes")
+    labels_key, labels_default = transport.labels_setting_key(n_faces)
+    labels = OptionToggle(_setting(doc, labels_key, str(labels_default), str) == "True", "No", "Yes")
+    if not labels_default and doc.Strings.GetValue(SETTINGS, labels_key) is None:
+        _say("equiclass: Labels (a text dot on every panel) is off by default above {0} faces; the "
+             "Labels option turns it on".format(transport.LABEL_DOTS_LIMIT))
+    previous = OptionToggle(_setting(doc, "keep_previous", "False", str) == "True", "Replace", "Keep")
     nesting = OptionToggle(_setting(doc, "nesting", "True", str) == "True", "No", "Yes")
     state = {"server": server}
 
@@ -220,6 +228,8 @@ def ask_options(doc, server):
     gi.AddOptionInteger("MaxClasses", max_classes)
     gi.AddOptionToggle("Labels", labels)
     gi.AddOptionToggle("Nesting", nesting)
+    if earlier:  # Replace: the previous run's objects go (copies of them stay); Keep: all stay
+        gi.AddOptionToggle("PreviousResults", previous)
     classes = _prompt(gi, classes)
     if classes is None:
         return None
@@ -236,15 +246,20 @@ def ask_options(doc, server):
         _remember(doc, key, options[key])
     _remember(doc, "tolerance_abs", abs_tol.CurrentValue)
     extra = {"labels": bool(labels.CurrentValue), "nesting": bool(nesting.CurrentValue)}
-    for key, value in extra.items():
-        _remember(doc, key, value)
+    _remember(doc, labels_key, extra["labels"])
+    _remember(doc, "nesting", extra["nesting"])
+    extra["keep"] = bool(previous.CurrentValue) if earlier else False
+    if earlier:
+        _remember(doc, "keep_previous", extra["keep"])
     return options, extra, state["server"]
 
 
 def select_meshes():
     go = GetObject()
-    go.SetCommandPrompt("Select triangle meshes to discretize")
-    go.GeometryFilter = Rhino.DocObjects.ObjectType.Mesh
+    go.SetCommandPrompt("Select triangle meshes to discretize (Breps, extrusions and SubDs are meshed "
+                        "with their render mesh settings)")
+    kinds = Rhino.DocObjects.ObjectType
+    go.GeometryFilter = kinds.Mesh | kinds.Brep | kinds.Extrusion | kinds.SubD
     go.SubObjectSelect = False
     go.GroupSelect = True
     go.GetMultiple(1, 0)
@@ -253,24 +268,81 @@ def select_meshes():
     return [go.Object(i).Object() for i in range(go.ObjectCount)]
 
 
-def select_fixed_points():
-    """Optional supports: point objects whose nearest vertices must not move.  A list of (x, y, z)
-    (empty for Enter), or None when cancelled."""
-    go = GetObject()
-    go.SetCommandPrompt("Select points that must not move (supports), Enter for none")
-    go.GeometryFilter = Rhino.DocObjects.ObjectType.Point
-    go.EnablePreSelect(False, True)
-    go.AcceptNothing(True)
-    res = go.GetMultiple(1, 0)
-    if res == GetResult.Nothing:
+def mesh_of(doc, obj):
+    """``(mesh, how it was made)`` of a selected object: a copy of a mesh (how: None), or, for a
+    Brep, extrusion or SubD, its render meshes (made with its render mesh settings: the document's,
+    or the object's own custom ones) joined and welded into one mesh, and the line saying which
+    settings.  Raises ValueError when Rhino makes no mesh of it."""
+    geom = obj.Geometry
+    if isinstance(geom, Mesh):
+        return geom.DuplicateMesh(), None
+    mp = obj.GetRenderMeshParameters()
+    parts = list(obj.GetMeshes(MeshType.Render) or [])
+    if not parts:  # not shaded yet: make the render meshes as Rhino would
+        obj.CreateMeshes(MeshType.Render, mp, False)
+        parts = list(obj.GetMeshes(MeshType.Render) or [])
+    if not parts:
+        raise ValueError("Rhino made no render mesh of this {0}".format(type(geom).__name__))
+    mesh = Mesh()
+    for part in parts:
+        mesh.Append(part)
+    mesh.Vertices.CombineIdentical(True, True)  # one vertex where two faces' meshes meet
+    params = {}
+    for key in ("RelativeTolerance", "RefineAngle", "Tolerance", "MaximumEdgeLength",
+                "MinimumEdgeLength", "GridAspectRatio"):
+        params[key] = getattr(mp, key, None)
+    return mesh, transport.meshing_summary(doc.MeshingParameterStyle, params)
+
+
+def _remembered_supports(doc):
+    """The point objects of the last run's supports still in the document: [(Id str, (x, y, z))]."""
+    try:
+        ids = json.loads(doc.Strings.GetValue(SETTINGS, "supports") or "[]")
+    except ValueError:
         return []
-    if go.CommandResult() != Rhino.Commands.Result.Success:
-        return None
-    points = []
-    for i in range(go.ObjectCount):
-        p = go.Object(i).Point().Location
-        points.append((p.X, p.Y, p.Z))
-    return points
+    out = []
+    for text in ids if isinstance(ids, list) else []:
+        try:
+            obj = doc.Objects.FindId(System.Guid(str(text)))
+        except Exception:  # not a Guid
+            obj = None
+        location = getattr(getattr(obj, "Geometry", None), "Location", None)
+        if location is not None:
+            out.append((str(obj.Id), (location.X, location.Y, location.Z)))
+    return out
+
+
+def select_fixed_points(doc):
+    """Optional supports: point objects whose nearest vertices must not move, remembered in the
+    document like the other answers: Enter takes the last run's points (those still there), the
+    option NoSupports none.  A list of (x, y, z), or None when cancelled."""
+    remembered = _remembered_supports(doc)
+    while True:
+        go = GetObject()
+        go.SetCommandPrompt("Select points that must not move (supports), Enter for {0}".format(
+            "the {0} point(s) of the last run".format(len(remembered)) if remembered else "none"))
+        go.GeometryFilter = Rhino.DocObjects.ObjectType.Point
+        go.EnablePreSelect(False, True)
+        go.AcceptNothing(True)
+        none_option = go.AddOption("NoSupports") if remembered else None
+        res = go.GetMultiple(1, 0)
+        if res == GetResult.Option:
+            if go.OptionIndex() == none_option:
+                _remember(doc, "supports", "[]")
+                return []
+            continue
+        if res == GetResult.Nothing:
+            return [p for _, p in remembered]
+        if go.CommandResult() != Rhino.Commands.Result.Success:
+            return None
+        ids, points = [], []
+        for i in range(go.ObjectCount):
+            ref = go.Object(i)
+            p = ref.Point().Location
+            points.append((p.X, p.Y, p.Z))
+            ids.append(str(ref.ObjectId))
+        _remember(doc, "supports", json.dumps(ids))
+        return points
 
 
 # ----------------------------------------------------------------------------------------------
@@ -314,15 +386,31 @@ def result_owners(doc):
     return transport.owners_by_base([(_layer_path(doc, i, paths), o) for i, o in owner.values()])
 
 
-def clear_previous(doc, source_id, keep=()):
-    """Delete every object an earlier run baked for the mesh ``source_id`` (wherever it is, hidden
-    or locked too), never the objects in ``keep`` (str Ids of the meshes being processed).
-    Returns (number deleted, number that could not be deleted, the parent layers they were under)."""
+def _run_key(source_id):
+    return "run:" + str(source_id).lower()
+
+
+def previous_record(doc, source_id):
+    """The record of the mesh's previous run (``transport.read_run_record``), or None."""
+    return transport.read_run_record(doc.Strings.GetValue(SETTINGS, _run_key(source_id)))
+
+
+def previous_objects(doc, source_id, keep=()):
+    """The objects the previous run baked for the mesh ``source_id`` (wherever they are, hidden or
+    locked too): those recorded, so that copies a designer made of them stay; every object tagged
+    with the mesh's Id when no record is kept (results of an earlier version).  Never the objects in
+    ``keep`` (str Ids of the meshes being processed)."""
+    tagged = {str(o.Id).lower(): o for o in _find(doc, transport.SOURCE_KEY, str(source_id))
+              if str(o.Id) not in keep}
+    return [tagged[i] for i in transport.previous_run(list(tagged), previous_record(doc, source_id))]
+
+
+def delete_objects(doc, objects):
+    """Delete ``objects`` (hidden or locked too).  Returns (number deleted, number that could not be
+    deleted, the parent layers they were under)."""
     deleted = failed = 0
     bases, paths = set(), {}
-    for obj in _find(doc, transport.SOURCE_KEY, str(source_id)):
-        if str(obj.Id) in keep:
-            continue
+    for obj in objects:
         bases.add(_layer_path(doc, obj.Attributes.LayerIndex, paths).split("::", 1)[0])
         if doc.Objects.Delete(obj, True, True):  # quiet, and ignoring hidden / locked modes
             deleted += 1
@@ -421,6 +509,7 @@ class Baker:
         self.doc = doc
         self.source = str(source_id)
         self.added = 0
+        self.ids = []
         self.failed = []
 
     def attributes(self, layer_index, name=None, user=None):
@@ -438,6 +527,15 @@ class Baker:
             self.failed.append(what)
         else:
             self.added += 1
+            self.ids.append(guid)
+
+    def undo(self):
+        """Delete what this Baker added (a bake that failed midway)."""
+        for guid in self.ids:
+            obj = self.doc.Objects.FindId(guid)
+            if obj is not None:  # on a layer the designer locked too: ignoring modes
+                self.doc.Objects.Delete(obj, True, True)
+        self.ids, self.added = [], 0
 
     def mesh(self, mesh, att, what):
         self._check(self.doc.Objects.AddMesh(mesh, att), what)
@@ -449,22 +547,38 @@ class Baker:
         self._check(self.doc.Objects.AddTextDot(dot, att), what)
 
 
-def bake(doc, base, source, result, options, keep=()):
-    """Replace an earlier run's results of ``source`` (a mesh object) with ``result`` on the layers
-    under ``base``; returns the Baker (what was added, what failed)."""
+def bake(doc, base, source, result, options, keep=(), replace=True):
+    """Add ``result`` for ``source`` (the selected object) on the layers under ``base``, then (with
+    ``replace``) delete the previous run's objects of it: baked first, so that a failure midway
+    leaves the earlier results as they were (and removes what this run had added).  Returns the
+    Baker (what was added, what failed)."""
     mesh = _from_json(result.mesh, Mesh)
     if mesh.Faces.Count != result.n_faces:
         raise transport.ProtocolError("the optimized mesh has {0} faces but {1} labels came back".format(
             mesh.Faces.Count, result.n_faces))
     curves = [_from_json(s, Rhino.Geometry.Curve) for s in result.outlines]
-    deleted, undeletable, old_bases = clear_previous(doc, source.Id, keep)
+    old = previous_objects(doc, source.Id, keep) if replace else []  # found before adding
+    baker = Baker(doc, source.Id)
+    try:
+        used = _add_result(doc, baker, base, source, result, options, mesh, curves)
+    except Exception:
+        baker.undo()
+        raise
+    deleted, undeletable, old_bases = delete_objects(doc, old)
     if deleted:
-        _say("equiclass: {0}: replaced the {1} objects of an earlier run".format(base, deleted))
+        _say("equiclass: {0}: replaced the {1} objects of the previous run".format(base, deleted))
     if undeletable:
-        _say("equiclass: {0}: {1} objects of an earlier run could not be deleted".format(base, undeletable))
+        _say("equiclass: {0}: {1} objects of the previous run could not be deleted".format(
+            base, undeletable))
+    purge_stale_layers(doc, old_bases | {base}, used)
+    doc.Strings.SetString(SETTINGS, _run_key(source.Id), transport.run_record(base, baker.ids))
+    return baker
+
+
+def _add_result(doc, baker, base, source, result, options, mesh, curves):
+    """Add the objects of ``result``; returns the layer paths they use."""
     paths = transport.layer_paths(base, result.n_classes)
     colours = transport.class_colors(result.n_classes)
-    baker = Baker(doc, source.Id)
 
     panels = mesh.DuplicateMesh()
     for key, value in transport.mesh_user_strings(result, options).items():
@@ -523,8 +637,7 @@ def bake(doc, base, source, result, options, keep=()):
                 baker.dot(geom, att, what)
             else:
                 baker.curve(geom, att, what)
-    purge_stale_layers(doc, old_bases | {base}, used)
-    return baker
+    return used
 
 
 def wait_for(pending, base):
@@ -557,22 +670,42 @@ def RunCommand():
     objects = select_meshes()
     if not objects:
         return Rhino.Commands.Result.Cancel
-    answers = ask_options(doc, url)
+    meshes, kept = [], []
+    for obj in objects:
+        try:
+            mesh, how = mesh_of(doc, obj)
+        except Exception as e:  # a Brep Rhino cannot mesh: say so, go on with the others
+            _say("equiclass: {0}: cannot mesh it: {1}".format(obj.Attributes.Name or obj.Id, e))
+            continue
+        meshes.append((mesh, how))
+        kept.append(obj)
+    objects = kept
+    if not objects:
+        return Rhino.Commands.Result.Failure
+    selected = set(str(obj.Id) for obj in objects)
+    earlier = any(_find(doc, transport.SOURCE_KEY, str(obj.Id)) for obj in objects)
+    answers = ask_options(doc, url, max(m.Faces.Count for m, _ in meshes), earlier)
     if answers is None:
         return Rhino.Commands.Result.Cancel
     options, extra, url = answers
-    fixed = select_fixed_points()
+    fixed = select_fixed_points(doc)
     if fixed is None:
         return Rhino.Commands.Result.Cancel
 
     units = doc.ModelUnitSystem.ToString()
     layers = tuple(n for n in transport.EXTRA_LAYERS if extra[n])
-    selected = set(str(obj.Id) for obj in objects)
+    replace = not extra["keep"]
+    preferred = {}
+    for obj in objects:
+        record = previous_record(doc, obj.Id)
+        if record is not None:
+            preferred[str(obj.Id)] = record[0]
     bases = transport.choose_bases([(str(obj.Id), obj.Attributes.Name) for obj in objects],
-                                   result_owners(doc))
+                                   result_owners(doc), reuse_own=replace, preferred=preferred)
     failures = 0
-    for obj, base in zip(objects, bases):
-        mesh = obj.Geometry.DuplicateMesh()
+    for obj, base, (mesh, how) in zip(objects, bases, meshes):
+        if how:
+            _say("equiclass: {0}: meshed with its {1}".format(base, how))
         if mesh.Faces.QuadCount > 0 and not options.get("polygons"):
             mesh.Faces.ConvertQuadsToTriangles()
             _say("equiclass: {0}: split the quads into triangles".format(base))
@@ -595,7 +728,7 @@ def RunCommand():
                 _say("equiclass: stopped waiting; the server finishes the run and keeps it: running "
                      "the command again with the same mesh and values answers at once")
                 return Rhino.Commands.Result.Cancel
-            baker = bake(doc, base, obj, result, options, keep=selected)
+            baker = bake(doc, base, obj, result, options, keep=selected, replace=replace)
         except transport.ServerNotRunning as e:
             _say(str(e))
             return Rhino.Commands.Result.Failure

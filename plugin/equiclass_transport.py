@@ -551,7 +551,7 @@ def owners_by_base(objects):
     return out
 
 
-def choose_bases(sources, owners):
+def choose_bases(sources, owners, reuse_own=True, preferred=None):
     """The parent layer of each processed mesh.
 
     sources : [(source object Id, object name or None)] in selection order
@@ -561,10 +561,23 @@ def choose_bases(sources, owners):
     that layer holds results of another mesh (or of unknown origin) it gets the next of ``name_2``,
     ``name_3``... (``mesh02``, ``mesh03``...) that holds none, so that a run never replaces the
     results of a mesh it did not process.  The results of the mesh itself do not count: a re-run
-    lands where the last one did (unless the name changed).  Unique within the run, ignoring case."""
+    lands where the last one did (unless the name changed).  Unique within the run, ignoring case.
+
+    reuse_own : False when the run keeps the mesh's earlier results (Keep): its own results count
+                as taken too, so the new ones go beside them (``name_2``...)
+    preferred : {source Id: parent layer} of the mesh's previous run: a run that replaces it lands
+                there while that layer holds no other mesh's results"""
     used, out = set(), []
+    preferred = {str(k).strip().lower(): v for k, v in (preferred or {}).items()}
     for sid, name in sources:
         me = {str(sid).strip().lower()}
+        allowed = me if reuse_own else set()
+        last = preferred.get(str(sid).strip().lower())
+        if (reuse_own and last and "::" not in last and layer_key(last) not in used
+                and owners.get(layer_key(last), set()) <= me):
+            used.add(layer_key(last))
+            out.append(last)
+            continue
         base = clean_layer_name(name)
         k = 1
         while True:
@@ -573,12 +586,80 @@ def choose_bases(sources, owners):
             else:
                 cand = "mesh{0:02d}".format(k)
             key = layer_key(cand)
-            if key not in used and owners.get(key, set()) <= me:
+            if key not in used and owners.get(key, set()) <= allowed:
                 break
             k += 1
         used.add(key)
         out.append(cand)
     return out
+
+
+def run_record(base, ids):
+    """What the command remembers of a run for one mesh (a document string): the parent layer and
+    the Ids of the objects it baked.  A later Replace deletes exactly those objects, so copies a
+    designer made of them (which carry the same user strings) survive."""
+    return json.dumps({"base": str(base), "ids": [str(i).lower() for i in ids]},
+                      separators=(",", ":"))
+
+
+def read_run_record(text):
+    """``(base, set of lower-case Ids)`` of a ``run_record``, or None for nothing or something
+    unreadable (then every object tagged with the mesh's Id counts as the previous run's, as
+    before records were kept)."""
+    if not text:
+        return None
+    try:
+        data = json.loads(text)
+        base = str(data["base"])
+        ids = {str(i).lower() for i in data["ids"]}
+    except (ValueError, KeyError, TypeError):
+        return None
+    return base, ids
+
+
+def previous_run(tagged, record):
+    """The objects a Replace deletes, of ``tagged`` (the str Ids of the objects carrying the mesh's
+    source Id): those of the recorded previous run, or all of them without a record."""
+    if record is None:
+        return list(tagged)
+    _, ids = record
+    return [t for t in tagged if str(t).lower() in ids]
+
+
+#: Above this many faces in a mesh, the Labels option (a text dot per face) defaults to off: tens of
+#: thousands of dots clutter the view and take long to add and to draw.
+LABEL_DOTS_LIMIT = 5000
+
+
+def labels_setting_key(n_faces):
+    """The document setting remembering the Labels answer, and its default: one for meshes up to
+    LABEL_DOTS_LIMIT faces (default on), one for larger meshes (default off)."""
+    if int(n_faces) > LABEL_DOTS_LIMIT:
+        return "labels_large", False
+    return "labels", True
+
+
+def meshing_summary(style, params):
+    """The line saying how a Brep, extrusion or SubD was meshed: ``style`` the document's render mesh
+    style (``RhinoDoc.MeshingParameterStyle``), ``params`` the MeshingParameters' numbers by name
+    (RefineAngle in radians, lengths in model units; 0 means "not used")."""
+    def g(x):
+        return "{0:.4g}".format(float(x))
+    parts = []
+    for key, label in (("RelativeTolerance", "density"), ("RefineAngle", "max angle"),
+                       ("Tolerance", "max distance, edge to surface"),
+                       ("MaximumEdgeLength", "max edge length"), ("MinimumEdgeLength", "min edge length"),
+                       ("GridAspectRatio", "max aspect ratio")):
+        if key not in params or params[key] is None:
+            continue
+        value = float(params[key])
+        if key == "RefineAngle":
+            parts.append("{0} {1} deg".format(label, g(math.degrees(value))) if value else label + " off")
+        elif key == "RelativeTolerance":
+            parts.append("{0} {1}".format(label, g(value)))
+        else:
+            parts.append("{0} {1}".format(label, g(value) if value else "off"))
+    return "render mesh settings '{0}': {1}".format(str(style), ", ".join(parts) or "defaults")
 
 
 def stale_layers(layers, old_bases, new_paths=()):

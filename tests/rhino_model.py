@@ -32,6 +32,7 @@ list of what the user types, in order: ``("objects", [obj, ...])`` for a selecti
 """
 from __future__ import annotations
 
+import enum
 import json
 import sys
 import types
@@ -45,6 +46,8 @@ import rhino3dm
 
 class Guid:
     def __init__(self, value=None):
+        if isinstance(value, str):  # System.Guid(string): a FormatException for what is no Guid
+            value = uuid.UUID(value)
         self._u = value if isinstance(value, uuid.UUID) else uuid.UUID(int=0)
 
     @classmethod
@@ -240,6 +243,28 @@ def wildcard_match(pattern, text, case_sensitive):
     return p == len(pattern)
 
 
+class _Vertices:
+    def __init__(self, mesh):
+        self.m = mesh
+
+    @property
+    def Count(self):
+        return len(self.m.vertices)
+
+    def CombineIdentical(self, ignore_normals, ignore_additional):
+        """Merge vertices at the same location (what welds the faces of a Brep's render meshes)."""
+        index, new, remap = {}, [], []
+        for v in self.m.vertices:
+            if v not in index:
+                index[v] = len(new)
+                new.append(v)
+            remap.append(index[v])
+        changed = len(new) != len(self.m.vertices)
+        self.m.vertices = new
+        self.m.faces = [tuple(remap[i] for i in f) for f in self.m.faces]
+        return changed
+
+
 class _Normals:
     def ComputeNormals(self):
         return True
@@ -255,8 +280,14 @@ class Mesh(GeometryBase):
         self.vertices = [tuple(map(float, v)) for v in vertices]
         self.faces = [tuple(f) for f in faces]
         self.Faces = _Faces(self)
+        self.Vertices = _Vertices(self)
         self.Normals = _Normals()
         self.calls = []
+
+    def Append(self, other):
+        k = len(self.vertices)
+        self.vertices += list(other.vertices)
+        self.faces += [tuple(i + k for i in f) for f in other.faces]
 
     def DuplicateMesh(self):
         m = Mesh(self.vertices, self.faces)
@@ -293,6 +324,52 @@ class Mesh(GeometryBase):
 
 class Curve(GeometryBase):
     pass
+
+
+class Point(GeometryBase):
+    """Rhino.Geometry.Point: the geometry of a point object."""
+
+    def __init__(self, location):
+        super().__init__()
+        self.Location = location
+
+
+class MeshingParameters:
+    """The numbers of a render mesh setting (Rhino's "Smooth and slower" defaults, roughly)."""
+
+    def __init__(self, **values):
+        self.RelativeTolerance, self.RefineAngle, self.Tolerance = 0.5, 0.35, 0.0
+        self.MaximumEdgeLength, self.MinimumEdgeLength, self.GridAspectRatio = 0.0, 0.0001, 0.0
+        for k, v in values.items():
+            setattr(self, k, v)
+
+
+class Brep(GeometryBase):
+    """A Brep (or extrusion, SubD) object's geometry: what Rhino meshes for rendering is given by the
+    test as ``render_meshes`` (one mesh per Brep face, unwelded at the face edges, as Rhino makes
+    them); they exist once ``CreateMeshes`` ran (a Brep never shaded has none)."""
+
+    def __init__(self, render_meshes, shaded=False):
+        super().__init__()
+        self.render_meshes = list(render_meshes)
+        self.shaded = shaded
+
+
+class SubD(Brep):
+    pass
+
+
+class MeshType(enum.Enum):
+    Default, Render, Analysis, Preview, Any = range(5)
+
+
+class ObjectType(enum.IntFlag):
+    Point = 1
+    Curve = 4
+    Brep = 16
+    Mesh = 32
+    Extrusion = 1073741824
+    SubD = 262144
 
 
 class Polyline(list):
@@ -345,6 +422,29 @@ class RhinoObject:
         self.Geometry = geometry
         self.Attributes = attributes
         self.hidden, self.locked = hidden, locked
+        self.mesh_calls = []
+
+    # RhinoObject.GetRenderMeshParameters: "If this object does not have per-object meshing
+    # parameters, then the document's meshing parameters are returned."
+    def GetRenderMeshParameters(self):
+        return self.custom_meshing or self.doc_meshing
+
+    custom_meshing = None
+    doc_meshing = None
+
+    # RhinoObject.GetMeshes(MeshType) / CreateMeshes(MeshType, MeshingParameters, bool)
+    def GetMeshes(self, mesh_type):
+        g = self.Geometry
+        if not isinstance(g, Brep) or not g.shaded or mesh_type != MeshType.Render:
+            return []
+        return [m.DuplicateMesh() for m in g.render_meshes]
+
+    def CreateMeshes(self, mesh_type, parameters, ignore_custom):
+        self.mesh_calls.append((mesh_type, parameters, ignore_custom))
+        if isinstance(self.Geometry, Brep):
+            self.Geometry.shaded = True
+            return len(self.Geometry.render_meshes)
+        return 0
 
 
 class Layer:
@@ -457,7 +557,14 @@ class ObjectTable:
         layer = self.doc.Layers[obj.Attributes.LayerIndex]
         return obj.hidden or not layer.IsVisible, obj.locked or layer.IsLocked
 
+    def FindId(self, gid):
+        return next((o for o in self.objects if o.Id == gid), None)
+
     def Delete(self, obj, quiet, ignore_modes=False):
+        if isinstance(obj, Guid):  # Delete(Guid, quiet)
+            obj = self.FindId(obj)
+            if obj is None:
+                return False
         hidden, locked = self._modes(obj)
         if (hidden or locked) and not ignore_modes:
             return False
@@ -488,12 +595,16 @@ class ObjectTable:
         return sum(1 for o in self.objects if self._passes(o, settings))
 
     def add_mesh_object(self, mesh, name="", layer_index=0):
-        """Put a user's mesh into the document (not through the command)."""
+        """Put a user's mesh (or Brep, SubD, Point) into the document (not through the command)."""
         att = Attributes()
         att.Name, att.LayerIndex = name, layer_index
         obj = RhinoObject(mesh, att)
+        obj.doc_meshing = self.doc.meshing
         self.objects.append(obj)
         return obj
+
+    def add_point_object(self, x, y, z):
+        return self.add_mesh_object(Point(Point3d(x, y, z)))
 
 
 class Strings:
@@ -515,6 +626,8 @@ class Doc:
         self.ModelUnitSystem = types.SimpleNamespace(ToString=lambda: "Millimeters")
         self.ModelAbsoluteTolerance = 0.01
         self.Views = types.SimpleNamespace(Redraw=lambda: None)
+        self.MeshingParameterStyle = "Quality"   # RhinoDoc.MeshingParameterStyle (an enum in Rhino)
+        self.meshing = MeshingParameters()
 
     def CreateDefaultAttributes(self):
         return Attributes()
@@ -640,8 +753,18 @@ class GetObject(_Get):
     def GetMultiple(self, lo, hi):
         answer = USER.next(self.prompt)
         if answer[0] == "objects":
+            wanted = self.GeometryFilter
+            for obj in answer[1]:  # the test selects only what the filter lets through
+                kind = {Mesh: ObjectType.Mesh, Point: ObjectType.Point, SubD: ObjectType.SubD,
+                        Brep: ObjectType.Brep}.get(type(obj.Geometry))
+                assert wanted is None or (kind is not None and kind & wanted), (kind, wanted)
             self._objects, self._result = list(answer[1]), CommandResult.Success
             return GetResult.Object
+        if answer[0] == "option":
+            names = [n for n, _ in self.options]
+            self._option = names.index(answer[1]) + 1
+            self._result = CommandResult.Success
+            return GetResult.Option
         self._result = CommandResult.Cancel
         return GetResult.Nothing if answer[0] == "enter" else GetResult.Cancel
 
@@ -653,9 +776,8 @@ class GetObject(_Get):
         return len(self._objects)
 
     def Object(self, i):
-        obj = self._objects[i]
-        return types.SimpleNamespace(Object=lambda: obj,
-                                     Point=lambda: types.SimpleNamespace(Location=obj.Geometry))
+        obj = self._objects[i]  # an ObjRef
+        return types.SimpleNamespace(Object=lambda: obj, ObjectId=obj.Id, Point=lambda: obj.Geometry)
 
 
 class User:
@@ -693,9 +815,10 @@ def install(doc, answers):
     G = mods["Rhino.Geometry"]
     G.Mesh, G.Point3d, G.Curve, G.Polyline, G.PolylineCurve, G.TextDot = (
         Mesh, Point3d, Curve, Polyline, PolylineCurve, TextDot)
+    G.MeshType, G.Brep, G.SubD, G.Point = MeshType, Brep, SubD, Point
     D = mods["Rhino.DocObjects"]
     D.ObjectEnumeratorSettings, D.Layer = ObjectEnumeratorSettings, Layer
-    D.ObjectType = types.SimpleNamespace(Mesh="mesh", Point="point")
+    D.ObjectType = ObjectType
     mods["Rhino.Input"].GetResult = GetResult
     C = mods["Rhino.Input.Custom"]
     C.GetObject = GetObject

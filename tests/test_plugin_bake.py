@@ -304,3 +304,36 @@ def test_the_same_under_python39():
     version, answer = p.stdout.splitlines()
     assert version == "(3, 9)"
     assert json.loads(answer) == run_cases()
+
+
+def test_keep_and_replace_choose_their_parent_layers():
+    owners = transport.owners_by_base([("membrane::panels", A), ("membrane_2::panels", A)])
+    # Replace: back where the previous run was (membrane_2), not the first free name
+    assert transport.choose_bases([(A, "membrane")], owners, preferred={A: "membrane_2"}) == ["membrane_2"]
+    # Keep: the mesh's own results count as taken, the new ones go beside them
+    assert transport.choose_bases([(A, "membrane")], owners, reuse_own=False) == ["membrane_3"]
+    # a previous layer another mesh has taken meanwhile is not used
+    owners = transport.owners_by_base([("membrane_2::panels", B)])
+    assert transport.choose_bases([(A, "membrane")], owners, preferred={A: "membrane_2"}) == ["membrane"]
+
+
+def test_the_record_of_a_run_names_exactly_its_objects():
+    ids = [str(uuid.UUID(int=i)).upper() for i in (7, 8)]
+    record = transport.read_run_record(transport.run_record("roof_2", ids))
+    assert record == ("roof_2", {i.lower() for i in ids})
+    tagged = [ids[0].lower(), str(uuid.UUID(int=9)), ids[1]]  # 9: a copy (same user strings)
+    assert transport.previous_run(tagged, record) == [ids[0].lower(), ids[1]]
+    # no record (an earlier version's results) or an unreadable one: every tagged object
+    for text in (None, "", "{", '{"base": 1}', "[]"):
+        assert transport.previous_run(tagged, transport.read_run_record(text)) == tagged
+
+
+def test_what_the_command_says_about_meshing_and_label_dots():
+    line = transport.meshing_summary("Quality", {"RelativeTolerance": 0.5, "RefineAngle": 0.349066,
+                                                 "Tolerance": 0.0, "MaximumEdgeLength": 250.0,
+                                                 "MinimumEdgeLength": 0.0001, "GridAspectRatio": 6.0})
+    assert line == ("render mesh settings 'Quality': density 0.5, max angle 20 deg, max distance, "
+                    "edge to surface off, max edge length 250, min edge length 0.0001, max aspect "
+                    "ratio 6")
+    assert transport.labels_setting_key(transport.LABEL_DOTS_LIMIT) == ("labels", True)
+    assert transport.labels_setting_key(transport.LABEL_DOTS_LIMIT + 1) == ("labels_large", False)

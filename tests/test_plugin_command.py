@@ -354,3 +354,149 @@ def test_a_stale_transport_module_in_rhinos_process_is_loaded_again(server, monk
     current = sys.modules["equiclass_transport"]
     assert run(doc, solve_answers(obj))[0] == "success"
     assert sys.modules["equiclass_transport"] is current
+
+
+def copy_object(doc, obj):
+    """What Rhino's Copy command makes: a new object with the same geometry and attributes (user
+    strings included) and a new Id."""
+    att = rm.Attributes()
+    att.LayerIndex, att.Name = obj.Attributes.LayerIndex, obj.Attributes.Name
+    att._user = dict(obj.Attributes._user)
+    geometry = obj.Geometry.DuplicateMesh() if isinstance(obj.Geometry, rm.Mesh) else obj.Geometry
+    new = rm.RhinoObject(geometry, att)
+    doc.Objects.objects.append(new)
+    return new
+
+
+def test_a_failure_midway_leaves_the_earlier_results(server, monkeypatch):
+    """Baked first, then the previous run's objects deleted: when adding fails midway (an exception
+    from RhinoCommon), the earlier results stay as they were and nothing of the new run is left."""
+    monkeypatch.setenv("EQUICLASS_URL", server)
+    doc = rm.Doc()
+    obj = doc.Objects.add_mesh_object(grid(), "membrane")
+    assert run(doc, solve_answers(obj, tolerance=0.2, classes=3))[0] == "success"
+    before = list(of_source(doc, obj))
+    layers_before = doc.layer_paths()
+
+    def broken(geometry, attributes):
+        if isinstance(geometry, rm.PolylineCurve):
+            raise RuntimeError("Rhino ran out of something")
+        return False
+    doc.Objects.refuse = broken
+    obj.Geometry.vertices = [(x, y, 1.1 * z) for x, y, z in obj.Geometry.vertices]  # a new solve
+    result, user = run(doc, solve_answers(obj, tolerance=0.2, classes=2))
+    assert result == "failure"
+    assert any("could not add the result" in line and "ran out" in line for line in user.lines)
+    assert of_source(doc, obj) == before  # the same objects, none deleted, none added
+    assert set(layers_before) <= set(doc.layer_paths())
+
+
+def test_replace_deletes_the_previous_runs_objects_only_and_keep_keeps_them(server, monkeypatch):
+    """A copy a designer kept as a variant (same user strings, new Id) survives Replace; Keep leaves
+    the previous results and puts the new ones beside them; the next Replace replaces that run."""
+    monkeypatch.setenv("EQUICLASS_URL", server)
+    doc = rm.Doc()
+    obj = doc.Objects.add_mesh_object(grid(), "membrane")
+    assert run(doc, solve_answers(obj, tolerance=0.2, classes=2))[0] == "success"
+    (panels,) = doc.on("membrane::panels")
+    variant = copy_object(doc, panels)
+    first = [o for o in of_source(doc, obj) if o is not variant]
+    # run 2, Replace (the default): the first run's objects go, the copy stays
+    obj.Geometry.vertices = [(x, y, 1.05 * z) for x, y, z in obj.Geometry.vertices]
+    result, user = run(doc, solve_answers(obj, tolerance=0.2, classes=2))
+    assert result == "success", user.lines
+    assert variant in doc.Objects.objects
+    assert not any(o in doc.Objects.objects for o in first)
+    second = [o for o in of_source(doc, obj) if o is not variant]
+    assert second and {layer_of(doc, o).split("::")[0] for o in second} == {"membrane"}
+    # run 3, Keep: run 2's objects stay; the new ones go to membrane_2
+    obj.Geometry.vertices = [(x, y, 1.05 * z) for x, y, z in obj.Geometry.vertices]
+    result, user = run(doc, solve_answers(obj, tolerance=0.2, classes=2,
+                                          extra=[("option", "PreviousResults", True)]))
+    assert result == "success", user.lines
+    assert all(o in doc.Objects.objects for o in second) and variant in doc.Objects.objects
+    third = [o for o in of_source(doc, obj) if o not in second and o is not variant]
+    assert third and {layer_of(doc, o).split("::")[0] for o in third} == {"membrane_2"}
+    assert doc.Strings.GetValue("equiclass", "keep_previous") == "True"
+    # run 4, Replace again: run 3's objects (on membrane_2) are replaced there; run 2's stay
+    obj.Geometry.vertices = [(x, y, 1.05 * z) for x, y, z in obj.Geometry.vertices]
+    result, user = run(doc, solve_answers(obj, tolerance=0.2, classes=2,
+                                          extra=[("option", "PreviousResults", False)]))
+    assert result == "success", user.lines
+    assert not any(o in doc.Objects.objects for o in third)
+    assert all(o in doc.Objects.objects for o in second) and variant in doc.Objects.objects
+    fourth = [o for o in of_source(doc, obj) if o not in second and o is not variant]
+    assert fourth and {layer_of(doc, o).split("::")[0] for o in fourth} == {"membrane_2"}
+
+
+def test_the_supports_answer_is_remembered(server, monkeypatch):
+    monkeypatch.setenv("EQUICLASS_URL", server)
+    doc = rm.Doc()
+    obj = doc.Objects.add_mesh_object(grid(), "roof")
+    corner = doc.Objects.add_point_object(0.0, 0.0, 0.0)
+    far = doc.Objects.add_point_object(0.0, 0.0, 5000.0)  # on no mesh: never sent
+
+    def sent_fixed():
+        (panels,) = doc.on("roof::panels")
+        return json.loads(panels.Geometry.GetUserString("equiclass.options")).get("fixed")
+    answers = [("objects", [obj]), ("number", 1.0), ("number", 2), ("objects", [corner, far])]
+    result, user = run(doc, answers)
+    assert result == "success", user.lines
+    assert sent_fixed() == [[0.0, 0.0, 0.0]]
+    # the next run: Enter takes the same supports, as the other prompts take their last answer
+    result, user = run(doc, solve_answers(obj))
+    assert result == "success", user.lines
+    assert any("the 2 point(s) of the last run" in p for p in user.prompts)
+    assert sent_fixed() == [[0.0, 0.0, 0.0]]
+    # a support deleted meanwhile is left out; the option NoSupports clears them
+    doc.Objects.objects.remove(far)
+    result, user = run(doc, solve_answers(obj)[:-1] + [("option", "NoSupports")])
+    assert result == "success", user.lines
+    assert any("the 1 point(s) of the last run" in p for p in user.prompts)
+    assert sent_fixed() is None
+    result, user = run(doc, solve_answers(obj))
+    assert result == "success" and any("Enter for none" in p for p in user.prompts)
+
+
+def test_labels_default_off_for_a_large_mesh(server, monkeypatch):
+    """Above LABEL_DOTS_LIMIT faces the Labels option starts off (one text dot per face clutters
+    the view and is slow), and that answer is remembered apart from the one for small meshes."""
+    import equiclass_transport as transport
+    monkeypatch.setenv("EQUICLASS_URL", server)
+    monkeypatch.setattr(transport, "LABEL_DOTS_LIMIT", 20)  # grid(4) has 32 faces
+    doc = rm.Doc()
+    big = doc.Objects.add_mesh_object(grid(4), "big")
+    small = doc.Objects.add_mesh_object(grid(2), "small")
+    result, user = run(doc, solve_answers(big))
+    assert result == "success", user.lines
+    assert "big::labels" not in doc.layer_paths()
+    assert any("off by default above 20 faces" in line for line in user.lines)
+    result, user = run(doc, solve_answers(small))
+    assert result == "success" and "small::labels" in doc.layer_paths()
+    # turned on for large meshes: remembered for them
+    result, user = run(doc, solve_answers(big, extra=[("option", "Labels", True)]))
+    assert result == "success" and "big::labels" in doc.layer_paths()
+    assert doc.Strings.GetValue("equiclass", "labels_large") == "True"
+
+
+def test_a_brep_is_meshed_with_its_render_mesh_settings(server, monkeypatch):
+    """A Brep (two faces, their render meshes unwelded at the shared edge as Rhino makes them) is
+    meshed as Rhino renders it, welded into one mesh, and the command says which settings."""
+    monkeypatch.setenv("EQUICLASS_URL", server)
+    doc = rm.Doc()
+    doc.meshing = rm.MeshingParameters(RefineAngle=0.349066, MaximumEdgeLength=250.0)
+    whole = grid(4)
+    left = rm.Mesh(whole.vertices, whole.faces[:16])
+    right = rm.Mesh(whole.vertices, whole.faces[16:])
+    left.Faces.DeleteFaces([], True)
+    right.Faces.DeleteFaces([], True)
+    brep = doc.Objects.add_mesh_object(rm.Brep([left, right]), "shell")
+    result, user = run(doc, solve_answers(brep))
+    assert result == "success", user.lines
+    assert brep.mesh_calls and brep.mesh_calls[0][0] == rm.MeshType.Render  # made, not yet shaded
+    (panels,) = doc.on("shell::panels")
+    assert len(panels.Geometry.faces) == 32 and len(panels.Geometry.vertices) == 25  # welded
+    line = next(line for line in user.lines if "render mesh settings" in line)
+    assert "'Quality'" in line and "max angle 20 deg" in line and "max edge length 250" in line
+    assert all(o.Attributes.GetUserString("equiclass.source") == str(brep.Id)
+               for o in doc.Objects.objects if o is not brep)
