@@ -36,8 +36,13 @@ def test_pair_kernels_equal_numpy(seed, m, oriented):
     D, code = A.pair_distance(a, b, oriented)
     D0, code0 = A.pair_distance_np(a, b, oriented)
     np.testing.assert_allclose(D, D0, rtol=1e-9, atol=1e-12)
-    # the code may differ only where two correspondences tie to rounding
-    assert (code == code0).mean() > 0.99 or m < 100
+    # the codes may differ only where two correspondences tie to rounding: the placement of
+    # each code is as close as D says, for every pair
+    from equiclass.core.congruence import place
+    assert (code != code0).mean() <= 0.05
+    for c in (code, code0):
+        np.testing.assert_allclose((np.abs(place(a, b, c) - a) ** 2).sum(1), D0, rtol=1e-7,
+                                   atol=1e-9)
     gap, d, gcode = A.pair_gap(a, b, oriented)
     gap0, d0, _ = A.pair_gap_np(a, b, oriented)
     np.testing.assert_allclose(gap, gap0, rtol=1e-9, atol=1e-12)

@@ -303,7 +303,8 @@ def test_end_to_end_dome_reaches_the_tolerance():
     # clustering alone at this tolerance needs many classes: the optimizer must have done better
     from equiclass.core.pipeline import clustering_only
     base = clustering_only(V, F, r.stats["tolerance"])
-    assert base is None or r.stats["classes"] <= len(base[0])
+    assert base is not None                          # (16 classes today, the optimizer 6)
+    assert r.stats["classes"] <= 0.5 * len(base[0])
     assert r.stats["classes"] < len(F) // 10
     assert r.stats["max_normal_change_deg"] < 10
 
@@ -364,13 +365,16 @@ def test_boundary_corners_do_not_move_and_boundary_stays_on_the_original_boundar
 
 
 def test_warning_no_vertex_moved_is_true():
-    # here clustering alone needs 11 classes and the optimizer finds none fewer, but the merge
-    # pass that follows does move vertices: the warning must then not say that none moved
+    # here clustering alone reaches the tolerance with 11 classes and merging from there finds
+    # none fewer: the answer is the clustering on the undisturbed surface, the warning says that no
+    # vertex moved, and none did (where merging does remove a class, the warning says so instead)
     V, F = examples.paraboloid_dome(6)
     r = equiclass.discretize(V, F, tolerance=0.1, max_deviation_abs=1e-3, time_limit=20)
     check_result(V, F, r, tol_pct=0.1, dev_limit=1e-3)
-    if any("no vertex was moved" in w for w in r.warnings):
-        assert np.array_equal(r.vertices, V), (r.warnings, np.abs(r.vertices - V).max())
+    said = [w for w in r.warnings if "no vertex was moved" in w]
+    assert said, r.warnings
+    assert np.array_equal(r.vertices, V), np.abs(r.vertices - V).max()
+    assert f"with {r.stats['classes']} classes" in said[0]       # the clustering's classes
 
 
 def test_several_parts_processed_together():

@@ -6,14 +6,21 @@ import json
 import numpy as np
 import pytest
 
+import equiclass
+from answer_checks import fit_gap, kabsch_place, correspondences, planarity, shape_difference
 from equiclass.core import polygon_examples as E
-from equiclass.core import polygons as P
 from equiclass.core.mesh import MeshError, validate_polygons
-from equiclass.core.polypipeline import discretize_polygons
 from equiclass.core.result import result_from_json, result_to_json
 
 
+def discretize_polygons(V, F, **kw):
+    """The polygon face model through the public entry point."""
+    return equiclass.discretize(V, F, polygons=True, **kw)
+
+
 def _check_certified(r, faces):
+    """Everything the polygon Result promises, recomputed from r.vertices and the class outlines
+    (answer_checks: plain SVD fits, side and diagonal lengths, best-fit planes)."""
     s = r.stats
     assert r.polygons() == [list(f) for f in faces]            # topology and face order unchanged
     assert len(r.labels) == len(faces)
@@ -21,14 +28,35 @@ def _check_certified(r, faces):
     assert np.array_equal(r.sides, sides)
     for f, lab in enumerate(r.labels):                         # a face's class has its sides
         assert r.classes[lab].sides == sides[f]
-    # the certificate: recompute every gap from the returned geometry and panels
-    for f, (poly, panel) in enumerate(zip(r.polygons(), r.panel_polygons())):
-        g = np.linalg.norm(np.asarray(r.vertices)[poly] - panel, axis=1).max()
-        assert g <= r.gaps[f] * (1 + 1e-9) + 1e-12
+    X = np.asarray(r.vertices)
+    scale = float(np.linalg.norm(X.max(0) - X.min(0)))
+    atol = 1e-9 * scale
+    # the certificate, recomputed: each panel is its class outline (its sides and diagonals, any
+    # rotation or reversal of the corners) rigidly placed on its face by the least-squares fit of
+    # one correspondence; the face's gap is its distance to it
+    mine = np.empty(len(faces))
+    for f, (poly, panel, lab) in enumerate(zip(r.polygons(), r.panel_polygons(), r.labels)):
+        face, o = X[poly], np.asarray(r.classes[lab].outline, float)
+        panel = np.asarray(panel, float)
+        mine[f] = np.linalg.norm(face - panel, axis=1).max()
+        if r.classes[lab].custom:       # cut to its face: the face's own shape, flattened
+            assert shape_difference(panel, o) <= 2 * mine[f] + atol
+            continue
+        assert shape_difference(panel, o) <= atol, (f, shape_difference(panel, o))
+        fits = [np.abs(kabsch_place(o[p], face) - panel).max() for p in correspondences(len(poly))]
+        assert min(fits) <= 1e-7 * scale, (f, min(fits))
+        assert fit_gap(face, o) <= mine[f] * (1 + 1e-9) + atol
+    assert np.allclose(r.gaps, mine, rtol=1e-7, atol=atol), np.abs(r.gaps - mine).max()
+    assert s["max_gap"] == pytest.approx(mine.max(), rel=1e-7, abs=atol)
+    # planarity, recomputed from the returned vertices
+    flat = np.array([planarity(X[poly]) for poly in r.polygons()])
+    assert np.allclose(r.planarity, flat, rtol=1e-6, atol=atol), np.abs(r.planarity - flat).max()
+    assert s["max_planarity"] == pytest.approx(flat.max(), rel=1e-6, abs=atol)
     if s["converged"]:
-        assert s["max_gap"] <= s["tolerance"] * (1 + 1e-9)
-        assert s["max_planarity"] <= s["tolerance"]            # every face planar within it
-    assert sum(c.count for c in r.classes) == len(faces)
+        assert mine.max() <= s["tolerance"] * (1 + 1e-9)
+        assert flat.max() <= s["tolerance"] * (1 + 1e-9)       # every face planar within it
+    counts = np.bincount(r.labels, minlength=len(r.classes))
+    assert [c.count for c in r.classes] == counts.tolist() and counts.sum() == len(faces)
 
 
 def test_quad_grid_converges_planar_with_few_classes():
@@ -45,7 +73,7 @@ def test_quad_grid_converges_planar_with_few_classes():
     for c in r.classes:                                        # outlines: CCW, first edge on x
         o = np.asarray(c.outline)
         assert np.allclose(o[0], 0) and abs(o[1, 1]) < 1e-12 and o[1, 0] > 0
-        assert P.signed_area_2d(o[None])[0] > 0
+        assert (o[:, 0] * np.roll(o[:, 1], -1) - np.roll(o[:, 0], -1) * o[:, 1]).sum() > 0
         assert np.allclose(c.edge_lengths, np.linalg.norm(np.roll(o, -1, 0) - o, axis=1))
 
 
@@ -56,7 +84,7 @@ def test_too_far_from_planar_says_so():
     V, F = E.quad_grid(12, 12, "wavy")
     r = discretize_polygons(V, F, tolerance=0.05, time_limit=20)
     s = r.stats
-    assert P.planarity(V[np.asarray(F)]).max() > s["tolerance"]
+    assert max(planarity(V[f]) for f in F) > s["tolerance"]
     assert s["baseline_classes"] is None
     assert not s["converged"]
     assert any("tolerance not reached" in w for w in r.warnings)
@@ -131,7 +159,6 @@ def test_validation_repairs_winding_and_keeps_quads():
 
 def test_a_tolerance_below_double_precision_is_an_options_error_for_polygons():
     """The same refusal as for triangles (one rule, core.pipeline.model_lengths)."""
-    import equiclass
     V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
     with pytest.raises(equiclass.OptionsError, match="too small"):
         equiclass.discretize(V, [[0, 1, 2, 3]], polygons=True, tolerance=5e-324)
@@ -204,7 +231,6 @@ def test_warm_start_same_request_is_the_answer_again_and_a_step_starts_from_it()
 def test_warm_start_reaches_polygons_through_the_one_entry_point():
     """equiclass.discretize(polygons=True, initial=...) (what the server and Hops slider steps
     call) passes the previous result on."""
-    import equiclass
     V, F = E.quad_grid(10, 10, "dome", angle=25)
     r1 = equiclass.discretize(V, F, tolerance=0.05, polygons=True)
     same = equiclass.discretize(V, F, tolerance=0.05, polygons=True, initial=r1)
@@ -258,7 +284,7 @@ def test_max_custom_buys_fewer_classes_with_certified_planar_one_off_panels(budg
         d3 = np.linalg.norm(poly[:, None] - poly[None], axis=2)
         d2 = np.linalg.norm(o[:, None] - o[None], axis=2)
         assert np.abs(d3 - d2).max() <= 2 * s["tolerance"]
-        assert r.gaps[f] == pytest.approx(P.planarity(poly[None])[0], abs=1e-12)
+        assert r.gaps[f] == pytest.approx(planarity(poly), abs=1e-9 * s["bbox_diagonal"])
     js = json.loads(json.dumps(result_to_json(r)))
     back = result_from_json(js)
     assert sum(c.custom for c in back.classes) == len(custom)

@@ -11,7 +11,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from equiclass.app import create_app
-from fuzz_bodies import KINDS, SPECIAL, apply, check_answer, raw_mutation, serialize, targets
+from fuzz_bodies import (KINDS, SPECIAL, apply, check_answer, random_plan, raw_mutation, serialize,
+                         targets)
 from hops_emulator import LiveServer, http_transport
 
 TARGETS = targets()
@@ -74,14 +75,28 @@ def test_fuzz_damaged_bytes(server, name, plan, seed):
 
 
 def test_the_server_is_alive_and_answered_every_kind_of_status(server):
-    """After the fuzz: still serving, valid solves still succeed, and the fuzz reached both the
-    refusals and the solver (not only one kind of answer)."""
+    """After the fuzz: still serving, and valid solves still succeed."""
     status, ctype, body = server.send("GET", server.url + "/health", None, {})
     assert status == 200 and check_answer(status, ctype, body) is None
     for name, (method, path, tree) in TARGETS.items():
         status, ctype, body = server.send(method, server.url + path, serialize(tree),
                                           {"Content-Type": "application/json"})
         assert status in (200, 202), (name, body[:300])
-    if sum(server.seen.values()) >= 2000:  # the whole module ran
-        assert server.seen.get(200, 0) > 50 and server.seen.get(400, 0) > 200
-        assert server.seen.get(422, 0) > 100
+
+
+def test_the_fuzz_reaches_the_refusals_and_the_solver(server):
+    """The mutations are not all refused at the door nor all harmless: a fixed, seeded sample of
+    them (the same generator as bench/bench_fuzz.py) gets solves, 400s and 422s alike, whichever
+    other tests ran."""
+    rng = random.Random(20101)
+    seen = {}
+    for name in sorted(TARGETS):
+        method, path, tree = TARGETS[name]
+        for _ in range(40):
+            data = serialize(apply(tree, random_plan(rng)))
+            status, ctype, body = server.send(method, server.url + path, data,
+                                              {"Content-Type": "application/json"})
+            assert check_answer(status, ctype, body) is None, (name, status, body[:300])
+            seen[status] = seen.get(status, 0) + 1
+    assert seen.get(200, 0) + seen.get(202, 0) >= 10, seen
+    assert seen.get(400, 0) >= 10 and seen.get(422, 0) >= 10, seen
