@@ -247,6 +247,15 @@ CASES = [
     ["fetch_url", "127.0.0.1:8750", "Meters", ["labels"]],
     ["failure_lines", "m", ["the outline of C01"]],
     ["class_colors", 3],
+    ["choose_bases", [[A, "membrane"]], {"membrane": [A], "membrane_2": [A]}, False],
+    ["choose_bases", [[A, "membrane"]], {"membrane": [A], "membrane_2": [A]}, True, {A: "membrane_2"}],
+    ["previous_run", [A, B, C], ["x", [B.upper()]]],
+    ["previous_run", [A, B], None],
+    ["read_run_record", '{"base": "roof", "ids": ["X"]}'],
+    ["meshing_summary", "Fast", {"RefineAngle": 0.0, "MaximumEdgeLength": 12.5}],
+    ["labels_setting_key", 100000],
+    ["polygon_area", [[0, 0, 0], [2, 0, 0], [2, 1, 0], [0, 1, 0], [0, 0, 0]]],
+    ["polygon_centroid", [[0, 0, 0], [4, 0, 0], [4, 1, 0], [1, 1, 0], [1, 3, 0], [0, 3, 0]]],
 ]
 
 RUNNER = '''
@@ -255,12 +264,15 @@ def run(t, cases):
     out = []
     for name, *args in cases:
         if name == "choose_bases":
-            args = [[tuple(s) for s in args[0]], {k: set(v) for k, v in args[1].items()}]
+            args = [[tuple(s) for s in args[0]], {k: set(v) for k, v in args[1].items()}] + args[2:]
+        if name == "previous_run" and args[1] is not None:
+            args = [args[0], (args[1][0], set(i.lower() for i in args[1][1]))]
         if name == "stale_layers":
             args = [args[0], set(args[1]), args[2]]
         try:
             value = getattr(t, name)(*args)
-            out.append({"value": [list(v) if isinstance(v, tuple) else v for v in value]
+            out.append({"value": [sorted(v) if isinstance(v, set) else list(v) if isinstance(v, tuple)
+                                  else v for v in value]
                         if isinstance(value, (list, tuple)) else value})
         except Exception as e:
             out.append({"error": type(e).__name__, "message": str(e)})
@@ -287,6 +299,14 @@ def test_the_cases_give_what_the_tests_above_say():
     assert got[9]["error"] == "BadAddress"
     assert got[10]["error"] == "BadAddress" and "EQUICLASS_URL" in got[10]["message"]
     assert got[11]["value"] == ["http://127.0.0.1:9000", "the environment variable EQUICLASS_URL"]
+    assert got[15]["value"] == ["membrane_3"] and got[16]["value"] == ["membrane_2"]
+    assert got[17]["value"] == [B] and got[18]["value"] == [A, B]
+    assert got[19]["value"] == ["roof", ["x"]]
+    assert got[20]["value"] == "render mesh settings 'Fast': max angle off, max edge length 12.5"
+    assert got[21]["value"] == ["labels_large", False]
+    assert got[22]["value"] == 2.0
+    # an L of area 4 + 2: centroid ((4 * 2 + 2 * 0.5) / 6, (4 * 0.5 + 2 * 2) / 6)
+    assert got[23]["value"] == pytest.approx([1.5, 1.0, 0.0])
 
 
 def test_the_same_under_python39():

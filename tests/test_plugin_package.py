@@ -182,3 +182,24 @@ def test_the_launcher_runs_the_newest_installed_version(tmp_path, monkeypatch):
         load_launcher().find_script({"EQUICLASS_PLUGIN_DIR": str(own)})
     (own / "equiclass_discretize.py").write_text("")
     assert load_launcher().find_script({"EQUICLASS_PLUGIN_DIR": str(own)}) == str(own / "equiclass_discretize.py")
+
+
+def test_the_launcher_runs_under_python39(tmp_path):
+    from plugin_support import python39
+    found = python39()
+    if found is None:
+        pytest.skip("no CPython 3.9 on this machine (set PYTHON39 to one)")
+    import subprocess
+    cmd, env = found
+    root = tmp_path / "McNeel" / "Rhinoceros" / "packages" / "8.0" / "equiclass"
+    for version in ("0.2.0", "0.10.1"):
+        (root / version).mkdir(parents=True)
+        (root / version / "equiclass_discretize.py").write_text(f"print('ran {version}', __name__)\n")
+    env = dict(env, APPDATA=str(tmp_path))
+    env.pop("EQUICLASS_PLUGIN_DIR", None)
+    script = ("import sys, runpy\nsys.platform = 'win32'\nprint(sys.version_info[:2])\n"
+              "runpy.run_path(sys.argv[1], run_name='__main__')\n")
+    p = subprocess.run(cmd + ["-c", script, str(PLUGIN / "equiclass_launcher.py")], capture_output=True,
+                       text=True, timeout=60, env=env)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.splitlines() == ["(3, 9)", "ran 0.10.1 __main__"]
