@@ -709,6 +709,12 @@ def RunCommand():
         if mesh.Faces.QuadCount > 0 and not options.get("polygons"):
             mesh.Faces.ConvertQuadsToTriangles()
             _say("equiclass: {0}: split the quads into triangles".format(base))
+        ngons = mesh.Ngons.Count if getattr(mesh, "Ngons", None) is not None else 0
+        if ngons and options.get("polygons"):
+            # a mesh's n-gons are made of its triangles and quads, and only those reach the server
+            _say("equiclass: {0}: its {1} n-gon(s) are sent as the triangles and quads they are made "
+                 "of, each its own panel; for n-gon panels give their outlines as closed polylines "
+                 "to equiclass_discretize_polylines.ghx".format(base, ngons))
         options.pop("fixed", None)
         if fixed:
             distances = [mesh.ClosestPoint(Point3d(*p)).DistanceTo(Point3d(*p)) for p in fixed]

@@ -281,6 +281,7 @@ class Mesh(GeometryBase):
         self.faces = [tuple(f) for f in faces]
         self.Faces = _Faces(self)
         self.Vertices = _Vertices(self)
+        self.Ngons = types.SimpleNamespace(Count=0)  # MeshNgonList: n-gons over tri/quad faces
         self.Normals = _Normals()
         self.calls = []
 
@@ -292,6 +293,7 @@ class Mesh(GeometryBase):
     def DuplicateMesh(self):
         m = Mesh(self.vertices, self.faces)
         m._user = dict(self._user)
+        m.Ngons.Count = self.Ngons.Count
         return m
 
     def to_rhino3dm(self):

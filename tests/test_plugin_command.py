@@ -500,3 +500,18 @@ def test_a_brep_is_meshed_with_its_render_mesh_settings(server, monkeypatch):
     assert "'Quality'" in line and "max angle 20 deg" in line and "max edge length 250" in line
     assert all(o.Attributes.GetUserString("equiclass.source") == str(brep.Id)
                for o in doc.Objects.objects if o is not brep)
+
+
+def test_a_mesh_with_ngons_and_polygons_yes_says_what_is_sent(server, monkeypatch):
+    """A Rhino mesh's n-gons are made of its triangles and quads (MeshNgonList), and only those
+    reach the server: with Polygons=Yes the command says so and where n-gon panels go instead."""
+    monkeypatch.setenv("EQUICLASS_URL", server)
+    doc = rm.Doc()
+    mesh = quad_grid()
+    mesh.Ngons.Count = 1
+    obj = doc.Objects.add_mesh_object(mesh, "facade")
+    result, user = run(doc, [("objects", [obj]), ("option", "Polygons", True), ("number", 0.5),
+                             ("number", 1), ("enter",)])
+    assert result == "success", user.lines
+    assert any("1 n-gon(s) are sent as the triangles and quads" in line and
+               "equiclass_discretize_polylines.ghx" in line for line in user.lines)
