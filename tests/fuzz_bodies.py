@@ -36,7 +36,8 @@ SPECIAL = [None, True, False, 0, -1, 1, 0.5, -0.0, 2**31, -2**31 - 1, 2**63, 10*
 
 
 def _mesh_json(V, F) -> dict:
-    return dict(rhino_mesh(V, F).Encode(), archive3dm=70)
+    """rhino3dm's Encode() as it is: a version 6 archive, labelled so ("archive3dm": 60)."""
+    return rhino_mesh(V, F).Encode()
 
 
 def targets() -> dict:

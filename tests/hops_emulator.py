@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import threading
 import time
 import urllib.error
@@ -101,11 +100,11 @@ def resthopper_object(value: Any) -> dict:
                 "data": json.dumps({"X": float(value.X), "Y": float(value.Y), "Z": float(value.Z)},
                                    separators=(",", ":"))}
     if isinstance(value, rhino3dm.CommonObject):
-        # ToJSON(new SerializationOptions{RhinoVersion = 7}): the same four keys, written by Rhino
-        # as a version 7 archive; the type is the concrete class
-        enc = dict(value.Encode(), archive3dm=70)
+        # Hops: ToJSON(new SerializationOptions{RhinoVersion = 7}), the same four keys of a version 7
+        # archive.  rhino3dm writes version 6 archives only, and the blob says so ("archive3dm": 60):
+        # a label it was not written with would tell the decoder a lie.  The type is the concrete class.
         return {"type": "Rhino.Geometry." + type(value).__name__,
-                "data": json.dumps(enc, separators=(",", ":"))}
+                "data": json.dumps(value.Encode(), separators=(",", ":"))}
     if isinstance(value, dict) and "type" in value and "data" in value:
         return dict(value)  # a hand-made item (for sending what Hops would not)
     raise TypeError(f"the emulator cannot send {type(value).__name__}")
@@ -170,11 +169,15 @@ class HopsEmulator:
     the GETs of the component URL go through the shared client without it (RD:105-121, 244-250),
     as does the function manager's ``GET /`` (HC:568)."""
 
-    def __init__(self, transport: Transport, url: str, api_key: Optional[str] = None):
+    def __init__(self, transport: Transport, url: str, api_key: Optional[str] = None,
+                 culture: str = "en-US"):
         self.transport = transport
         self.url = url
         self.api_key = api_key
+        self.culture = culture         # the PC's culture: double.Parse of Number outputs reads in it
         self.description: Optional[Description] = None
+        self.memory_cache: dict = {}   # Hops.MemoryCache: request JSON -> 200 answer
+        self.posts = 0                 # solve POSTs sent
 
     def function_list(self) -> list:
         """The function manager's ``GET /`` (HopsComponent.GenerateFunctionPathMenu): a JSON array
@@ -224,10 +227,14 @@ class HopsEmulator:
 
     def build_request(self, inputs: dict, *, path_style: str = "{0}", modelunits: str = "Millimeters",
                       absolutetolerance: Optional[float] = 0.001,
-                      angletolerance: Optional[float] = 1.0) -> dict:
+                      angletolerance: Optional[float] = 1.0, cachesolve: bool = True) -> dict:
         """The solve body.  ``inputs`` maps input name -> a value, a list of values (one branch), or
         ``{path tuple: [values]}`` (a tree).  Unconnected inputs are sent as empty trees, as Hops does.
-        ``path_style``: "{0}" (Hops >= 0.16.1), "0" (older Hops) or a template like "{0;%d}"."""
+        ``path_style``: "{0}" (Hops >= 0.16.1), "0" (older Hops) or a template like "{0;%d}".
+        ``cachesolve``: Hops' "Cache On Server" menu item (ticked by default).
+
+        This is one request as the caller shapes it; :meth:`run` is what Hops sends for the data
+        on the inputs (one request per Grasshopper iteration)."""
         if self.description is None:
             self.connect()
         values = []
@@ -254,11 +261,85 @@ class HopsEmulator:
         body["dataversion"] = 7
         body["algo"] = None
         body["pointer"] = urlparse(self.url).path[1:]
-        body["cachesolve"] = True
+        body["cachesolve"] = bool(cachesolve)
         body["values"] = values
         body["warnings"] = []
         body["errors"] = []
         return body
+
+    # -- SolveInstance, once per Grasshopper iteration
+    def run(self, inputs: dict, *, cache_in_memory: bool = True, cache_on_server: bool = True,
+            **kw) -> "Solution":
+        """What the component does with the data on its inputs: Grasshopper iterates (item and list
+        access inputs, longest list), and every iteration is one solve request (CreateSolveInput,
+        RD:1183) and one SetComponentOutputs (RD:586-628).  ``inputs`` maps input name -> a value,
+        a list (one branch ``{0}``) or ``{path tuple: [values]}``; an input left out holds its
+        ``Default`` (PersistentData at ``{0}``) or nothing.
+
+        The path each request carries is GetPathFromInputData's (RD:932): the input's
+        ``Paths[DA.Iteration]`` when it has several branches, else its only path.  The answer's
+        paths are used as given when any input has several branches (``hasDataTreeAsInput``) or
+        the answer's tree has several; otherwise its last element becomes ``DA.Iteration``.  One
+        item in all goes through ``DA.SetData``, which the model puts at that same path (where
+        Grasshopper itself files it is its own business, not Hops').  ``cache_in_memory``: an
+        identical request JSON answered 200 before is not sent again (Hops.MemoryCache)."""
+        if self.description is None:
+            self.connect()
+        d = self.description
+        trees = {}
+        for p in d.inputs:
+            name = p["Name"]
+            v = inputs.get(name)
+            if v is None:
+                default = p.get("Default")
+                if default is not None and p["ParamType"] == "Number":
+                    default = float(default)      # a GH_Number: System.Double
+                v = {} if default is None else {(0,): [default]}
+            elif not (isinstance(v, dict) and all(isinstance(k, tuple) for k in v)):
+                v = {(0,): v if isinstance(v, list) else [v]}
+            trees[name] = {path: list(items) for path, items in sorted(v.items()) if items}
+        access = {p["Name"]: d.access(p["Name"]) for p in d.inputs}
+        for p in d.inputs:   # a required input without data: Grasshopper does not solve at all
+            if not trees[p["Name"]] and not d.optional(p["Name"]):
+                raise HopsFailure(f"Input parameter {p['Name']} failed to collect data")
+        iterations = _iterations(trees, access)
+        many_paths = any(len(t) > 1 for t in trees.values())   # hasDataTreeAsInput
+        sol = Solution()
+        for it, picks in enumerate(iterations):
+            values = {}
+            for name, tree in trees.items():
+                if access[name] == "tree":
+                    values[name] = dict(tree)
+                    continue
+                paths = list(tree)
+                if not paths:
+                    continue
+                if len(paths) > 1 and it >= len(paths):
+                    raise HopsFailure(f"{name}: Paths[{it}] is out of range (GetPathFromInputData "
+                                      "indexes the input's paths by DA.Iteration)")
+                sent_path = paths[it] if len(paths) > 1 else paths[0]
+                b, k = picks[name]
+                branch = tree[paths[b]]
+                values[name] = {sent_path: [branch[k]] if access[name] == "item" else branch}
+            body = self.build_request(values, cachesolve=cache_on_server, **kw)
+            key = json.dumps(body, separators=(",", ":"))
+            if cache_in_memory and key in self.memory_cache:
+                r = self.memory_cache[key]
+            else:
+                r = self.post(body)
+                if cache_in_memory and r.status == 200:
+                    self.memory_cache[key] = r
+            sol.requests.append(body)
+            sol.responses.append(r)
+            sol.errors += r.errors
+            sol.warnings += r.warnings
+            for name in d.output_names:
+                got = r.outputs.get(name) or {}
+                for path, goo in got.items():
+                    if len(got) == 1 and not many_paths:
+                        path = tuple(path[:-1]) + (it,)
+                    sol.outputs.setdefault(name, {}).setdefault(tuple(path), []).extend(goo)
+        return sol
 
     def solve_url(self) -> str:
         return "http://" + urlparse(self.url).netloc + "/solve"
@@ -268,6 +349,7 @@ class HopsEmulator:
         headers = {"Content-Type": "application/json; charset=utf-8"}
         if self.api_key:   # if (!String.IsNullOrEmpty(HopsAppSettings.APIKey)) ...
             headers["RhinoComputeKey"] = self.api_key
+        self.posts += 1
         status, ctype, resp = self.transport("POST", self.solve_url(), data, headers)
         return self.decode_response(status, resp)
 
@@ -303,10 +385,51 @@ class HopsEmulator:
             for key, items in (tree.get("InnerTree") or {}).items():
                 path = tuple(int(p) for p in str(key).strip("{}").split(";") if p != "")
                 raw_items[name][key] = items
-                outputs[name][path] = [goo_from_resthopper(it, types[name]) for it in items]
+                outputs[name][path] = [goo_from_resthopper(it, types[name], self.culture)
+                                       for it in items]
         return Response(status=status, body=body, outputs=outputs, raw_items=raw_items,
                         errors=errors, warnings=warnings, rebuild=rebuild,
                         cacheable=status == 200)
+
+
+@dataclass
+class Solution:
+    """One solution of the component: every iteration's request and answer, and the output
+    trees as Grasshopper holds them afterwards (output name -> {path: [values]})."""
+    requests: list = field(default_factory=list)
+    responses: list = field(default_factory=list)
+    outputs: dict = field(default_factory=dict)
+    errors: list = field(default_factory=list)
+    warnings: list = field(default_factory=list)
+
+    def tree(self, name: str) -> dict:
+        return self.outputs.get(name, {})
+
+
+def _iterations(trees: dict, access: dict) -> list:
+    """Grasshopper's iteration over item and list access inputs (longest list): branch by branch
+    (the branch count of the input with most; others repeat their last), item by item within a
+    branch (the longest item-access branch; others repeat their last item).  Each iteration is
+    {input name: (branch index, item index)}; tree access inputs take everything each time."""
+    flat = {n: t for n, t in trees.items() if access[n] != "tree"}
+    n_branches = max([len(t) for t in flat.values() if t] or [1])
+    out = []
+    for b in range(n_branches):
+        length = 1
+        for n, t in flat.items():
+            if t and access[n] == "item":
+                branch = list(t.values())[min(b, len(t) - 1)]
+                length = max(length, len(branch))
+        for k in range(length):
+            pick = {}
+            for n, t in flat.items():
+                if not t:
+                    continue
+                bb = min(b, len(t) - 1)
+                branch = list(t.values())[bb]
+                pick[n] = (bb, min(k, len(branch) - 1) if access[n] == "item" else 0)
+            out.append(pick)
+    return out
 
 
 def _path_key(path: tuple, style: str) -> str:
@@ -328,12 +451,180 @@ def _parse_json(raw: bytes, what: str) -> Any:
                           f"{raw[:120]!r}") from None
 
 
-_INT_RE = re.compile(r"^\s*[+-]?\d+\s*$")
-_DOUBLE_RE = re.compile(r"^\s*[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?\s*$")
+# --------------------------------------------------------------------------------------------
+# .NET's culture-aware number parsing (double.Parse / int.Parse without a format provider)
+
+#: NumberFormatInfo of a few cultures: decimal separator, group separator, negative and positive
+#: sign.  ICU data, as .NET 5+ (Rhino 8) uses on Windows 10 1903 and later; "fr-FR-nls" is the
+#: NLS data of .NET Framework (Rhino 7), whose French group separator is NBSP, not U+202F.
+CULTURES = {
+    "invariant": (".", ",", "-", "+"),
+    "en-US": (".", ",", "-", "+"),
+    "de-DE": (",", ".", "-", "+"),
+    "fr-FR": (",", "\u202f", "-", "+"),
+    "fr-FR-nls": (",", "\u00a0", "-", "+"),
+    "sv-SE": (",", "\u00a0", "\u2212", "+"),
+    "de-CH": (".", "\u2019", "-", "+"),
+    "it-IT": (",", ".", "-", "+"),
+}
+
+#: NumberStyles: double.Parse(s) uses Float | AllowThousands, int.Parse(s) Integer
+FLOAT_STYLE = frozenset({"white", "sign", "point", "exponent", "thousands"})
+INTEGER_STYLE = frozenset({"white", "sign"})
+
+_MINUS_LIKE = {"\u2012", "\u207b", "\u208b", "\u2212", "\u2796", "\ufe63", "\uff0d"}
 
 
-def goo_from_resthopper(item: dict, param_type: str) -> Any:
-    """``GooFromResthopperObject``: one output item as Grasshopper reads it."""
+def _match(s: str, p: int, value: str) -> int:
+    """Number.MatchChars: the end of ``value`` at ``p`` in ``s``, or -1.  A space stands for a
+    culture's NBSP or U+202F (a user cannot type those)."""
+    if not value:
+        return -1
+    for v in value:
+        c = s[p] if p < len(s) else "\0"
+        if c != v and not (v in ("\u00a0", "\u202f") and c == " "):
+            return -1
+        p += 1
+    return p
+
+
+def _match_negative(s: str, p: int, neg: str) -> int:
+    """MatchNegativeSignChars: the culture's sign, or '-' where it is a one-char minus
+    (NumberFormatInfo.AllowHyphenDuringParsing, e.g. sv-SE's U+2212)."""
+    q = _match(s, p, neg)
+    if q < 0 and len(neg) == 1 and neg in _MINUS_LIKE and p < len(s) and s[p] == "-":
+        return p + 1
+    return q
+
+
+def dotnet_parse(text: str, culture: str, styles=FLOAT_STYLE) -> float:
+    """The value .NET's ``Number.TryParseNumber`` reads from ``text`` in ``culture`` (HopsFailure
+    where ``double.Parse`` / ``int.Parse`` throw a FormatException).  Follows dotnet/runtime
+    ``Number.Parsing.cs``: leading white space and sign; digits, where the group separator is
+    skipped anywhere after the first digit and before the decimal separator (no check of group
+    sizes); one decimal separator; an exponent 'e'/'E' with an optional sign, taken only when
+    digits follow; trailing white space; nothing else.  Digits are ASCII only."""
+    dec, grp, neg, pos = CULTURES[culture]
+    s, p, n = text, 0, len(text)
+
+    def white(ch):
+        return ch == " " or "\t" <= ch <= "\r"
+    while "white" in styles and p < n and white(s[p]):
+        p += 1
+    negative = False
+    if "sign" in styles:
+        q = _match(s, p, pos)
+        if q >= 0:
+            p = q
+        else:
+            q = _match_negative(s, p, neg)
+            if q >= 0:
+                p, negative = q, True
+    digits, scale, seen_digit, seen_point = "", 0, False, False
+    while p < n:
+        ch = s[p]
+        if "0" <= ch <= "9":
+            seen_digit = True
+            digits += ch
+            if seen_point:
+                scale -= 1
+            p += 1
+            continue
+        if "point" in styles and not seen_point and _match(s, p, dec) >= 0:
+            seen_point, p = True, _match(s, p, dec)
+            continue
+        if "thousands" in styles and seen_digit and not seen_point and _match(s, p, grp) >= 0:
+            p = _match(s, p, grp)
+            continue
+        break
+    if not seen_digit:
+        raise HopsFailure(f"{'double' if 'point' in styles else 'int'}.Parse({text!r}) throws "
+                          f"in {culture}")
+    if "exponent" in styles and p < n and s[p] in "eE":
+        q, eneg = p + 1, False
+        r = _match(s, q, pos)
+        if r >= 0:
+            q = r
+        else:
+            r = _match_negative(s, q, neg)
+            if r >= 0:
+                q, eneg = r, True
+        if q < n and "0" <= s[q] <= "9":
+            e0 = q
+            while q < n and "0" <= s[q] <= "9":
+                q += 1
+            scale += (-1 if eneg else 1) * int(s[e0:q])
+            p = q
+    while "white" in styles and p < n and white(s[p]):
+        p += 1
+    if p != n:
+        raise HopsFailure(f"{'double' if 'point' in styles else 'int'}.Parse({text!r}) throws "
+                          f"in {culture} (stops at {s[p:p + 10]!r})")
+    value = float(f"{'-' if negative else ''}{digits}e{scale}")
+    return value
+
+
+# --------------------------------------------------------------------------------------------
+# .NET's Regex.Unescape (dotnet/runtime RegexParser.Unescape and ScanCharEscape)
+
+
+def regex_unescape(text: str) -> str:
+    """``System.Text.RegularExpressions.Regex.Unescape``: ``\\n \\t \\r \\f \\v \\a \\b \\e``, up to
+    three octal digits, ``\\xHH``, ``\\uHHHH``, ``\\cX``; a backslash before any other non-word
+    character stands for that character; before a word character (letter, digit, underscore) it
+    throws ("Unrecognized escape sequence"), as do too few hex digits (HopsFailure: the output
+    fails in Grasshopper).  A trailing backslash is dropped.  Unlike Python's unicode_escape it
+    leaves every character that is not escaped as it is (no Latin-1 round trip)."""
+    import unicodedata
+    out, i, n = [], 0, len(text)
+    simple = {"a": "\a", "b": "\b", "e": "\x1b", "f": "\f", "n": "\n", "r": "\r", "t": "\t",
+              "v": "\v"}
+    while i < n:
+        ch = text[i]
+        if ch != "\\":
+            out.append(ch)
+            i += 1
+            continue
+        i += 1
+        if i >= n:
+            break
+        ch = text[i]
+        if "0" <= ch <= "7":
+            v, k = 0, 0
+            while k < 3 and i < n and "0" <= text[i] <= "7":
+                v, i, k = v * 8 + int(text[i]), i + 1, k + 1
+            out.append(chr(v & 0xFF))
+            continue
+        i += 1
+        if ch in "xu":
+            k = 2 if ch == "x" else 4
+            h = text[i:i + k]
+            if len(h) < k or any(c not in "0123456789abcdefABCDEF" for c in h):
+                raise HopsFailure(f"Regex.Unescape({text[:60]!r}) throws: insufficient hex digits")
+            out.append(chr(int(h, 16)))
+            i += k
+        elif ch in simple:
+            out.append(simple[ch])
+        elif ch == "c":
+            c = text[i] if i < n else ""
+            if "a" <= c <= "z":
+                c = c.upper()
+            if not c or not (0 <= ord(c) - ord("@") < 32):
+                raise HopsFailure(f"Regex.Unescape({text[:60]!r}) throws: bad control character")
+            out.append(chr(ord(c) - ord("@")))
+            i += 1
+        elif ch == "_" or unicodedata.category(ch)[0] == "L" \
+                or unicodedata.category(ch) in ("Mn", "Nd", "Pc"):
+            raise HopsFailure(f"Regex.Unescape({text[:60]!r}) throws: unrecognized escape "
+                              f"sequence \\{ch}")
+        else:
+            out.append(ch)
+    return "".join(out)
+
+
+def goo_from_resthopper(item: dict, param_type: str, culture: str = "en-US") -> Any:
+    """``GooFromResthopperObject`` (RD:641-700): one output item as Grasshopper reads it on a PC
+    whose culture is ``culture`` (``double.Parse`` and ``int.Parse`` without a format provider)."""
     if not isinstance(item, dict) or "type" not in item or "data" not in item:
         raise HopsFailure(f"an output item must have 'type' and 'data': {item!r}")
     t, data = item["type"], item["data"]
@@ -345,16 +636,15 @@ def goo_from_resthopper(item: dict, param_type: str) -> Any:
             raise HopsFailure(f"bool.Parse({data!r}) throws")
         return data.lower() == "true"
     if t == "System.Int32":
-        if not _INT_RE.match(data) or not (-2**31 <= int(data) < 2**31):
+        v = dotnet_parse(data, culture, INTEGER_STYLE)
+        if not (-2**31 <= v < 2**31) or v != int(v):
             raise HopsFailure(f"int.Parse({data!r}) throws (send integers as \"3\")")
-        return int(data)
+        return int(v)
     if t == "System.Double":
-        if not _DOUBLE_RE.match(data):
-            raise HopsFailure(f"double.Parse({data!r}) throws")
-        return float(data)
+        return float(dotnet_parse(data, culture, FLOAT_STYLE))
     if t == "System.String":
-        if data.startswith("{") and "\\" in data:
-            return data.encode().decode("unicode_escape")  # Regex.Unescape
+        if data.strip().startswith("{") and "\\" in data:   # unescaped.Trim().StartsWith("{")
+            return regex_unescape(data)
         return data
     short = t.rsplit(".", 1)[-1]
     if t in ("Rhino.Geometry.Point3d", "Rhino.Geometry.Vector3d"):

@@ -305,7 +305,7 @@ def test_hops_polylines_component_on_a_live_server():
         # bad input: a clear 4xx naming the item, never a crash
         bad = h.solve({"Polylines": curves[:3] + [rhino3dm.PolylineCurve(
             [rhino3dm.Point3d(*p) for p in V[F[3]].tolist()])]})
-        assert bad.status == 422 and "item 3" in " ".join(bad.errors) and "open" in " ".join(bad.errors)
+        assert bad.status == 422 and "{0}[3]" in " ".join(bad.errors) and "open" in " ".join(bad.errors)
         wrong = h.solve({"Polylines": [R.polygons_to_mesh(V, F)]})
         assert wrong.status == 400 and "closed polyline" in " ".join(wrong.errors)
         empty = h.solve({"Polylines": None})

@@ -85,6 +85,11 @@ class ResultCache:
             self.misses += 1
             return None
 
+    def peek(self, key: str) -> Optional[Entry]:
+        """The entry of ``key`` whatever its time limit, without counting a hit or a miss."""
+        with self._lock:
+            return self._d.get(key)
+
     def latest_for_mesh(self, mesh: str) -> Optional[Entry]:
         """The newest entry of this mesh (any options), or None."""
         with self._lock:

@@ -15,7 +15,9 @@ Wire facts this module is built on:
 * an item is ``{"type": <.NET type>, "data": <string>}``; compute_rhino3d sends no ``type`` and
   raw JSON values as ``data``;
 * outputs go back as one tree per output, every time; integers as ``"3"`` (Hops uses
-  ``int.Parse``), doubles as ``repr(float)``, text raw (Hops does not undo JSON escapes);
+  ``int.Parse``), doubles as digits and an exponent with no decimal point (Hops uses
+  ``double.Parse`` in the PC's culture: :func:`number_text`), text raw (Hops does not undo JSON
+  escapes);
 * errors and warnings travel in the envelope (``errors``/``warnings``), errors with a non-200 status
   so that Hops does not cache them.
 """
@@ -217,8 +219,19 @@ def _discretize_component() -> Component:
     return Component(
         name="discretize",
         description=("Move the vertices of a triangle mesh so that every triangle is congruent to "
-                     "one of a few panel types (Singh & Schaefer 2010)"),
+                     "one of a few panel types (Singh & Schaefer 2010). " + OUTPUT_HINTS),
         inputs=inputs, outputs=outputs)
+
+
+#: what the outputs hold, in the component's description: Hops reads no output descriptions
+#: (IoParamSchema has none), so this is the only place Grasshopper shows them
+OUTPUT_HINTS = (
+    "Outputs: Mesh = the optimized mesh (same faces, moved vertices); Labels[f] = the class of "
+    "face f; Outlines[i] = class i's panel laid flat beside the model (a closed polyline); "
+    "Counts[i] = the number of panels of class i; Panels = the class panels placed on every "
+    "face, one mesh coloured by class; MaxGap = the largest gap between a face and its panel, in "
+    "model units; Report = classes, gaps, deviation and warnings as text; Sheets = the panels "
+    "nested on 3210 x 6000 mm sheets for cutting: each sheet's border, then its parts.")
 
 
 def _discretize_polylines_component() -> Component:
@@ -237,7 +250,8 @@ def _discretize_polylines_component() -> Component:
         name="discretize_polylines",
         description=("Move the corners of polygon panels given as closed polylines (welded into "
                      "one mesh) so that every panel is planar and congruent to one of a few panel "
-                     "types"),
+                     "types; face f of the outputs is the f-th polyline, branch by branch. "
+                     + OUTPUT_HINTS),
         inputs=inputs, outputs=base.outputs)
 
 
@@ -340,6 +354,8 @@ class SolveRequest:
     absolute_tolerance: Optional[float] = None
     angle_tolerance: Optional[float] = None
     unknown_inputs: list = field(default_factory=list)
+    #: ``cachesolve`` (Hops' "Cache On Server"): False solves again rather than answer from the cache
+    cache_solve: bool = True
 
 
 def _strip_prefix(name: str) -> str:
@@ -408,7 +424,8 @@ def parse_solve_request(body: Any, component: Optional[Component] = None,
                         else None,
                         absolute_tolerance=_opt_float(body.get("absolutetolerance")),
                         angle_tolerance=_opt_float(body.get("angletolerance")),
-                        unknown_inputs=unknown)
+                        unknown_inputs=unknown,
+                        cache_solve=body.get("cachesolve") is not False)
 
 
 def _opt_float(x: Any) -> Optional[float]:
@@ -541,14 +558,16 @@ def encode_item(param_type: str, value: Any, type_name: Optional[str] = None) ->
     if param_type == "Integer":
         return {"type": t, "data": str(int(value))}
     if param_type == "Number":
-        f = float(value)
-        if not math.isfinite(f):
-            raise ValueError(f"cannot send the non-finite number {f!r} to Grasshopper")
-        return {"type": t, "data": repr(f)}
+        return {"type": t, "data": number_text(value)}
     if param_type == "Boolean":
         return {"type": t, "data": "true" if value else "false"}
     if param_type == "Text":
-        return {"type": t, "data": hops_text(str(value))}
+        text = hops_text(str(value))
+        if text.strip().startswith("{") and "\\" in text:
+            # GooFromResthopperObject runs Regex.Unescape on such text (its Trim() first, so a
+            # leading space does not help): a doubled backslash comes back as one
+            text = text.replace("\\", "\\\\")
+        return {"type": t, "data": text}
     if param_type == "Point":
         x, y, z = (float(c) for c in value)
         return {"type": t, "data": json.dumps({"X": x, "Y": y, "Z": z})}
@@ -558,16 +577,37 @@ def encode_item(param_type: str, value: Any, type_name: Optional[str] = None) ->
     raise ValueError(f"no encoding for ParamType {param_type!r}")
 
 
+def number_text(value: Any) -> str:
+    """A double as digits and an exponent, with no decimal point: ``9.68728696613681`` ->
+    ``"968728696613681E-14"``, ``0.05`` -> ``"5E-2"``, ``3.0`` -> ``"3"``.  Hops reads a Number
+    output with ``double.Parse(data)`` in the PC's culture (RD:657), i.e. NumberStyles.Float |
+    AllowThousands: in de-DE "9.68" would read as 968 ('.' is the group separator there), in
+    fr-FR it throws.  Digits, 'E' and '-' read the same in every culture whose negative sign is
+    '-' or a one-character minus (sv-SE's U+2212 accepts '-' too); the shortest digits that give
+    the double back exactly (``repr``), so every JSON and Python client reads the same value."""
+    f = float(value)
+    if not math.isfinite(f):
+        raise ValueError(f"cannot send the non-finite number {f!r} to Grasshopper")
+    if f == 0.0:
+        return "-0" if math.copysign(1.0, f) < 0 else "0"
+    mantissa, _, exp = repr(f).lower().partition("e")
+    sign = "-" if mantissa.startswith("-") else ""
+    whole, _, frac = mantissa.lstrip("-").partition(".")
+    digits = (whole + frac).lstrip("0")
+    e = int(exp or 0) - len(frac)
+    stripped = digits.rstrip("0")
+    e += len(digits) - len(stripped)
+    return f"{sign}{stripped}" + (f"E{e}" if e else "")
+
+
 def hops_text(s: str) -> str:
-    """Text that arrives in Grasshopper as written: ASCII, no surrounding quotes, and not of the
-    form Hops would regex-unescape (starts with '{' and contains a backslash)."""
+    """Text that arrives in Grasshopper as written: ASCII, no surrounding quotes (Hops trims
+    them); a Text output item also has its backslashes doubled where Hops would regex-unescape
+    it (:func:`encode_item`)."""
     s = (s.replace("\u2264", "<=").replace("\u2265", ">=").replace("\u00b0", " deg")
          .replace("\u2013", "-").replace("\u2014", "-").replace("\u00d7", "x"))
     s = s.encode("ascii", "replace").decode("ascii")
-    s = s.strip('"')
-    if s.startswith("{") and "\\" in s:
-        s = " " + s
-    return s
+    return s.strip('"')
 
 
 def output_tree(name: str, branches: dict) -> dict:

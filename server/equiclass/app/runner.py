@@ -99,9 +99,11 @@ def _decode_polylines(items: list, solver: Solver, req: SolveRequest):
                        "(e.g. the output of a panelization, or Face Boundaries of a mesh)",
                        code="missing_input")
     solver.check_face_count(len(items))
+    # named as Grasshopper shows them: branch and index in the branch, "{0;1}[0]"
+    labels = [f"{hops.format_path(it.path)}[{it.index}]" for it in items]
     curves = []
     for j, it in enumerate(items):
-        what = f"Polylines input, item {j}"
+        what = f"Polylines input {labels[j]}"
         tname = hops.rhino_type_name(it.type)
         if tname is not None and not tname.endswith("Curve") \
                 and tname not in ("Object", "GeometryBase"):
@@ -119,7 +121,17 @@ def _decode_polylines(items: list, solver: Solver, req: SolveRequest):
                            code="wrong_type")
         curves.append(obj)
     tol = req.absolute_tolerance if req.absolute_tolerance and req.absolute_tolerance > 0 else None
-    return polylines_to_polygons(curves, tol=tol, max_faces=solver.max_faces)
+    try:
+        return polylines_to_polygons(curves, tol=tol, max_faces=solver.max_faces, labels=labels)
+    except MeshError as e:
+        # the validator names faces by their number in the welded mesh: say which polylines
+        shown = [labels[i] for i in (e.indices or [])[:5]
+                 if isinstance(i, (int, np.integer)) and 0 <= i < len(labels)]
+        if e.kind != "face" or not shown or all(x in str(e) for x in shown):
+            raise
+        more = f" and {len(e.indices) - 5} more" if len(e.indices) > 5 else ""
+        raise MeshError(e.problem, f"{e} (Polylines input {', '.join(shown)}{more})",
+                        e.indices, e.kind) from None
 
 
 def _mesh_arrays(mesh, solver: Solver, polygons: bool = False):
@@ -434,11 +446,14 @@ class SolveAnswer:
 
 
 def _out_paths(mesh_items: list) -> list:
-    """One output branch per mesh: "{0}" for one mesh; the input branch when each branch holds
-    one mesh; the input branch plus the item index otherwise."""
+    """One output branch per mesh, at the mesh's own input path when each branch holds one mesh
+    (a single mesh at ``{0;1}`` is answered at ``{0;1}``: Hops uses the answer's paths as given
+    when an input has several branches, RD:586-628, so a grafted list keeps one branch per
+    iteration); the input branch plus the item index when a branch holds several (compute_rhino3d
+    sends lists in one request)."""
+    paths = [tuple(it.path) for it in mesh_items]
     if len(mesh_items) == 1:
-        return [(0,)]
-    paths = [it.path for it in mesh_items]
+        return [paths[0] or (0,)]
     if len(set(paths)) == len(paths):
         return [p if p else (i,) for i, p in enumerate(paths)]
     return [tuple(it.path) + (it.index,) for it in mesh_items]
@@ -491,7 +506,8 @@ def run_discretize(req: SolveRequest, solver: Solver, budget: float,
             except OptionsError as e:
                 raise OptionsError([hops_words(p) for p in e.problems]) from None
             t = time.perf_counter()
-            out = solver.solve(vm, opts, nominal_time_limit=budget / len(decoded), deadline=True)
+            out = solver.solve(vm, opts, nominal_time_limit=budget / len(decoded), deadline=True,
+                               reuse=req.cache_solve)
             timings["solve"] += time.perf_counter() - t
             t = time.perf_counter()
             ans = answer_for(out, req, budget)

@@ -202,8 +202,13 @@ class Solver:
     def solve(self, vm: ValidatedMesh, opts: Options,
               progress: Optional[Callable[[dict], None]] = None,
               cancel: Optional[threading.Event] = None,
-              nominal_time_limit: Optional[float] = None, deadline: bool = False) -> Outcome:
+              nominal_time_limit: Optional[float] = None, deadline: bool = False,
+              reuse: bool = True) -> Outcome:
         """Solve (or answer from the cache).  Raises :class:`Cancelled` when ``cancel`` is set.
+
+        ``reuse`` False (Hops' "Cache On Server" unticked, ``cachesolve: false``): solve again
+        even when the cache holds the answer, warm-starting from it (or from the mesh's newest
+        entry); the new result replaces the cached one.
 
         ``nominal_time_limit`` is what the cache compares instead of ``opts.time_limit``: a Hops
         solve runs for what is left of its budget (a little less each time, as decoding varies),
@@ -213,15 +218,16 @@ class Solver:
         mkey = mesh_key(vm.vertices, vm.faces)
         key = result_key(vm.vertices, vm.faces, opts, mesh=mkey)
         nominal = opts.time_limit if nominal_time_limit is None else float(nominal_time_limit)
-        entry = self.cache.get(key, nominal)
+        entry = self.cache.get(key, nominal) if reuse else None
         if entry is not None:
             return Outcome(entry, True, time.perf_counter() - t0,
                            _merge_warnings(vm.warnings, entry.result.warnings), opts.time_limit,
                            self.executor)
-        # the same mesh solved with other options: a warm start (vertices, labels, classes)
+        # the same mesh solved with other options (or, not reused, with these): a warm start
+        # (vertices, labels, classes)
         initial = None
         if engine_accepts_initial():
-            prev = self.cache.latest_for_mesh(mkey)
+            prev = (None if reuse else self.cache.peek(key)) or self.cache.latest_for_mesh(mkey)
             if prev is not None:
                 initial = prev.result
                 self.warm_starts += 1

@@ -87,30 +87,42 @@ def weld_loops(loops: Sequence, tol: Optional[float] = None):
     return V, faces
 
 
-def curves_to_loops(curves: Sequence, what: str = "Polylines input") -> list:
+def _item_name(what: str, i: int, labels: Optional[Sequence[str]]) -> str:
+    """"Polylines input, item 3", or with ``labels`` (e.g. Grasshopper's "{0;1}[0]") that label."""
+    if labels is not None and 0 <= i < len(labels):
+        return f"{what} {labels[i]}"
+    return f"{what}, item {i}"
+
+
+def curves_to_loops(curves: Sequence, what: str = "Polylines input",
+                    labels: Optional[Sequence[str]] = None) -> list:
     """rhino3dm curves (PolylineCurve, degree-1 NurbsCurve, PolyCurve of lines) -> corner arrays.
-    Refuses (MeshError "not_polyline", "open_curve", naming the item) curves that are not closed
-    polylines: an arc or a spline has no corners to make a panel of."""
+    Refuses (MeshError "not_polyline", "open_curve", naming the item: ``labels[i]`` when given)
+    curves that are not closed polylines: an arc or a spline has no corners to make a panel of."""
     out = []
     for i, c in enumerate(curves):
         ok = hasattr(c, "IsPolyline") and c.IsPolyline()
         pl = c.TryGetPolyline() if ok else None
         if pl is None:
-            raise MeshError("not_polyline", f"{what}, item {i}: a {type(c).__name__} that is not a "
+            raise MeshError("not_polyline", f"{_item_name(what, i, labels)}: a {type(c).__name__} "
+                                            "that is not a "
                                             "polyline; panels need straight edges (in Grasshopper: "
                                             "Explode the curve and rebuild it with Polyline, or "
                                             "use Face Boundaries of a mesh)", [i], "face")
         if not c.IsClosed:
-            raise MeshError("open_curve", f"{what}, item {i}: the polyline is open; every panel "
+            raise MeshError("open_curve", f"{_item_name(what, i, labels)}: the polyline is open; "
+                                          "every panel "
                                           "must be a closed polyline", [i], "face")
         out.append(np.array([[pl[j].X, pl[j].Y, pl[j].Z] for j in range(pl.Count)], float))
     return out
 
 
 def polylines_to_polygons(items: Sequence, tol: Optional[float] = None,
-                          max_faces: Optional[int] = None, what: str = "Polylines input"):
+                          max_faces: Optional[int] = None, what: str = "Polylines input",
+                          labels: Optional[Sequence[str]] = None):
     """Closed polylines (rhino3dm curves or (k, 3) corner arrays) -> ValidatedPolygons, face i
-    being polyline i (see the module docstring)."""
+    being polyline i (see the module docstring).  ``labels``: how messages name item i (e.g.
+    its Grasshopper branch and index, "{0;1}[0]"); "item i" without."""
     items = list(items)
     if max_faces is not None and len(items) > max_faces:
         raise MeshError("too_large", f"{len(items)} polylines, more than the limit of {max_faces} "
@@ -118,7 +130,7 @@ def polylines_to_polygons(items: Sequence, tol: Optional[float] = None,
     loops = [it if isinstance(it, np.ndarray) or isinstance(it, (list, tuple)) else None
              for it in items]
     if any(lp is None for lp in loops):
-        loops = curves_to_loops(items, what)
+        loops = curves_to_loops(items, what, labels)
     V, faces = weld_loops(loops, tol)
     # face i must stay polyline i (the outputs are in polyline order): a panel given twice is
     # refused here rather than dropped by the validator's duplicate repair
@@ -126,7 +138,9 @@ def polylines_to_polygons(items: Sequence, tol: Optional[float] = None,
     for i, f in enumerate(faces):
         key = tuple(sorted(f))
         if key in seen:
-            raise MeshError("duplicate", f"{what}: items {seen[key]} and {i} are the same panel "
-                                         "(the same corners); remove one", [seen[key], i], "face")
+            both = (f"{labels[seen[key]]} and {labels[i]}" if labels is not None
+                    else f"items {seen[key]} and {i}")
+            raise MeshError("duplicate", f"{what}: {both} are the same panel (the same corners); "
+                                         "remove one", [seen[key], i], "face")
         seen[key] = i
     return validate_polygons(V, faces, max_faces=max_faces)
