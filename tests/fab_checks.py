@@ -38,6 +38,8 @@ def check_layout(layout, result, one_sided=True):
             polys.append(poly)
             c = result.classes[p.class_id]
             assert np.allclose(sides(p.outline), c.edge_lengths, rtol=1e-9, atol=tol), p.label
+            assert p.mirrored == bool(np.asarray(result.mirrored)[p.face]), f"{p.label}: mirror flag"
+            assert p.class_id == int(np.asarray(result.labels)[p.face]), f"{p.label}: class"
             want_cw = one_sided and p.mirrored
             assert (signed_area(p.outline) < 0) == want_cw, f"{p.label} has the wrong handedness"
             seen.append(p.face)

@@ -126,19 +126,55 @@ def corner_orders(pts: np.ndarray, edges: np.ndarray, mirrored: np.ndarray) -> n
     return P[order]
 
 
+@dataclass
+class LabelTable:
+    """The labels of a result's faces as arrays, in face order (what nesting needs, without the
+    corners): class, mirrored, instance within the class (1-based) and text."""
+    classes: np.ndarray          # (m,) int64
+    mirrored: np.ndarray         # (m,) bool
+    instance: np.ndarray         # (m,) int64
+    text: List[str]
+
+    @classmethod
+    def of(cls, result) -> "LabelTable":
+        m = len(np.asarray(result.faces).reshape(-1, 3))
+        c = np.asarray(result.labels, np.int64).reshape(-1)
+        if len(c) != m:
+            raise ValueError(f"result has {len(c)} labels for {m} faces")
+        if m and (c.min() < 0 or c.max() >= len(result.classes)):
+            raise ValueError("result labels refer to classes that do not exist")
+        mirrored = np.asarray(result.mirrored, bool).reshape(-1) if result.mirrored is not None \
+            else np.zeros(m, bool)
+        if len(mirrored) != m:
+            mirrored = np.zeros(m, bool)
+        order = np.argsort(c, kind="stable")
+        inst = np.empty(m, np.int64)
+        if m:
+            starts = np.r_[0, np.flatnonzero(np.diff(c[order])) + 1]
+            run = np.arange(m) - np.repeat(starts, np.diff(np.r_[starts, m]))
+            inst[order] = run + 1
+        wc, wi = label_widths(result)
+        fmt = f"C{{:0{wc}d}}-{{:0{wi}d}}".format
+        return cls(c, mirrored, inst, [fmt(a, b) for a, b in zip(c.tolist(), inst.tolist())])
+
+    @classmethod
+    def from_labels(cls, labels) -> "LabelTable":
+        n = len(labels)
+        faces = np.fromiter((lab.face for lab in labels), np.int64, n)
+        if not np.array_equal(faces, np.arange(n)):
+            raise ValueError("labels must be one per face, in face order")
+        return cls(np.fromiter((lab.class_id for lab in labels), np.int64, n),
+                   np.fromiter((bool(lab.mirrored) for lab in labels), bool, n),
+                   np.fromiter((lab.instance for lab in labels), np.int64, n), [lab.text for lab in labels])
+
+
 def panel_labels(result) -> List[PanelLabel]:
     """One :class:`PanelLabel` per face of ``result``, in face order."""
+    table = LabelTable.of(result)
     faces = np.asarray(result.faces, np.int64).reshape(-1, 3)
     verts = np.asarray(result.vertices, float).reshape(-1, 3)
-    cls = np.asarray(result.labels, np.int64).reshape(-1)
+    cls, mirrored = table.classes, table.mirrored
     m = len(faces)
-    if len(cls) != m:
-        raise ValueError(f"result has {len(cls)} labels for {m} faces")
-    if m and (cls.min() < 0 or cls.max() >= len(result.classes)):
-        raise ValueError("result labels refer to classes that do not exist")
-    mirrored = np.asarray(result.mirrored, bool).reshape(-1) if result.mirrored is not None else np.zeros(m, bool)
-    if len(mirrored) != m:
-        mirrored = np.zeros(m, bool)
     fv = verts[faces] if m else np.zeros((0, 3, 3))
     panels = np.asarray(result.panels, float) if result.panels is not None else np.zeros((0, 3, 3))
     pts = fv.copy()
@@ -155,20 +191,15 @@ def panel_labels(result) -> List[PanelLabel]:
     nearest = dist.argmin(axis=2)
     own = dist[rows, np.arange(3)[None, :], order]
     corners = np.where(np.isclose(own, dist.min(axis=2)), order, nearest)
-    bad = np.array([len(set(c)) != 3 for c in corners.tolist()], bool) if m else np.zeros(0, bool)
+    srt = np.sort(corners, axis=1)
+    bad = (srt[:, 0] == srt[:, 1]) | (srt[:, 1] == srt[:, 2])
     corners[bad] = order[bad]
     # incenters of the panels and the "A" marks
     w = np.linalg.norm(matched[:, [1, 2, 0]] - matched[:, [2, 0, 1]], axis=2)     # side opposite A, B, C
     ws = w.sum(1, keepdims=True)
     inc = (w[:, :, None] * matched).sum(1) / np.where(ws > 0, ws, 1.0)
     mark = matched[:, 0] + MARK_DEPTH * (inc - matched[:, 0])
-    widths = label_widths(result)
-    next_instance = {}
-    out = []
-    for i, c in enumerate(cls.tolist()):
-        inst = next_instance.get(c, 0) + 1
-        next_instance[c] = inst
-        out.append(PanelLabel(face=i, class_id=c, instance=inst, text=format_label(c, inst, widths),
-                              mirrored=bool(mirrored[i]), corners=tuple(corners[i].tolist()),
-                              position=inc[i], mark=mark[i]))
-    return out
+    return [PanelLabel(face=i, class_id=c, instance=k, text=t, mirrored=mr, corners=tuple(cn),
+                       position=inc[i], mark=mark[i])
+            for i, (c, k, t, mr, cn) in enumerate(zip(cls.tolist(), table.instance.tolist(), table.text,
+                                                      mirrored.tolist(), corners.tolist()))]

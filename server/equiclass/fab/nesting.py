@@ -6,9 +6,12 @@ and is shared by two parts (guillotine cuts: glass scoring, panel saws).  For ea
 side and the start (first copy standing on the side or hanging from it) that waste least.
 
 Strips are stacked on sheets so that each sheet can be cut edge to edge, two ways, keeping the layout
-with fewest sheets: shelves built sheet by sheet with strips sized to the room left (:func:`_shelf_pack`,
-followed by a short local search over the sides), and fixed strips packed by rectpack's guillotine
-packers with a few heuristics (:func:`_pack`).
+with fewest sheets: shelves built sheet by sheet with strips sized to the room left (the compiled packer
+of :mod:`equiclass.fab.shelves`, followed by a local search over the sides each group opens a shelf
+on), and, for small jobs, fixed strips packed by rectpack's guillotine packers with a few heuristics
+(:func:`_pack`).  Everything around the packer works on arrays: the strips of every group, side and
+start are one table (:class:`_StripTable`), and the layout's parts are made from arrays on demand
+(:class:`PartList`, ``Layout.outlines``).
 
 All lengths are model units.  ``kerf`` is the width of material a cut removes: parts that share a cut are
 moved apart so that their outlines are at least ``kerf`` apart.  ``spacing`` is the clear gap between
@@ -16,6 +19,8 @@ strips (at least ``kerf``), ``margin`` the clear border of the sheet.  Part outl
 """
 from __future__ import annotations
 
+import bisect
+import collections.abc
 import math
 import re
 from dataclasses import dataclass, field
@@ -25,7 +30,8 @@ import numpy as np
 
 from ..core.result import _plain  # the one numpy -> plain JSON converter
 
-from .labels import PanelLabel, panel_labels
+from . import shelves
+from .labels import LabelTable, PanelLabel
 
 DEFAULT_SHEET = (3210.0, 6000.0)
 
@@ -79,21 +85,7 @@ def signed_area(tri) -> float:
 def base_frame(tri, side: int) -> np.ndarray:
     """``tri`` (3,2) moved rigidly (no reflection) so its side ``side`` (0: AB, 1: BC, 2: CA) lies on the
     x axis from (0, 0) to (L, 0) and the third corner is above it.  Rows keep the corner order A, B, C."""
-    t = np.asarray(tri, float)
-    i, j = side % 3, (side + 1) % 3
-    if signed_area(t) < 0:          # clockwise (a mirrored part): walk the side the other way
-        i, j = j, i
-    p0, p1 = t[i], t[j]
-    d = p1 - p0
-    L = float(np.hypot(*d))
-    if L <= 0:
-        raise NestingError("degenerate triangle (zero-length side)")
-    u = d / L
-    R = np.array([[u[0], u[1]], [-u[1], u[0]]])
-    f = (t - p0) @ R.T
-    f[i] = (0.0, 0.0)
-    f[j] = (L, 0.0)
-    return f
+    return _patterns(np.asarray(tri, float)[None])["up"][0, side % 3].copy()
 
 
 @dataclass(frozen=True)
@@ -109,25 +101,14 @@ class StripPattern:
 
     @classmethod
     def make(cls, tri, side: int, kerf: float = 0.0) -> "StripPattern":
-        up = base_frame(tri, side)
-        # the base runs from the corner at (0,0) to the corner at (L,0); the apex is the third one
-        ys = up[:, 1]
-        apex = int(np.argmax(ys))
-        h = float(ys[apex])
-        if h <= 0:
-            raise NestingError("degenerate triangle (zero area)")
-        others = [k for k in range(3) if k != apex]
-        left = min(others, key=lambda k: up[k, 0])
-        right = max(others, key=lambda k: up[k, 0])
-        L = float(up[right, 0] - up[left, 0])
-        a = float(up[apex, 0])
-        down = np.array([L + a, h]) - up          # point reflection through the right side's midpoint
-        right_side = math.hypot(a - L, h)
-        left_side = math.hypot(a, h)
-        d1 = kerf * right_side / h                 # perpendicular gap between the shared cuts = kerf
-        d2 = kerf * left_side / h
-        ext = (float(up[:, 0].min()), float(up[:, 0].max()), float(down[:, 0].min()), float(down[:, 0].max()))
-        return cls(up=up, down=down, height=h, period=L + d1 + d2, d1=d1, ext=ext)
+        return cls.of(_patterns(np.asarray(tri, float)[None], kerf), 0, side % 3)
+
+    @classmethod
+    def of(cls, P: dict, g: int, side: int) -> "StripPattern":
+        """The pattern of triangle ``g`` on ``side`` from a table of :func:`_patterns`."""
+        return cls(up=P["up"][g, side], down=P["down"][g, side], height=float(P["height"][g, side]),
+                   period=float(P["period"][g, side]), d1=float(P["d1"][g, side]),
+                   ext=tuple(float(x) for x in P["ext"][g, side]))
 
     def _extent(self, e: int) -> Tuple[float, float]:
         if e % 2 == 0:
@@ -260,6 +241,10 @@ class Layout:
     parts: List[PlacedPart]
     classes: List[dict]          # per class: id, quantity, mirrored, strips, strip_area, part_area, yield
     algorithm: str = ""
+    #: the parts' outlines as one (n, 3, 2) array (triangle layouts: ``parts[i].outline`` is a view of
+    #: ``outlines[i]``) and their areas (n,); None when a layout was made without them
+    outlines: Optional[np.ndarray] = field(default=None, repr=False, compare=False)
+    part_areas: Optional[np.ndarray] = field(default=None, repr=False, compare=False)
 
     @property
     def n_sheets(self) -> int:
@@ -267,6 +252,8 @@ class Layout:
 
     @property
     def part_area(self) -> float:
+        if self.part_areas is not None and len(self.part_areas) == len(self.parts):
+            return float(self.part_areas.sum())
         return float(sum(p.area for p in self.parts))
 
     @property
@@ -316,7 +303,7 @@ class _Group:
     class_id: int
     mirrored: bool
     tri: np.ndarray              # outline as cut (mirror image for mirrored parts)
-    labels: List[PanelLabel]
+    members: np.ndarray          # its faces, in instance order
 
 
 @dataclass
@@ -346,6 +333,15 @@ class _Grid:
         return (int(math.ceil((length + self.gap) / self.q - 1e-6)),
                 int(math.ceil((depth + self.gap) / self.q - 1e-6)))
 
+    def sizes(self, lengths: np.ndarray) -> np.ndarray:
+        """:meth:`size`'s first number for an array of lengths (int64)."""
+        return np.ceil((np.asarray(lengths, float) + self.gap) / self.q - 1e-6).astype(np.int64)
+
+    def caps(self, along_long: bool) -> Tuple[int, int]:
+        """(room along the strip, room across it) of a strip laid along the sheet's long side or not."""
+        bw, bh = self.bin
+        return (max(bw, bh), min(bw, bh)) if along_long else (min(bw, bh), max(bw, bh))
+
     def fits(self, length: float, depth: float, along_long: Optional[bool] = None) -> bool:
         w, h = self.size(length, depth)
         bw, bh = self.bin
@@ -357,64 +353,196 @@ class _Grid:
         return (normal if along_long == long_is_x else turned)
 
 
-def _max_per_strip(pat: StripPattern, start: int, grid: _Grid, along_long: bool, limit: int) -> int:
-    if not grid.fits(pat.length(1, start), pat.height, along_long):
-        return 0
-    lo, hi = 1, max(1, limit)
-    if grid.fits(pat.length(hi, start), pat.height, along_long):
-        return hi
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if grid.fits(pat.length(mid, start), pat.height, along_long):
-            lo = mid
-        else:
-            hi = mid
-    return lo
+def _patterns(tris, kerf: float = 0.0) -> dict:
+    """:meth:`StripPattern.make` for every triangle of ``tris`` (m, 3, 2) and side at once: ``up`` and
+    ``down`` (m, 3, 3, 2), ``height``, ``period``, ``d1`` (m, 3) and ``ext`` (m, 3, 4), indexed
+    [triangle, side].  Raises NestingError for a degenerate triangle."""
+    t = np.asarray(tris, float).reshape(-1, 3, 2)
+    m = len(t)
+    ar = np.arange(m)
+    area2 = (t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1]) - (t[:, 2, 0] - t[:, 0, 0]) * (t[:, 1, 1] - t[:, 0, 1])
+    cw = area2 < 0                  # clockwise (a mirrored part): walk each side the other way
+    up = np.empty((m, 3, 3, 2))
+    for side in range(3):
+        i = np.where(cw, (side + 1) % 3, side)
+        j = np.where(cw, side, (side + 1) % 3)
+        p0, p1 = t[ar, i], t[ar, j]
+        d = p1 - p0
+        L = np.hypot(d[:, 0], d[:, 1])
+        if m and not (L > 0).all():
+            raise NestingError("degenerate triangle (zero-length side)")
+        u = d / L[:, None] if m else d
+        rel = t - p0[:, None, :]
+        f = np.stack([rel[:, :, 0] * u[:, None, 0] + rel[:, :, 1] * u[:, None, 1],
+                      rel[:, :, 1] * u[:, None, 0] - rel[:, :, 0] * u[:, None, 1]], axis=2)
+        f[ar, i] = 0.0
+        f[ar, j, 0] = L
+        f[ar, j, 1] = 0.0
+        up[:, side] = f
+    ys, xs = up[..., 1], up[..., 0]
+    apex = ys.argmax(axis=2)                                     # (m, 3)
+    h = np.take_along_axis(ys, apex[..., None], 2)[..., 0]
+    if m and not (h > 0).all():
+        raise NestingError("degenerate triangle (zero area)")
+    # the two base corners are the ones at y = 0: from x = 0 to x = L
+    a = np.take_along_axis(xs, apex[..., None], 2)[..., 0]
+    base = np.where(np.arange(3)[None, None, :] == apex[..., None], np.nan, xs)
+    L = np.nanmax(base, axis=2) - np.nanmin(base, axis=2)
+    down = np.stack([(L + a)[..., None] - xs, h[..., None] - ys], axis=3)   # through the right side's midpoint
+    d1 = kerf * np.hypot(a - L, h) / h                  # perpendicular gap between the shared cuts = kerf
+    d2 = kerf * np.hypot(a, h) / h
+    ext = np.stack([xs.min(2), xs.max(2), down[..., 0].min(2), down[..., 0].max(2)], axis=2)
+    return {"up": up, "down": down, "height": h, "period": L + d1 + d2, "d1": d1, "ext": ext}
 
 
-def _plan_group(gi: int, g: _Group, grid: _Grid, kerf: float, prefer_long: bool,
-                stacked: bool) -> List[_StripPlan]:
-    """The strips of one group: the side and start that waste least.  Waste is the strips' area, or
-    with ``stacked`` the area they take when strips of the group are stacked across the sheet (a strip
-    two thirds of the sheet deep wastes the last third, a strip that stops short of the sheet's end
-    wastes the rest of its length)."""
-    n = len(g.labels)
-    gap = grid.gap
-    best = None
-    for along_long in ((True, False) if prefer_long else (False, True)):
+def _strip_lengths(P: dict, n_max: int) -> np.ndarray:
+    """(m, 3, 2, n_max): the length of the strip of n = 1 .. n_max copies, per triangle, side and start,
+    as :meth:`StripPattern.lengths`."""
+    ext, period, d1 = P["ext"], P["period"], P["d1"]
+    out = np.zeros(ext.shape[:2] + (2, max(n_max, 0)))
+    if n_max <= 0:
+        return out
+    for start in (0, 1):
+        e = np.arange(start, start + n_max)
+        odd = e % 2 == 1
+        off = (e // 2)[None, None, :] * period[..., None] + np.where(odd, d1[..., None], 0.0)
+        lo = np.where(odd, ext[..., 2:3], ext[..., 0:1]) + off
+        hi = np.where(odd, ext[..., 3:4], ext[..., 1:2]) + off
+        first = np.minimum(lo[..., 0], lo[..., 1]) if n_max > 1 else lo[..., 0]
+        first = np.repeat(first[..., None], n_max, axis=2)
+        first[..., 0] = lo[..., 0]
+        last = hi.copy()
+        last[..., 1:] = np.maximum(hi[..., 1:], hi[..., :-1])
+        out[:, :, start] = last - first
+    return out
+
+
+class _StripTable:
+    """Every strip the groups can make: per group g, side s and start t the pattern, the grid depth
+    ``depth[g][s]``, and the lengths and grid widths of the strips of n = 1 .. K copies
+    (``lengths[g][s][t][n - 1]``), with ``klen[g][s][t]`` of them no wider than the sheet's long side
+    and no more than the group has."""
+
+    def __init__(self, groups: List[_Group], grid: _Grid, kerf: float):
+        self.kerf = kerf
+        self.tris = np.stack([g.tri for g in groups]) if groups else np.zeros((0, 3, 2))
+        P = self.P = _patterns(self.tris, kerf)
+        counts = np.array([len(g.members) for g in groups], np.int64)
+        room = max(grid.bin)
+        # a strip of n copies is at least (n - 1) // 2 periods long
+        reach = (room * grid.q) / P["period"].min(axis=1) if len(groups) else np.zeros(0)
+        K = int(min(counts.max(), np.ceil(reach.max()) * 2 + 3)) if len(groups) else 0
+        ln = _strip_lengths(P, K)
+        w = grid.sizes(ln)
+        n = np.arange(1, K + 1)
+        ok = (w <= room) & (n[None, None, None, :] <= counts[:, None, None, None])
+        self.klen_a = ok.sum(axis=3)                            # widths never shrink with n
+        self.depth_a = np.ceil((P["height"] + grid.gap) / grid.q - 1e-6).astype(np.int64)
+        self.lengths_a, self.widths_a = ln, w
+        self.lengths, self.widths = ln.tolist(), w.tolist()
+        self.klen, self.depth = self.klen_a.tolist(), self.depth_a.tolist()
+        self.height = P["height"].tolist()
+        self.counts = counts.tolist()
+        self._pats = {}
+
+    def pattern(self, g: int, side: int) -> StripPattern:
+        key = (g, side)
+        if key not in self._pats:
+            self._pats[key] = StripPattern.of(self.P, g, side)
+        return self._pats[key]
+
+    def fits_somehow(self, g: int, grid: _Grid) -> bool:
+        """Whether one copy fits the sheet standing on some side, either way round."""
         bw, bh = grid.bin
-        cross = (min(bw, bh) if along_long else max(bw, bh)) * grid.q
-        run = (max(bw, bh) if along_long else min(bw, bh)) * grid.q
-        for side in range(3):
-            pat = StripPattern.make(g.tri, side, kerf)
-            across = pat.height + gap
-            if stacked and across <= cross:
-                across = cross / math.floor(cross / across)
-            for start in (0, 1):
-                k = _max_per_strip(pat, start, grid, along_long, n)
-                if k == 0:
+        for s in range(3):
+            for t in (0, 1):
+                w, d = self.widths[g][s][t][0], self.depth[g][s]
+                if (w <= bw and d <= bh) or (d <= bw and w <= bh):
+                    return True
+        return False
+
+    def shelf_tables(self, area) -> shelves.Tables:
+        W, off, klen = [], [], []
+        at = 0
+        for g in range(len(self.counts)):
+            for s in range(3):
+                for t in (0, 1):
+                    k = self.klen[g][s][t]
+                    W.append(self.widths_a[g, s, t, :k])
+                    off.append(at)
+                    klen.append(k)
+                    at += k
+        W = np.concatenate(W) if W else np.zeros(0, np.int64)
+        return shelves.Tables(W, off, klen, self.depth_a.reshape(-1), area, self.counts)
+
+
+def _plan_groups(T: _StripTable, grid: _Grid):
+    """For every group, per (along the sheet's long side or not) x (stacked or not), the strips that
+    waste least: a list of (side, [(start, count, length, times)]), or None when no strip fits that way.
+
+    Waste is the strips' area, or when stacked the area they take when strips of the group are
+    stacked across the sheet (a strip two thirds of the sheet deep wastes the last third, a strip
+    that stops short of the sheet's end wastes the rest of its length)."""
+    gap, q = grid.gap, grid.q
+    out = []
+    for g in range(len(T.counts)):
+        n = T.counts[g]
+        per = {}
+        for along_long in (True, False):
+            cap_w, cap_h = grid.caps(along_long)
+            cross, run = cap_h * q, cap_w * q
+            best = {True: None, False: None}
+            for side in range(3):
+                if T.depth[g][side] > cap_h:
                     continue
-                full, rest = divmod(n, k)
-                sizes = [k] * full + ([rest] if rest else [])
-                plans, cost, first = [], 0.0, 0
-                for c in sizes:
-                    # each strip picks its own best start (a short last strip may prefer the other)
-                    st = min((0, 1), key=lambda s: pat.length(c, s))
-                    if not grid.fits(pat.length(c, st), pat.height, along_long):
-                        st = start
-                    ln = pat.length(c, st)
-                    plans.append(_StripPlan(gi, side, st, c, ln, pat.height, first))
-                    # stacked: a full strip uses the whole run of the sheet (what is left past its
-                    # end is rarely long enough for another strip)
-                    used = run if (stacked and c == k and full > 1) else ln + gap
-                    cost += used * across
-                    first += c
-                key = (round(cost / (grid.q * grid.q), 3), len(plans), side, start)
-                if best is None or key < best[0]:
-                    best = (key, plans)
-        if best is not None:
-            return best[1]
-    return []
+                L0, L1 = T.lengths[g][side][0], T.lengths[g][side][1]
+                Wd = T.widths[g][side]
+                height = T.height[g][side]
+                for start in (0, 1):
+                    k = bisect.bisect_right(Wd[start], cap_w, 0, T.klen[g][side][start])
+                    if k == 0:
+                        continue
+                    full, rest = divmod(n, k)
+                    sizes = []
+                    for c, times in ((k, full), (rest, 1)):
+                        if c == 0 or times == 0:
+                            continue
+                        # each strip picks its own best start (a short last strip may prefer the other)
+                        st = 0 if L0[c - 1] <= L1[c - 1] else 1
+                        if Wd[st][c - 1] > cap_w:
+                            st = start
+                        sizes.append((st, c, (L0 if st == 0 else L1)[c - 1], times))
+                    n_strips = full + (1 if rest else 0)
+                    for stacked in (True, False):
+                        across = height + gap
+                        if stacked and across <= cross:
+                            across = cross / math.floor(cross / across)
+                        cost = 0.0
+                        for st, c, ln, times in sizes:
+                            # stacked: a full strip uses the whole run of the sheet (what is left past
+                            # its end is rarely long enough for another strip)
+                            used = run if (stacked and c == k and full > 1) else ln + gap
+                            cost += times * (used * across)
+                        key = (round(cost / (q * q), 3), n_strips, side, start)
+                        if best[stacked] is None or key < best[stacked][0]:
+                            best[stacked] = (key, side, sizes)
+            for stacked in (True, False):
+                per[along_long, stacked] = None if best[stacked] is None else best[stacked][1:]
+        out.append(per)
+    return out
+
+
+def _plans_of(choice, T: _StripTable, prefer_long: bool, stacked: bool) -> List[_StripPlan]:
+    plans: List[_StripPlan] = []
+    for g, per in enumerate(choice):
+        got = per[prefer_long, stacked] or per[not prefer_long, stacked]
+        side, sizes = got
+        first = 0
+        for st, c, ln, times in sizes:
+            for _ in range(times):
+                plans.append(_StripPlan(g, side, st, c, ln, T.height[g][side], first))
+                first += c
+    return plans
 
 
 def _too_big_message(g: _Group, sheet, margin: float) -> str:
@@ -460,92 +588,6 @@ def _pack(sizes: Sequence[Tuple[int, int]], grid: _Grid, algo: str, sort: str):
     return placed
 
 
-def _shelf_pack(groups: List[_Group], sides: Sequence[int], grid: _Grid, kerf: float, long_x: bool):
-    """Two-stage guillotine packing with strips sized on the fly, one sheet at a time.
-
-    A sheet is cut into shelves running its full length (along x if ``long_x``).  Each shelf is opened
-    by the deepest group left that still fits across the sheet, standing on its side ``sides[g]``
-    (when none does, by whichever group and side puts most panel area into a shelf that fits), and is
-    filled to its end with strips, of any group and side no deeper than the shelf, each time the one
-    that puts most panel area into the room left.  Returns (plans, sizes, placed) or None."""
-    bw, bh = grid.bin
-    cap_u, cap_v = (bw, bh) if long_x else (bh, bw)
-    ng = len(groups)
-    pats = [[StripPattern.make(g.tri, side, kerf) for side in range(3)] for g in groups]
-    dep = [[grid.size(0.0, p.height)[1] for p in row] for row in pats]
-    areas = [abs(signed_area(g.tri)) for g in groups]
-    rem = [len(g.labels) for g in groups]
-    nxt = [0] * ng
-
-    # integer widths of the strips of 1..n copies, per group, side and start (non-decreasing in n)
-    q, gap = grid.q, grid.gap
-    widths = [[[np.ceil((p.lengths(rem[gi], st) + gap) / q - 1e-6).astype(np.int64) for st in (0, 1)]
-               for p in pats[gi]] for gi in range(ng)]
-
-    def longest(gi, side, room):
-        """(n, start, width) of the longest strip of group gi on ``side`` within ``room``, or None."""
-        best = None
-        for st in (0, 1):
-            w = widths[gi][side][st]
-            n = int(np.searchsorted(w[:rem[gi]], room, side="right"))
-            if n == 0:
-                continue
-            cand = (n, -int(w[n - 1]), -st)
-            if best is None or cand > best:
-                best = cand
-        return None if best is None else (best[0], -best[2], -best[1])
-
-    def most_area(room_u, max_depth):
-        best, best_area = None, 0.0
-        for gi in range(ng):
-            if not rem[gi]:
-                continue
-            for side in range(3):
-                if dep[gi][side] > max_depth:
-                    continue
-                fit = longest(gi, side, room_u)
-                if fit is not None and fit[0] * areas[gi] > best_area:
-                    best, best_area = (gi, side) + fit, fit[0] * areas[gi]
-        return best
-
-    plans: List[_StripPlan] = []
-    sizes: List[Tuple[int, int]] = []
-    placed = []
-    b = -1
-    while any(rem):
-        b += 1
-        v = 0
-        while any(rem):
-            room_v = cap_v - v
-            openers = [gi for gi in range(ng) if rem[gi] and dep[gi][sides[gi]] <= room_v]
-            pick = None
-            if openers:
-                g0 = max(openers, key=lambda gi: (dep[gi][sides[gi]], -gi))
-                fit = longest(g0, sides[g0], cap_u)
-                if fit is not None:
-                    pick = (g0, sides[g0]) + fit
-            if pick is None:
-                pick = most_area(cap_u, room_v)
-            if pick is None:
-                break
-            d, u = dep[pick[0]][pick[1]], 0
-            while pick is not None:
-                gi, side, n, st, w = pick
-                pat = pats[gi][side]
-                plans.append(_StripPlan(gi, side, st, n, pat.length(n, st), pat.height, nxt[gi]))
-                sizes.append(grid.size(plans[-1].length, plans[-1].depth))
-                nxt[gi] += n
-                rem[gi] -= n
-                sw, sh = sizes[-1]
-                placed.append((b, u, v, sw, sh, len(plans) - 1) if long_x else (b, v, u, sh, sw, len(plans) - 1))
-                u += w
-                pick = most_area(cap_u - u, d)
-            v += d
-        if v == 0:
-            return None                    # nothing fits on an empty sheet
-    return plans, sizes, placed
-
-
 def _score(plans, sizes, placed):
     """Smaller is better: sheets used, then how much of the last sheet the strips take (a bigger
     offcut left), then the strips' total area."""
@@ -555,14 +597,21 @@ def _score(plans, sizes, placed):
     return (nb, last, total)
 
 
-def _improve_sides(groups, grid, kerf, start):
+def _caps(grid: _Grid, long_x: bool) -> Tuple[int, int]:
+    bw, bh = grid.bin
+    return (bw, bh) if long_x else (bh, bw)
+
+
+def _improve_sides(tables: shelves.Tables, groups, grid, start):
     """Local search over the side each group stands on (shelf packing): try the other sides of the
     groups with most panel area first, keep a change when the score improves.  The number of tries
-    shrinks with the size of the job."""
-    key, sides, long_x, got = start
-    n_strips = max(len(got[0]), 1)
-    budget = int(max(6, min(60, 250000 // (max(len(groups), 1) * n_strips))))
-    order = sorted(range(len(groups)), key=lambda gi: -len(groups[gi].labels) * abs(signed_area(groups[gi].tri)))
+    shrinks with the size of the job (a try packs every strip again)."""
+    key, sides, long_x, rows = start
+    n_strips = max(len(rows), 1)
+    work = max(len(groups), 1) * n_strips
+    budget = int(max(6, min(_SIDE_TRIES, _SIDE_WORK // work)))
+    order = sorted(range(len(groups)), key=lambda gi: -len(groups[gi].members) * abs(signed_area(groups[gi].tri)))
+    cap_u, cap_v = _caps(grid, long_x)
     improved = True
     while improved and budget > 0:
         improved = False
@@ -573,13 +622,260 @@ def _improve_sides(groups, grid, kerf, start):
                 budget -= 1
                 trial = list(sides)
                 trial[gi] = side
-                res = _shelf_pack(groups, trial, grid, kerf, long_x)
-                if res is None:
+                got = shelves.shelf_pack(tables, trial, cap_u, cap_v)
+                if got is None:
                     continue
-                k = _score(*res)
+                k = shelves.score(got)
                 if k < key:
-                    key, sides, got, improved = k, trial, res, True
-    return key, sides, long_x, got
+                    key, sides, rows, improved = k, trial, got, True
+    return key, sides, long_x, rows
+
+
+#: the side search's tries: at most ``_SIDE_TRIES``, fewer when groups x strips is large (each try
+#: costs about that many steps of the packer)
+_SIDE_TRIES = 200
+_SIDE_WORK = 2_000_000
+
+
+def _groups(result, table: LabelTable, one_sided: bool) -> List[_Group]:
+    """One group per class and hand (one-sided: mirrored parts are cut as the mirror image), faces in
+    instance order; raises NestingError for a degenerate class."""
+    mir = table.mirrored & bool(one_sided)
+    order = np.lexsort((table.instance, mir, table.classes))
+    groups: List[_Group] = []
+    if not len(order):
+        return groups
+    keys = table.classes[order] * 2 + mir[order]
+    for chunk in np.split(order, np.flatnonzero(np.diff(keys)) + 1):
+        c, m = int(table.classes[chunk[0]]), bool(mir[chunk[0]])
+        tri = np.asarray(result.classes[c].outline, float).reshape(3, 2)
+        if signed_area(tri) < 0:
+            tri = tri * [1.0, -1.0]
+        if m:
+            tri = tri * [1.0, -1.0]
+        if abs(signed_area(tri)) <= 1e-15 * max(1.0, float(np.abs(tri).max()) ** 2):
+            raise NestingError(f"panel type C{c:02d} is degenerate (zero area)")
+        groups.append(_Group(c, m, tri, chunk))
+    return groups
+
+
+def nest_strips(result, sheet=DEFAULT_SHEET, kerf: float = 0.0, margin: float = 0.0, spacing: float = 0.0,
+                units: str = "mm", one_sided: bool = True, labels: Optional[List[PanelLabel]] = None,
+                method: str = "best") -> Layout:
+    """Strip nesting of the triangle panels of ``result`` (:func:`nest`)."""
+    if method not in ("best", "shelves", "rectpack"):
+        raise NestingError(f"unknown nesting method {method!r}: use best, shelves or rectpack")
+    sheet = parse_sheet(sheet)
+    kerf = _check_length("kerf", kerf)
+    margin = _check_length("margin", margin)
+    spacing = _check_length("spacing", spacing)
+    usable = (sheet[0] - 2 * margin, sheet[1] - 2 * margin)
+    if usable[0] <= 0 or usable[1] <= 0:
+        raise NestingError(f"margin {margin:g} leaves no usable area on a {sheet[0]:g} x {sheet[1]:g} sheet")
+    gap = max(spacing, kerf)
+    grid = _Grid(usable, gap)
+    table = LabelTable.of(result) if labels is None else LabelTable.from_labels(labels)
+    groups = _groups(result, table, one_sided)
+    if not groups:
+        return _build_layout(groups, None, table, None, grid, sheet, kerf, margin, spacing, units,
+                             one_sided, "")
+    T = _StripTable(groups, grid, kerf)
+    for gi, g in enumerate(groups):
+        if not T.fits_somehow(gi, grid):
+            raise NestingError(_too_big_message(g, sheet, margin))
+    choice = _plan_groups(T, grid)
+    for g, per in zip(groups, choice):
+        if all(v is None for v in per.values()):
+            raise NestingError(_too_big_message(g, sheet, margin))
+    tried = {}                                   # the groups' strips -> (prefer_long, stacked), in order
+    for prefer_long, stacked in ((True, True), (True, False), (False, True), (False, False)):
+        signature = tuple(per[prefer_long, stacked] or per[not prefer_long, stacked] for per in choice)
+        signature = tuple((side, tuple(sizes)) for side, sizes in signature)
+        tried.setdefault(signature, (prefer_long, stacked))
+    best = None
+    # two-stage shelves with strips sized to the room left, on the sides the plans above chose
+    if method != "rectpack":
+        tables = T.shelf_tables([abs(signed_area(g.tri)) for g in groups])
+        side_sets = []
+        for sig in tried:
+            sides = [side for side, _ in sig]
+            if sides not in side_sets:
+                side_sets.append(sides)
+        shelf_best = None
+        for sides in side_sets:
+            for long_x in (grid.bin[0] >= grid.bin[1], grid.bin[0] < grid.bin[1]):
+                rows = shelves.shelf_pack(tables, sides, *_caps(grid, long_x))
+                if rows is not None:
+                    key = shelves.score(rows)
+                    if shelf_best is None or key < shelf_best[0]:
+                        shelf_best = (key, list(sides), long_x, rows)
+        if shelf_best is not None:
+            key, sides, long_x, rows = _improve_sides(tables, groups, grid, shelf_best)
+            best = (key, _strips_of_shelves(rows, T, long_x), f"shelves/{'x' if long_x else 'y'}")
+    # strips of fixed size stacked by rectpack's guillotine packers, where they could use fewer sheets
+    # than the shelves (no packing can use fewer sheets than the strips' area needs); in "best", only
+    # small jobs (it never won on the bench's real panel sets, and its cost grows with strips x sheets)
+    for signature, (prefer_long, stacked) in (tried.items() if method != "shelves" else ()):
+        if method == "best" and sum(times for _, sizes in signature for _, _, _, times in sizes) > _RECTPACK_STRIPS:
+            continue
+        plans = _plans_of(choice, T, prefer_long, stacked)
+        sizes = [grid.size(p.length, p.depth) for p in plans]
+        bound = math.ceil(sum(w * h for w, h in sizes) / (grid.bin[0] * grid.bin[1]))
+        if best is not None and (bound > best[0][0] or (bound == best[0][0] and method == "best")):
+            continue
+        for algo, sort in _pack_tries(len(plans)):
+            placed = _pack(sizes, grid, algo, sort)
+            if placed is None:
+                continue
+            key = _score(plans, sizes, placed)
+            if best is None or key < best[0]:
+                best = (key, _strips_of_plans(plans, sizes, placed),
+                        f"{algo}/{sort}/{'long' if prefer_long else 'short'}/{'stacked' if stacked else 'area'}")
+    if best is None:
+        raise NestingError("the strips could not be packed on the sheets")
+    _, S, algo_name = best
+    return _build_layout(groups, T, table, S, grid, sheet, kerf, margin, spacing, units, one_sided, algo_name)
+
+
+#: in ``method="best"``, rectpack is tried on plans of at most this many strips
+_RECTPACK_STRIPS = 60
+
+
+def _strips_of_shelves(rows, T: _StripTable, long_x: bool) -> dict:
+    """The strips of the shelf packer's rows (:func:`equiclass.fab.shelves.shelf_pack`) as arrays, in
+    the order placed: group, side, start, count, sheet, grid position (xi, yi) and whether turned."""
+    g, side, st, n, b, u, v, w, d = rows.T
+    xi, yi = (u, v) if long_x else (v, u)
+    # the grid box (w, d) placed as (d, w) when the shelves run along y (a square box stays as it is)
+    rotated = np.zeros(len(rows), bool) if long_x else (w != d)
+    return {"group": g, "side": side, "start": st, "count": n, "sheet": b, "xi": xi, "yi": yi,
+            "rotated": rotated}
+
+
+def _strips_of_plans(plans: List[_StripPlan], sizes, placed) -> dict:
+    """The same for strips of fixed size placed by rectpack ((sheet, x, y, w, h, plan) rows)."""
+    rows = np.array(sorted(placed, key=lambda r: r[5]), np.int64).reshape(-1, 6)
+    sz = np.array(sizes, np.int64).reshape(-1, 2)
+    return {"group": np.array([p.group for p in plans], np.int64),
+            "side": np.array([p.side for p in plans], np.int64),
+            "start": np.array([p.start for p in plans], np.int64),
+            "count": np.array([p.count for p in plans], np.int64),
+            "sheet": rows[:, 0], "xi": rows[:, 1], "yi": rows[:, 2],
+            "rotated": (rows[:, 3] != sz[:, 0]) | (rows[:, 4] != sz[:, 1])}
+
+
+class PartList(collections.abc.Sequence):
+    """The parts of a triangle layout (:class:`PlacedPart`), made on demand from its arrays."""
+
+    def __init__(self, face, class_id, mirrored, sheet, strip, outlines, text):
+        self._a = (face, class_id, mirrored, sheet, strip)
+        self._outlines = outlines
+        self._text = text
+
+    def __len__(self) -> int:
+        return len(self._a[0])
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(len(self)))]
+        face, cls, mir, sheet, strip = self._a
+        f = int(face[i])
+        return PlacedPart(face=f, class_id=int(cls[i]), label=self._text[f], mirrored=bool(mir[i]),
+                          sheet=int(sheet[i]), strip=int(strip[i]), outline=self._outlines[i])
+
+    def __eq__(self, other):
+        if isinstance(other, (list, tuple, PartList)):
+            return len(self) == len(other) and all(a == b for a, b in zip(self, other))
+        return NotImplemented
+
+    def __repr__(self) -> str:
+        return f"PartList({len(self)} parts)"
+
+
+def _build_layout(groups, T, table, S, grid, sheet, kerf, margin, spacing, units, one_sided,
+                  algo_name) -> Layout:
+    """The layout of strips ``S`` (arrays, :func:`_strips_of_shelves`), every array at once."""
+    n_strips = len(S["group"]) if S else 0
+    if not n_strips:
+        empty = np.zeros(0, np.int64)
+        return Layout(sheet=sheet, kerf=kerf, margin=margin, spacing=spacing, units=units,
+                      one_sided=one_sided, sheets=[], strips=[],
+                      parts=PartList(empty, empty, empty.astype(bool), empty, empty, np.zeros((0, 3, 2)), []),
+                      classes=[], algorithm=algo_name, outlines=np.zeros((0, 3, 2)), part_areas=np.zeros(0))
+    # which of its group's faces each strip takes: the next ones, in the order the strips were placed
+    grp, cnt = S["group"], S["count"]
+    by_g = np.argsort(grp, kind="stable")
+    csum = np.cumsum(cnt[by_g])
+    gstart = np.searchsorted(grp[by_g], grp[by_g], side="left")
+    first = np.empty(n_strips, np.int64)
+    first[by_g] = csum - cnt[by_g] - np.r_[0, csum][gstart]
+    # strips by sheet, then bottom-to-top, left-to-right, so names read naturally
+    o = np.lexsort((S["xi"], S["yi"], S["sheet"]))
+    grp, cnt, first = grp[o], cnt[o], first[o]
+    side, start, b = S["side"][o], S["start"][o], S["sheet"][o]
+    rot = S["rotated"][o]
+    X, Y = margin + S["xi"][o] * grid.q, margin + S["yi"][o] * grid.q
+    lengths_a, height_a = T.lengths_a, T.P["height"]
+    length = lengths_a[grp, side, start, cnt - 1]
+    depth = height_a[grp, side]
+    n_sheets = int(b.max()) + 1
+    # the parts: each strip's copies (patterns cached per kind of strip), moved onto the sheet
+    local_of = {}
+    chunks, members = [], []
+    for g, s, t, n, f in zip(grp.tolist(), side.tolist(), start.tolist(), cnt.tolist(), first.tolist()):
+        key = (g, s, n, t)
+        if key not in local_of:                          # (n,3,2) in [0,length] x [0,depth]
+            local_of[key] = T.pattern(g, s).parts(n, t)
+        chunks.append(local_of[key])
+        members.append(groups[g].members[f:f + n])
+    local = np.concatenate(chunks)
+    face = np.concatenate(members)
+    si = np.repeat(np.arange(n_strips), cnt)
+    Xp, Yp, Dp, Rp = X[si, None], Y[si, None], depth[si, None], rot[si, None]
+    outlines = np.empty_like(local)
+    outlines[:, :, 0] = np.where(Rp, Xp + Dp - local[:, :, 1], Xp + local[:, :, 0])
+    outlines[:, :, 1] = np.where(Rp, Yp + local[:, :, 0], Yp + local[:, :, 1])
+    area_g = np.array([abs(signed_area(g.tri)) for g in groups])
+    part_area = area_g[grp][si]
+    sheet_p = b[si]
+    cls = table.classes[face]
+    mir = table.mirrored[face]
+    parts = PartList(face, cls, mir, sheet_p, si, outlines, table.text)
+
+    cls_s = np.array([g.class_id for g in groups], np.int64)[grp]
+    mir_s = np.array([g.mirrored for g in groups], bool)[grp]
+    width = np.where(rot, depth, length)
+    height = np.where(rot, length, depth)
+    pstart = np.r_[0, np.cumsum(cnt)]
+    strips = [PlacedStrip(index=k, sheet=bb, class_id=c, mirrored=m, side=s, start=t, count=n, length=ln,
+                          depth=dp, x=x, y=y, width=w, height=h, rotated=r, parts=range(p0, p0 + n))
+              for k, (bb, c, m, s, t, n, ln, dp, x, y, w, h, r, p0) in enumerate(zip(
+                  b.tolist(), cls_s.tolist(), mir_s.tolist(), side.tolist(), start.tolist(), cnt.tolist(),
+                  length.tolist(), depth.tolist(), X.tolist(), Y.tolist(), width.tolist(), height.tolist(),
+                  rot.tolist(), pstart[:-1].tolist()))]
+    s_start = np.searchsorted(b, np.arange(n_sheets + 1))
+    p_start = pstart[s_start]
+    sheet_part_area = np.bincount(sheet_p, weights=part_area, minlength=n_sheets)
+    sheets = [SheetLayout(i, sheet[0], sheet[1], strips=range(int(s_start[i]), int(s_start[i + 1])),
+                          parts=range(int(p_start[i]), int(p_start[i + 1])), part_area=float(sheet_part_area[i]))
+              for i in range(n_sheets)]
+
+    # each sheet's area shared among the classes in proportion to their strips' area on it
+    sheet_area = sheet[0] * sheet[1]
+    strip_area = length * depth
+    strip_on_sheet = np.bincount(b, weights=strip_area, minlength=n_sheets)
+    share = sheet_area * strip_area / strip_on_sheet[b]
+    classes = []
+    for c in sorted({g.class_id for g in groups}):
+        ms, mp = cls_s == c, cls == c
+        sa, pa, sh = float(strip_area[ms].sum()), float(part_area[mp].sum()), float(share[ms].sum())
+        classes.append({"id": c, "quantity": int(mp.sum()), "mirrored": int(mir[mp].sum()),
+                        "strips": int(ms.sum()), "sheets": np.unique(b[ms]).tolist(),
+                        "strip_area": sa, "part_area": pa, "yield": pa / sa if sa else 0.0,
+                        "sheet_area": sh, "sheet_yield": pa / sh if sh else 0.0})
+    return Layout(sheet=sheet, kerf=kerf, margin=margin, spacing=spacing, units=units, one_sided=one_sided,
+                  sheets=sheets, strips=strips, parts=parts, classes=classes, algorithm=algo_name,
+                  outlines=outlines, part_areas=part_area)
 
 
 def nest(result, sheet=DEFAULT_SHEET, kerf: float = 0.0, margin: float = 0.0, spacing: float = 0.0,
@@ -590,7 +886,8 @@ def nest(result, sheet=DEFAULT_SHEET, kerf: float = 0.0, margin: float = 0.0, sp
     ``method``: ``"shelves"`` (two-stage guillotine: full-length shelves filled with strips sized to
     the room left), ``"rectpack"`` (strips of fixed size stacked by rectpack's guillotine packers) or
     ``"best"`` (both; the layout with fewest sheets wins, then the one leaving most of the last sheet
-    free, then the one with least strip area).
+    free, then the one with least strip area; rectpack is tried only where the strips' area leaves it
+    room to use fewer sheets than the shelves).
 
     ``one_sided`` (default): a mirrored panel is cut as the mirror image of its class outline (a
     different part: coated glass, painted sheet).  With ``one_sided=False`` every panel of a class is
@@ -602,156 +899,8 @@ def nest(result, sheet=DEFAULT_SHEET, kerf: float = 0.0, margin: float = 0.0, sp
         from .polygons import nest_polygons
         return nest_polygons(result, sheet=sheet, kerf=kerf, margin=margin, spacing=spacing,
                              units=units, one_sided=one_sided)
-    sheet = parse_sheet(sheet)
-    kerf = _check_length("kerf", kerf)
-    margin = _check_length("margin", margin)
-    spacing = _check_length("spacing", spacing)
-    usable = (sheet[0] - 2 * margin, sheet[1] - 2 * margin)
-    if usable[0] <= 0 or usable[1] <= 0:
-        raise NestingError(f"margin {margin:g} leaves no usable area on a {sheet[0]:g} x {sheet[1]:g} sheet")
-    gap = max(spacing, kerf)
-    grid = _Grid(usable, gap)
-    if labels is None:
-        labels = panel_labels(result)
-
-    groups: List[_Group] = []
-    by_key = {}
-    for lab in labels:
-        mir = bool(lab.mirrored) and one_sided
-        key = (lab.class_id, mir)
-        if key not in by_key:
-            tri = np.asarray(result.classes[lab.class_id].outline, float).reshape(3, 2)
-            if signed_area(tri) < 0:
-                tri = tri * [1.0, -1.0]
-            if mir:
-                tri = tri * [1.0, -1.0]
-            if abs(signed_area(tri)) <= 1e-15 * max(1.0, float(np.abs(tri).max()) ** 2):
-                raise NestingError(f"panel type C{lab.class_id:02d} is degenerate (zero area)")
-            by_key[key] = len(groups)
-            groups.append(_Group(lab.class_id, mir, tri, []))
-        groups[by_key[key]].labels.append(lab)
-    groups.sort(key=lambda g: (g.class_id, g.mirrored))
-    for g in groups:
-        g.labels.sort(key=lambda lab: lab.instance)
-        pats = [StripPattern.make(g.tri, side, kerf) for side in range(3)]
-        if not any(grid.fits(p.length(1, st), p.height) for p in pats for st in (0, 1)):
-            raise NestingError(_too_big_message(g, sheet, margin))
-
-    if not groups:
-        return _build_layout(result, groups, [], [], [], grid, sheet, kerf, margin, spacing, units,
-                             one_sided, "")
-    best = None
-    tried = {}                                   # signature -> None, in the order tried
-    for prefer_long, stacked in ((True, True), (True, False), (False, True), (False, False)):
-        plans: List[_StripPlan] = []
-        for gi, g in enumerate(groups):
-            p = _plan_group(gi, g, grid, kerf, prefer_long, stacked)
-            if not p:
-                raise NestingError(_too_big_message(g, sheet, margin))
-            plans.extend(p)
-        sizes = [grid.size(p.length, p.depth) for p in plans]
-        signature = tuple((p.group, p.side, p.start, p.count) for p in plans)
-        if signature in tried:
-            continue
-        tried[signature] = None
-        # no packing can use fewer sheets than the strips' area needs: skip plans that cannot win
-        bound = math.ceil(sum(w * h for w, h in sizes) / (grid.bin[0] * grid.bin[1]))
-        if best is not None and bound > best[0][0]:
-            continue
-        for algo, sort in (_pack_tries(len(plans)) if method != "shelves" else ()):
-            placed = _pack(sizes, grid, algo, sort)
-            if placed is None:
-                continue
-            key = _score(plans, sizes, placed)
-            if best is None or key < best[0]:
-                best = (key, plans, sizes, placed, f"{algo}/{sort}/{'long' if prefer_long else 'short'}"
-                                                    f"/{'stacked' if stacked else 'area'}")
-    # two-stage shelves with strips sized to the room left, on the sides the plans above chose
-    side_sets = []
-    for sig in tried:
-        sides = [None] * len(groups)
-        for gi, side, _, _ in sig:
-            sides[gi] = side
-        if None not in sides and sides not in side_sets:
-            side_sets.append(sides)
-    if method != "rectpack":
-        shelf_best = None
-        for sides in side_sets:
-            for long_x in (grid.bin[0] >= grid.bin[1], grid.bin[0] < grid.bin[1]):
-                got = _shelf_pack(groups, sides, grid, kerf, long_x)
-                if got is not None:
-                    key = _score(*got)
-                    if shelf_best is None or key < shelf_best[0]:
-                        shelf_best = (key, list(sides), long_x, got)
-        if shelf_best is not None:
-            shelf_best = _improve_sides(groups, grid, kerf, shelf_best)
-            key, sides, long_x, (plans, sizes, placed) = shelf_best
-            if best is None or key < best[0]:
-                best = (key, plans, sizes, placed, f"shelves/{'x' if long_x else 'y'}")
-    if best is None:
-        raise NestingError("the strips could not be packed on the sheets")
-    _, plans, sizes, placed, algo_name = best
-    return _build_layout(result, groups, plans, sizes, placed, grid, sheet, kerf, margin,
-                         spacing, units, one_sided, algo_name)
-
-
-def _build_layout(result, groups, plans, sizes, placed, grid, sheet, kerf, margin, spacing, units,
-                  one_sided, algo_name) -> Layout:
-    n_sheets = (1 + max(r[0] for r in placed)) if placed else 0
-    sheets = [SheetLayout(i, sheet[0], sheet[1]) for i in range(n_sheets)]
-    # order strips by sheet, then bottom-to-top, left-to-right, so names read naturally
-    order = sorted(placed, key=lambda r: (r[0], r[2], r[1]))
-    strips: List[PlacedStrip] = []
-    parts: List[PlacedPart] = []
-    q = grid.q
-    for b, xi, yi, wi, hi, rid in order:
-        plan = plans[rid]
-        g = groups[plan.group]
-        w0, h0 = sizes[rid]
-        rotated = not (wi == w0 and hi == h0)
-        X, Y = margin + xi * q, margin + yi * q
-        pat = StripPattern.make(g.tri, plan.side, kerf)
-        local = pat.parts(plan.count, plan.start)            # (n,3,2) in [0,length] x [0,depth]
-        if rotated:
-            sx = X + plan.depth - local[:, :, 1]
-            sy = Y + local[:, :, 0]
-            width, height = plan.depth, plan.length
-        else:
-            sx = X + local[:, :, 0]
-            sy = Y + local[:, :, 1]
-            width, height = plan.length, plan.depth
-        st = PlacedStrip(index=len(strips), sheet=b, class_id=g.class_id, mirrored=g.mirrored,
-                         side=plan.side, start=plan.start, count=plan.count, length=plan.length,
-                         depth=plan.depth, x=X, y=Y, width=width, height=height, rotated=rotated)
-        for k in range(plan.count):
-            lab = g.labels[plan.first + k]
-            part = PlacedPart(face=lab.face, class_id=lab.class_id, label=lab.text,
-                              mirrored=bool(lab.mirrored), sheet=b, strip=st.index,
-                              outline=np.stack([sx[k], sy[k]], axis=1))
-            st.parts.append(len(parts))
-            sheets[b].parts.append(len(parts))
-            sheets[b].part_area += part.area
-            parts.append(part)
-        sheets[b].strips.append(st.index)
-        strips.append(st)
-
-    # each sheet's area shared among the classes in proportion to their strips' area on it
-    sheet_area = sheet[0] * sheet[1]
-    strip_on_sheet = [sum(strips[k].length * strips[k].depth for k in sh.strips) for sh in sheets]
-    classes = []
-    for c in sorted({g.class_id for g in groups}):
-        cs = [s for s in strips if s.class_id == c]
-        cp = [parts[i] for s in cs for i in s.parts]
-        strip_area = sum(s.length * s.depth for s in cs)
-        part_area = sum(p.area for p in cp)
-        share = sum(sheet_area * s.length * s.depth / strip_on_sheet[s.sheet] for s in cs)
-        classes.append({"id": c, "quantity": len(cp), "mirrored": sum(p.mirrored for p in cp),
-                        "strips": len(cs), "sheets": sorted({s.sheet for s in cs}),
-                        "strip_area": strip_area, "part_area": part_area,
-                        "yield": part_area / strip_area if strip_area else 0.0,
-                        "sheet_area": share, "sheet_yield": part_area / share if share else 0.0})
-    return Layout(sheet=sheet, kerf=kerf, margin=margin, spacing=spacing, units=units, one_sided=one_sided,
-                  sheets=sheets, strips=strips, parts=parts, classes=classes, algorithm=algo_name)
+    return nest_strips(result, sheet=sheet, kerf=kerf, margin=margin, spacing=spacing, units=units,
+                       one_sided=one_sided, labels=labels, method=method)
 
 
 # ------------------------------------------------------------------------------ geometry for others
