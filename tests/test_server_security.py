@@ -250,3 +250,29 @@ def test_serve_with_a_key_requires_it(tmp_path, how):
             proc.kill()
             proc.wait(timeout=10)
         proc.stdout.close()
+
+
+def test_serve_on_localhost_prints_the_127_0_0_1_urls():
+    """Pasted into Hops, http://localhost:PORT may try ::1 first on Windows; the banner gives the
+    IPv4 loopback address the server listens on, and that URL answers."""
+    e = dict(os.environ)
+    e.pop("EQUICLASS_API_KEY", None)
+    proc = subprocess.Popen([sys.executable, "-m", "equiclass", "serve", "--host", "localhost",
+                             "--port", "0", "--threads", "2", "--scheduler", "inline"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=e)
+    try:
+        text = _read_until(proc, lambda t: "compute_rhino3d" in t)
+        urls = re.findall(r"http://[^\s\"]+", text)
+        assert urls and all(u.startswith("http://127.0.0.1:") for u in urls), text
+        assert "localhost" not in text
+        url = re.search(r"Hops component URL.*?(http://\S+/discretize)", text).group(1)
+        st, _, body = http_transport()("GET", url, None, {})
+        assert st == 200 and json.loads(body)["Inputs"]
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
+        proc.stdout.close()

@@ -120,7 +120,9 @@ def definition_path() -> str:
 def banner(host: str, port: int, threads: int, budget: float, solvers: str = "",
            api_key: bool = False) -> str:
     from .. import __version__
-    shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
+    # the address to paste: 127.0.0.1, not "localhost", which Windows may resolve to ::1 first
+    # (the server listens on IPv4 loopback) and Hops resolves again on every solve
+    shown = "127.0.0.1" if host.strip().lower() in ("0.0.0.0", "", "localhost") else host
     if ":" in shown and not shown.startswith("["):
         shown = f"[{shown}]"
     base = f"http://{shown}:{port}"
