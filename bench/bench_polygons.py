@@ -5,28 +5,39 @@ each), a hexagon-dominant mesh and a mixed triangle/quad mesh, all generated.
     python bench/bench_polygons.py --tolerance 0.02 --cases dome,hex
     python bench/bench_polygons.py --triangles        # also the same meshes split into triangles
                                                       # through the triangle engine (speed check)
+    python bench/bench_polygons.py --compare OTHER_PYTHON   # an older engine beside this one
+    python bench/bench_polygons.py --warm             # warm tolerance steps, 0.8x and 1.2x
+
+Each case runs in its own process; ``--compare`` runs its polygon solve again with another
+interpreter (the equiclass installed there, e.g. the venv of a worktree of an older commit), so
+every speed-up is a ratio measured side by side in one run.
 
 Columns: faces by number of sides, tolerance (% of the diagonal), classes, classes of clustering
 alone (no vertex moved; "-" when the input faces are further from planar than the tolerance, so
 clustering alone cannot answer), max panel gap, max planarity defect, max deviation (all % of the
-diagonal), max normal change (degrees), seconds, converged.  Targets: every case certified or says
+diagonal), max normal change (degrees), iterations, seconds, converged; with the flags: the other
+engine's classes, iterations, seconds and the time ratio; the split mesh's faces, classes,
+seconds and the polygon/triangle time ratio; the warm steps' seconds, ratio to a cold solve and
+classes warm/cold.  Targets: every case certified or says
 it did not converge; deviation <= 3x tolerance; normal change <= 10 degrees; classes <= 0.5x
 clustering alone on the smooth quad grids.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "server"))
+if "--installed" not in sys.argv:
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "server"))
 
 import numpy as np  # noqa: E402
 
 from equiclass.core import polygon_examples as E  # noqa: E402
-from equiclass import discretize  # noqa: E402
 
 CASES = {
     # the quad grids are turned 25 degrees in plan: on an elliptic or hyperbolic paraboloid an
@@ -53,6 +64,49 @@ def _split(F):
     return np.asarray(tris, np.int64)
 
 
+def run_case(name: str, tol: float, time_limit: float, triangles: bool, warm: bool) -> dict:
+    """One case in this process: the polygon solve, the same mesh split into triangles, and the
+    warm tolerance steps (0.8x, 1.2x) beside a cold solve there."""
+    from equiclass import discretize
+    V, F = CASES[name][1]()
+    t0 = time.perf_counter()
+    r = discretize(V, F, polygons=True, tolerance=tol, time_limit=time_limit)
+    s = r.stats
+    out = {"case": name, "faces_by_sides": s["faces_by_sides"], "classes": s["classes"],
+           "baseline": s.get("baseline_classes"), "max_gap": s["max_gap_percent"],
+           "planar": s["max_planarity_percent"], "dev": s["max_deviation_percent"],
+           "normal": s["max_normal_change_deg"], "iterations": s["iterations"],
+           "seconds": time.perf_counter() - t0, "converged": s["converged"],
+           "warnings": r.warnings}
+    if triangles:
+        T = _split(F)
+        t0 = time.perf_counter()
+        rt = discretize(V, T, tolerance=tol, time_limit=time_limit)
+        out.update(tri_faces=len(T), tri_classes=rt.stats["classes"],
+                   tri_seconds=time.perf_counter() - t0)
+    if warm:
+        for tag, f in (("-", 0.8), ("+", 1.2)):
+            t0 = time.perf_counter()
+            w = discretize(V, F, polygons=True, tolerance=f * tol, time_limit=time_limit, initial=r)
+            out[f"warm{tag}_s"] = time.perf_counter() - t0
+            out[f"warm{tag}_classes"] = w.stats["classes"]
+            t0 = time.perf_counter()
+            c = discretize(V, F, polygons=True, tolerance=f * tol, time_limit=time_limit)
+            out[f"cold{tag}_s"] = time.perf_counter() - t0
+            out[f"cold{tag}_classes"] = c.stats["classes"]
+    return out
+
+
+def spawn(python: str, args: list, own_path: bool) -> dict:
+    """Run one case in a fresh process of ``python``; ``own_path`` puts this checkout's package
+    first (else the interpreter's installed equiclass is used, e.g. an older commit's venv)."""
+    cmd = [python, str(Path(__file__).resolve())] + args + ([] if own_path else ["--installed"])
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    if p.returncode != 0:
+        return {"error": p.stderr.strip().splitlines()[-1:] or ["failed"]}
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tolerance", type=float, default=0.01, help="percent of the diagonal")
@@ -60,32 +114,55 @@ def main(argv=None) -> int:
     ap.add_argument("--time-limit", type=float, default=300.0)
     ap.add_argument("--triangles", action="store_true",
                     help="also run the triangle engine on the same meshes split into triangles")
+    ap.add_argument("--warm", action="store_true",
+                    help="also the warm tolerance steps (0.8x, 1.2x) beside cold solves there")
+    ap.add_argument("--compare", metavar="PYTHON",
+                    help="run every polygon solve again with another interpreter (its installed "
+                         "equiclass, e.g. an older commit's venv) and print the time ratio")
+    ap.add_argument("--child", help=argparse.SUPPRESS)
+    ap.add_argument("--installed", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.child:
+        print(json.dumps(run_case(args.child, args.tolerance, args.time_limit, args.triangles,
+                                  args.warm)))
+        return 0
     head = ["case", "faces by n", "tol %", "classes", "clust. alone", "max gap %", "max planar %",
-            "max dev %", "max dn deg", "seconds", "converged"]
+            "max dev %", "max dn deg", "iters", "seconds", "converged"]
+    if args.compare:
+        head += ["other classes", "other iters", "other s", "ratio"]
     if args.triangles:
-        head += ["tri faces", "tri classes", "tri s"]
+        head += ["tri faces", "tri classes", "tri s", "poly/tri"]
+    if args.warm:
+        head += ["warm- s", "/cold-", "cls w/c-", "warm+ s", "/cold+", "cls w/c+"]
     rows = []
+    common = ["--tolerance", str(args.tolerance), "--time-limit", str(args.time_limit)]
     for name in args.cases.split(","):
-        title, make = CASES[name]
-        V, F = make()
-        r = discretize(V, F, polygons=True, tolerance=args.tolerance, time_limit=args.time_limit)
-        s = r.stats
-        by_n = " ".join(f"{k}:{v}" for k, v in s["faces_by_sides"].items())
-        base = s.get("baseline_classes")
-        row = [name, by_n, f"{args.tolerance:g}", str(s["classes"]),
-               "-" if base is None else str(base), f"{s['max_gap_percent']:.4f}",
-               f"{s['max_planarity_percent']:.4f}", f"{s['max_deviation_percent']:.4f}",
-               f"{s['max_normal_change_deg']:.2f}", f"{s['seconds']:.1f}",
-               "yes" if s["converged"] else "NO"]
+        o = spawn(sys.executable, ["--child", name] + common + (["--triangles"] if args.triangles
+                  else []) + (["--warm"] if args.warm else []), own_path=True)
+        if "error" in o:
+            print(f"{name}: {o['error']}", file=sys.stderr)
+            continue
+        by_n = " ".join(f"{k}:{v}" for k, v in o["faces_by_sides"].items())
+        row = [name, by_n, f"{args.tolerance:g}", str(o["classes"]),
+               "-" if o["baseline"] is None else str(o["baseline"]), f"{o['max_gap']:.4f}",
+               f"{o['planar']:.4f}", f"{o['dev']:.4f}", f"{o['normal']:.2f}", str(o["iterations"]),
+               f"{o['seconds']:.1f}", "yes" if o["converged"] else "NO"]
+        if args.compare:
+            c = spawn(args.compare, ["--child", name] + common, own_path=False)
+            row += ["?"] * 4 if "error" in c else [
+                str(c["classes"]), str(c["iterations"]), f"{c['seconds']:.1f}",
+                f"{o['seconds'] / max(c['seconds'], 1e-9):.2f}"]
         if args.triangles:
-            T = _split(F)
-            t0 = time.perf_counter()
-            rt = discretize(V, T, tolerance=args.tolerance, time_limit=args.time_limit)
-            row += [str(len(T)), str(rt.stats["classes"]), f"{time.perf_counter() - t0:.1f}"]
+            row += [str(o["tri_faces"]), str(o["tri_classes"]), f"{o['tri_seconds']:.1f}",
+                    f"{o['seconds'] / max(o['tri_seconds'], 1e-9):.2f}"]
+        if args.warm:
+            for tag in "-+":
+                row += [f"{o[f'warm{tag}_s']:.1f}",
+                        f"{o[f'warm{tag}_s'] / max(o[f'cold{tag}_s'], 1e-9):.2f}",
+                        f"{o[f'warm{tag}_classes']}/{o[f'cold{tag}_classes']}"]
         rows.append(row)
-        print(f"{name}: {title}: {s['classes']} classes, converged {s['converged']}, "
-              f"{s['seconds']:.1f} s; {'; '.join(r.warnings)}", file=sys.stderr, flush=True)
+        print(f"{name}: {CASES[name][0]}: {o['classes']} classes, converged {o['converged']}, "
+              f"{o['seconds']:.1f} s; {'; '.join(o['warnings'])}", file=sys.stderr, flush=True)
     w = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(head)]
     fmt = "  ".join("{:>%d}" % x for x in w)
     print(fmt.format(*head))

@@ -318,19 +318,22 @@ def aligned_members(A: np.ndarray, normal: np.ndarray, B: np.ndarray, code: np.n
 
 
 def fit_canonical(A: np.ndarray, normal: np.ndarray, labels: np.ndarray, B: np.ndarray,
-                  oriented: bool = False, steps: int = 2, weights=None) -> np.ndarray:
+                  oriented: bool = False, steps: int = 2, weights=None, *,
+                  pair_distance=pair_distance, aligned_members=aligned_members) -> np.ndarray:
     """Generalized Procrustes fit of every class to its members: align each member with its best
     correspondence, average the aligned copies in the class plane (the least-squares optimum for
     those alignments, planar by construction), back to the normal form.  Classes without members
-    keep their polygon.  Returns B (k, n, 2) centred."""
+    keep their polygon.  Returns B (k, n, 2) centred.  (``pair_distance`` and
+    ``aligned_members``: the kernels of the backend in use, ``polykernels.fit_canonical``.)"""
     k = len(B)
     B = np.array(B, float)
     w = np.ones(len(A)) if weights is None else np.asarray(weights, float)
     for _ in range(steps):
         _, code = pair_distance(A, normal, B[labels], oriented)
         est = aligned_members(A, normal, B[labels], code, oriented)
-        acc = np.zeros_like(B)
-        np.add.at(acc, labels, est * w[:, None, None])
+        wst = est * w[:, None, None]
+        acc = np.stack([np.stack([np.bincount(labels, weights=wst[:, v, c], minlength=k)
+                                  for c in range(2)], -1) for v in range(B.shape[1])], 1)
         cnt = np.bincount(labels, weights=w, minlength=k)
         has = cnt > 0
         B[has] = acc[has] / cnt[has, None, None]

@@ -1,0 +1,43 @@
+"""The kernel backend, chosen once for the core: the compiled kernels (numba) when they load,
+else the numpy reference forms.
+
+    from .backend import polygons as P     # every function of ``core.polygons``, its hot ones
+                                           # replaced by ``core.polykernels`` when compiled
+
+``COMPILED`` says which one was chosen (``kernels.AVAILABLE``: numba importable and
+``EQUICLASS_NO_COMPILE`` unset); ``polygon_backends()`` gives both forms by name, for the tests
+that hold the compiled kernels against their reference.
+"""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+from . import kernels
+from . import polygons as _numpy_polygons
+
+COMPILED = bool(kernels.AVAILABLE)
+
+#: the functions of ``core.polygons`` that ``core.polykernels`` compiles, same signatures
+POLYGON_KERNELS = ("polygon_normals", "face_frames", "pair_distance", "distance_matrix", "place",
+                   "best_placement", "aligned_members", "pair_distances_sorted", "nearest_class",
+                   "fit_canonical")
+
+
+def _namespace(compiled: bool) -> SimpleNamespace:
+    ns = {k: v for k, v in vars(_numpy_polygons).items() if not k.startswith("__")}
+    if compiled:
+        from . import polykernels
+        ns.update({k: getattr(polykernels, k) for k in POLYGON_KERNELS})
+    ns["COMPILED"] = compiled
+    return SimpleNamespace(**ns)
+
+
+polygons = _namespace(COMPILED)
+
+
+def polygon_backends() -> dict:
+    """{"numpy": the reference forms, "compiled": the kernels (when numba is available)}."""
+    out = {"numpy": _namespace(False)}
+    if COMPILED:
+        out["compiled"] = polygons
+    return out

@@ -1,0 +1,438 @@
+"""Compiled kernels of the polygon face model (numba), one face at a time, with the numpy forms of
+``polygons`` as their reference (``tests/test_core_polykernels.py`` runs both).
+
+  polygon_normals(P)                        unit area vectors (Newell)
+  face_frames(P)                            centroid, centred vertices, normal
+  pair_distance(A, normal, B, oriented)     D and code of paired rows (face i, class i)
+  distance_matrix(A, normal, B, oriented)   D and code of every face against every class
+  place(A, normal, B, code, oriented)       the placed class of a given correspondence
+  best_placement(A, normal, B, ...)         the placement of smallest gap over correspondences
+  aligned_members(A, normal, B, code, ...)  faces in their class's frame (the Procrustes step)
+  pair_distances_sorted(P)                  the pruning keys
+  nearest_class(A, normal, B, ...)          exact nearest class by D (the pruned search)
+  fit_canonical(...)                        ``polygons.fit_canonical`` over the kernels above
+
+The arithmetic is that of ``polygons`` (its module docstring: correspondences, the trace of the
+best rotation, the panel side, the frame of a placement); the first best correspondence wins, and
+ties between classes go to the lower class index, as there.  Importing this module needs numba
+(``kernels.AVAILABLE``); ``backend`` chooses between the two forms.
+"""
+from __future__ import annotations
+
+from functools import partial
+
+import numpy as np
+
+from . import polygons as _ref
+from .kernels import njit
+
+_TINY = 1e-300
+
+
+@njit
+def _side(B, j):
+    """+1 for a counter-clockwise class polygon B[j], -1 for a clockwise one (``_panel_side``)."""
+    n = B.shape[1]
+    s = 0.0
+    for v in range(n):
+        w = (v + 1) % n
+        s += B[j, v, 0] * B[j, w, 1] - B[j, w, 0] * B[j, v, 1]
+    return -1.0 if 0.5 * s < 0 else 1.0
+
+
+@njit
+def _sigma(s, v, n):
+    """Class vertex matched to face vertex v by correspondence s (cyclic, then reversed)."""
+    if s < n:
+        t = v + s
+        return t - n if t >= n else t
+    t = s - n - v
+    return t + n if t < 0 else t
+
+
+@njit
+def _pq(A, i, B, j, s):
+    """p, q (six numbers) of face A[i] and class B[j] under correspondence s."""
+    n = A.shape[1]
+    px = py = pz = qx = qy = qz = 0.0
+    for v in range(n):
+        t = _sigma(s, v, n)
+        bx = B[j, t, 0]
+        by = B[j, t, 1]
+        ax, ay, az = A[i, v, 0], A[i, v, 1], A[i, v, 2]
+        px += bx * ax
+        py += bx * ay
+        pz += bx * az
+        qx += by * ax
+        qy += by * ay
+        qz += by * az
+    return px, py, pz, qx, qy, qz
+
+
+@njit
+def _norm2(A, i):
+    s = 0.0
+    for v in range(A.shape[1]):
+        for c in range(A.shape[2]):
+            s += A[i, v, c] * A[i, v, c]
+    return s
+
+
+@njit
+def _trace_one(A, i, B, j, s, nx, ny, nz, oriented):
+    """The trace of the best rotation of class B[j] onto face A[i] by correspondence s (with the
+    panel facing (nx, ny, nz) when oriented)."""
+    px, py, pz, qx, qy, qz = _pq(A, i, B, j, s)
+    cx = py * qz - pz * qy
+    cy = pz * qx - px * qz
+    cz = px * qy - py * qx
+    c = np.sqrt(cx * cx + cy * cy + cz * cz)
+    if oriented and cx * nx + cy * ny + cz * nz < 0:
+        c = -c
+    return np.sqrt(max(px * px + py * py + pz * pz + qx * qx + qy * qy + qz * qz + 2 * c, 0.0))
+
+
+@njit
+def _trace_best(A, i, B, j, nx, ny, nz, oriented):
+    """The best trace over the allowed correspondences and its (first) correspondence."""
+    n = A.shape[1]
+    best = -1.0
+    code = 0
+    for s in range(n if oriented else 2 * n):
+        t = _trace_one(A, i, B, j, s, nx, ny, nz, oriented)
+        if t > best:
+            best = t
+            code = s
+    return best, code
+
+
+@njit
+def _dist_one(A, i, nrm, B, j, oriented):
+    """D and code of face A[i] against class B[j]."""
+    sg = _side(B, j)
+    best, code = _trace_best(A, i, B, j, nrm[i, 0] * sg, nrm[i, 1] * sg, nrm[i, 2] * sg, oriented)
+    return max(_norm2(A, i) + _norm2(B, j) - 2 * best, 0.0), code
+
+
+@njit
+def _pair_distance(A, nrm, B, oriented):
+    f = A.shape[0]
+    D = np.empty(f)
+    code = np.empty(f, np.int64)
+    for i in range(f):
+        D[i], code[i] = _dist_one(A, i, nrm, B, i, oriented)
+    return D, code
+
+
+@njit
+def _distance_matrix(A, nrm, B, oriented):
+    f, k = A.shape[0], B.shape[0]
+    D = np.empty((f, k))
+    code = np.empty((f, k), np.int64)
+    for i in range(f):
+        for j in range(k):
+            D[i, j], code[i, j] = _dist_one(A, i, nrm, B, j, oriented)
+    return D, code
+
+
+@njit
+def _frame(px, py, pz, qx, qy, qz, nx, ny, nz, oriented, out):
+    """The rotation of a placement from its p, q and the panel side (``polygons._frame``): r1 into
+    out[0:3], r2 into out[3:6], the placed normal N into out[6:9]."""
+    cx = py * qz - pz * qy
+    cy = pz * qx - px * qz
+    cz = px * qy - py * qx
+    cl = np.sqrt(cx * cx + cy * cy + cz * cz)
+    if cl > 1e-12 * max(px * px + py * py + pz * pz + qx * qx + qy * qy + qz * qz, _TINY):
+        d = max(cl, _TINY)
+        Nx, Ny, Nz = cx / d, cy / d, cz / d
+    else:
+        Nx, Ny, Nz = nx, ny, nz
+    if oriented and Nx * nx + Ny * ny + Nz * nz < 0:
+        Nx, Ny, Nz = -Nx, -Ny, -Nz
+    pn = px * Nx + py * Ny + pz * Nz
+    ux, uy, uz = px - pn * Nx, py - pn * Ny, pz - pn * Nz
+    ul = np.sqrt(ux * ux + uy * uy + uz * uz)
+    if ul > 1e-150:
+        d = max(ul, _TINY)
+        ux, uy, uz = ux / d, uy / d, uz / d
+    else:   # N x e1, or N x e2 when N is near e1
+        if abs(Nx) < 0.9:
+            ax, ay, az = 0.0, Nz, -Ny
+        else:
+            ax, ay, az = -Nz, 0.0, Nx
+        d = max(np.sqrt(ax * ax + ay * ay + az * az), _TINY)
+        ux, uy, uz = ax / d, ay / d, az / d
+    wx = Ny * uz - Nz * uy
+    wy = Nz * ux - Nx * uz
+    wz = Nx * uy - Ny * ux
+    p1 = px * ux + py * uy + pz * uz
+    p2 = px * wx + py * wy + pz * wz
+    q1 = qx * ux + qy * uy + qz * uz
+    q2 = qx * wx + qy * wy + qz * wz
+    cc, ss = p1 + q2, p2 - q1
+    r = np.hypot(cc, ss)
+    if r > 0:
+        cc, ss = cc / r, ss / r
+    else:
+        cc, ss = 1.0, 0.0
+    out[0], out[1], out[2] = cc * ux + ss * wx, cc * uy + ss * wy, cc * uz + ss * wz
+    out[3], out[4], out[5] = -ss * ux + cc * wx, -ss * uy + cc * wy, -ss * uz + cc * wz
+    out[6], out[7], out[8] = Nx, Ny, Nz
+
+
+@njit
+def _placed(A, i, nrm, B, j, s, oriented, fr, Q):
+    """Place class B[j] on face A[i] by correspondence s: Q (n, 3) (face-vertex order); returns
+    whether the panel lies flipped over."""
+    n = A.shape[1]
+    sg = _side(B, j)
+    nx, ny, nz = nrm[i, 0] * sg, nrm[i, 1] * sg, nrm[i, 2] * sg
+    px, py, pz, qx, qy, qz = _pq(A, i, B, j, s)
+    _frame(px, py, pz, qx, qy, qz, nx, ny, nz, oriented, fr)
+    for v in range(n):
+        t = _sigma(s, v, n)
+        bx, by = B[j, t, 0], B[j, t, 1]
+        for c in range(3):
+            Q[v, c] = bx * fr[c] + by * fr[3 + c]
+    return fr[6] * nx + fr[7] * ny + fr[8] * nz < 0
+
+
+@njit
+def _place(A, nrm, B, code, oriented):
+    f, n = A.shape[0], A.shape[1]
+    Q = np.empty((f, n, 3))
+    mir = np.empty(f, np.bool_)
+    fr = np.empty(9)
+    for i in range(f):
+        mir[i] = _placed(A, i, nrm, B, i, code[i], oriented, fr, Q[i])
+    return Q, mir
+
+
+@njit
+def _best_placement(A, nrm, B, oriented, minmax):
+    f, n = A.shape[0], A.shape[1]
+    ns = n if oriented else 2 * n
+    Q0 = np.empty((f, n, 3))
+    c0 = np.zeros(f, np.int64)
+    g0 = np.zeros(f)
+    d0 = np.zeros(f)
+    m0 = np.zeros(f, np.bool_)
+    fr = np.empty(9)
+    Q = np.empty((n, 3))
+    Ds = np.empty(ns)
+    for i in range(f):
+        # the least-squares residual D_s of every correspondence bounds its gap from below
+        # (max_v |d_v| >= sqrt(D_s / n)): a correspondence that cannot beat the best is not placed
+        sg = _side(B, i)
+        nx, ny, nz = nrm[i, 0] * sg, nrm[i, 1] * sg, nrm[i, 2] * sg
+        a2 = _norm2(A, i) + _norm2(B, i)
+        for s in range(ns):
+            Ds[s] = max(a2 - 2 * _trace_one(A, i, B, i, s, nx, ny, nz, oriented), 0.0)
+        best = np.inf
+        for s in range(ns):
+            low = np.sqrt(Ds[s] / n) if minmax else Ds[s]
+            if low > best * (1 + 1e-9) + 1e-300:
+                continue
+            mi = _placed(A, i, nrm, B, i, s, oriented, fr, Q)
+            gap = 0.0
+            d = 0.0
+            for v in range(n):
+                e = 0.0
+                for c in range(3):
+                    x = Q[v, c] - A[i, v, c]
+                    e += x * x
+                r = np.sqrt(e)
+                d += r * r
+                if r > gap:
+                    gap = r
+            key = gap if minmax else d
+            if key < best:
+                best = key
+                Q0[i] = Q
+                c0[i] = s
+                g0[i] = gap
+                d0[i] = d
+                m0[i] = mi
+    return Q0, c0, g0, d0, m0
+
+
+@njit
+def _aligned_members(A, nrm, B, code, oriented):
+    f, n = A.shape[0], A.shape[1]
+    out = np.empty((f, n, 2))
+    fr = np.empty(9)
+    for i in range(f):
+        s = code[i]
+        sg = _side(B, i)
+        px, py, pz, qx, qy, qz = _pq(A, i, B, i, s)
+        _frame(px, py, pz, qx, qy, qz, nrm[i, 0] * sg, nrm[i, 1] * sg, nrm[i, 2] * sg, oriented,
+               fr)
+        for v in range(n):
+            t = _sigma(s, v, n)
+            out[i, t, 0] = A[i, v, 0] * fr[0] + A[i, v, 1] * fr[1] + A[i, v, 2] * fr[2]
+            out[i, t, 1] = A[i, v, 0] * fr[3] + A[i, v, 1] * fr[4] + A[i, v, 2] * fr[5]
+    return out
+
+
+@njit
+def _pair_distances_sorted(P):
+    f, n, dim = P.shape
+    out = np.empty((f, n * (n - 1) // 2))
+    for i in range(f):
+        k = 0
+        for a in range(n):
+            for b in range(a + 1, n):
+                e = 0.0
+                for c in range(dim):
+                    x = P[i, a, c] - P[i, b, c]
+                    e += x * x
+                x = np.sqrt(e)
+                t = k   # insertion sort: a handful of values
+                while t > 0 and out[i, t - 1] > x:
+                    out[i, t] = out[i, t - 1]
+                    t -= 1
+                out[i, t] = x
+                k += 1
+    return out
+
+
+@njit
+def _nearest_class(A, nrm, B, ka, kb, oriented):
+    """The pruned search of ``polygons.nearest_class`` one face at a time: the class of smallest
+    lower bound first, then every class whose bound does not exceed the best D found so far."""
+    f, n = A.shape[0], A.shape[1]
+    k, npair = kb.shape
+    lab = np.empty(f, np.int64)
+    D = np.empty(f)
+    code = np.empty(f, np.int64)
+    lb = np.empty(k)
+    sgs = np.empty(k)
+    b2s = np.empty(k)
+    for j in range(k):
+        sgs[j] = _side(B, j)
+        b2s[j] = _norm2(B, j)
+    evals = 0
+    for i in range(f):
+        j0 = 0
+        for j in range(k):
+            s = 0.0
+            for t in range(npair):
+                x = ka[i, t] - kb[j, t]
+                s += x * x
+            lb[j] = s / n
+            if lb[j] < lb[j0]:
+                j0 = j
+        a2 = _norm2(A, i)
+        t0, bc = _trace_best(A, i, B, j0, nrm[i, 0] * sgs[j0], nrm[i, 1] * sgs[j0],
+                             nrm[i, 2] * sgs[j0], oriented)
+        bd = max(a2 + b2s[j0] - 2 * t0, 0.0)
+        bj = j0
+        evals += 1
+        slack = 1e-12 * (ka[i, npair - 1] ** 2 + 1e-300)
+        # every other class whose bound does not exceed the best D found so far
+        for j in range(k):
+            if j == j0 or lb[j] > bd * (1 + 1e-9) + slack:
+                continue
+            t, c = _trace_best(A, i, B, j, nrm[i, 0] * sgs[j], nrm[i, 1] * sgs[j],
+                               nrm[i, 2] * sgs[j], oriented)
+            d = max(a2 + b2s[j] - 2 * t, 0.0)
+            evals += 1
+            if d < bd or (d == bd and j < bj):
+                bd, bc, bj = d, c, j
+        lab[i], D[i], code[i] = bj, bd, bc
+    return lab, D, code, evals
+
+
+@njit
+def _polygon_normals(P):
+    f, n = P.shape[0], P.shape[1]
+    out = np.zeros((f, 3))
+    C = np.empty((n, 3))
+    for i in range(f):
+        for c in range(3):
+            m = 0.0
+            for v in range(n):
+                m += P[i, v, c]
+            m /= n
+            for v in range(n):
+                C[v, c] = P[i, v, c] - m
+        sx = sy = sz = 0.0
+        for v in range(n):
+            w = (v + 1) % n
+            sx += C[v, 1] * C[w, 2] - C[v, 2] * C[w, 1]
+            sy += C[v, 2] * C[w, 0] - C[v, 0] * C[w, 2]
+            sz += C[v, 0] * C[w, 1] - C[v, 1] * C[w, 0]
+        ln = np.sqrt(sx * sx + sy * sy + sz * sz)
+        if ln > 0:
+            out[i, 0], out[i, 1], out[i, 2] = sx / ln, sy / ln, sz / ln
+    return out
+
+
+def _f(x):
+    return np.ascontiguousarray(x, dtype=np.float64)
+
+
+def polygon_normals(P):
+    return _polygon_normals(_f(P))
+
+
+def face_frames(P):
+    P = _f(P)
+    c = P.mean(axis=1)
+    return c, P - c[:, None, :], _polygon_normals(P)
+
+
+def pair_distance(A, normal, B, oriented: bool = False, chunk: int = 0):
+    return _pair_distance(_f(A), _f(normal), _f(B), bool(oriented))
+
+
+def distance_matrix(A, normal, B, oriented: bool = False):
+    return _distance_matrix(_f(A), _f(normal), _f(B), bool(oriented))
+
+
+def place(A, normal, B, code, oriented: bool = False):
+    return _place(_f(A), _f(normal), _f(B), np.ascontiguousarray(code, np.int64), bool(oriented))
+
+
+def best_placement(A, normal, B, oriented: bool = False, minmax: bool = True, chunk: int = 0):
+    return _best_placement(_f(A), _f(normal), _f(B), bool(oriented), bool(minmax))
+
+
+def aligned_members(A, normal, B, code, oriented: bool = False):
+    return _aligned_members(_f(A), _f(normal), _f(B), np.ascontiguousarray(code, np.int64),
+                            bool(oriented))
+
+
+def pair_distances_sorted(P):
+    return _pair_distances_sorted(_f(P))
+
+
+def nearest_class(A, normal, B, oriented: bool = False, keys_a=None, keys_b=None,
+                  return_stats: bool = False):
+    if len(B) == 0:
+        raise ValueError("no classes with this number of sides")
+    A, B = _f(A), _f(B)
+    ka = _pair_distances_sorted(A) if keys_a is None else _f(keys_a)
+    kb = _pair_distances_sorted(B) if keys_b is None else _f(keys_b)
+    lab, D, code, evals = _nearest_class(A, _f(normal), B, ka, kb, bool(oriented))
+    return (lab, D, code, int(evals)) if return_stats else (lab, D, code)
+
+
+fit_canonical = partial(_ref.fit_canonical, pair_distance=pair_distance,
+                        aligned_members=aligned_members)
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every polygon kernel."""
+    rng = np.random.default_rng(0)
+    P = rng.normal(size=(3, 4, 3))
+    c, A, nrm = face_frames(P)
+    B = _ref.centred(_ref.normal_form(_ref.planar_coords(P)))
+    for oriented in (False, True):
+        _, code = pair_distance(A, nrm, B, oriented)
+        distance_matrix(A, nrm, B, oriented)
+        place(A, nrm, B, code, oriented)
+        best_placement(A, nrm, B, oriented, True)
+        aligned_members(A, nrm, B, code, oriented)
+        nearest_class(A, nrm, B, oriented)

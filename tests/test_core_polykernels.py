@@ -1,0 +1,128 @@
+"""The polygon kernels of both backends (core.backend: the numpy reference forms of core.polygons
+and the compiled ones of core.polykernels) give the same answers: each test runs on every backend
+through the ``ops`` fixture, and the compiled kernels are compared with the reference on random
+faces, noisy copies of random classes and degenerate (symmetric, flat) cases."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from equiclass.core import backend
+
+SETTINGS = settings(max_examples=25, deadline=None,
+                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+BACKENDS = backend.polygon_backends()
+REF = BACKENDS["numpy"]
+
+
+@pytest.fixture(params=sorted(BACKENDS))
+def ops(request):
+    return BACKENDS[request.param]
+
+
+def rotation(rng):
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+def case(n, seed, f=12, k=5, noise=0.05):
+    """k random planar classes; f faces, each a class moved rigidly, relabelled, bent out of plane
+    by ``noise``; returns A, normal (of the faces), B (classes)."""
+    rng = np.random.default_rng(seed)
+    t = np.sort(rng.uniform(0, 2 * np.pi, size=(k, n)), axis=1)
+    r = rng.uniform(0.5, 1.5, size=(k, n))
+    B = REF.centred(np.stack([r * np.cos(t), r * np.sin(t)], -1))
+    lab = rng.integers(0, k, f)
+    P = []
+    for i in range(f):
+        b3 = np.c_[np.roll(B[lab[i]], rng.integers(n), axis=0), np.zeros(n)]
+        if rng.random() < 0.5:
+            b3 = b3[::-1]
+        P.append(b3 @ rotation(rng).T + rng.normal(size=3) + noise * rng.normal(size=(n, 3)))
+    _, A, nrm = REF.face_frames(np.asarray(P))
+    return A, nrm, B
+
+
+sides = st.integers(3, 8)
+seeds = st.integers(0, 2 ** 31 - 1)
+
+
+@SETTINGS
+@given(n=sides, seed=seeds, oriented=st.booleans())
+def test_distances_and_placements_equal_the_reference(ops, n, seed, oriented):
+    A, nrm, B = case(n, seed)
+    c, A2, nrm2 = ops.face_frames(A + 1.0)
+    np.testing.assert_allclose(A2, A, atol=1e-12)
+    np.testing.assert_allclose(nrm2, REF.polygon_normals(A), atol=1e-12)
+    Dm, cm = ops.distance_matrix(A, nrm, B, oriented)
+    Dr, _ = REF.distance_matrix(A, nrm, B, oriented)
+    np.testing.assert_allclose(Dm, Dr, rtol=1e-9, atol=1e-12)
+    lab = np.argmin(Dr, axis=1)
+    D, code = ops.pair_distance(A, nrm, B[lab], oriented)
+    np.testing.assert_allclose(D, Dr[np.arange(len(A)), lab], rtol=1e-9, atol=1e-12)
+    # the placement of the code found has the distance found (whichever of equal codes it is)
+    Q, mir = ops.place(A, nrm, B[lab], code, oriented)
+    np.testing.assert_allclose(((Q - A) ** 2).sum((1, 2)), D, rtol=1e-7, atol=1e-10)
+    Qr, mr = REF.place(A, nrm, B[lab], code, oriented)
+    np.testing.assert_allclose(Q, Qr, atol=1e-9)
+    assert np.array_equal(mir, mr)
+    for minmax in (True, False):
+        Q, c_, g, d, m_ = ops.best_placement(A, nrm, B[lab], oriented, minmax=minmax)
+        Qr, cr, gr, dr, mr = REF.best_placement(A, nrm, B[lab], oriented, minmax=minmax)
+        np.testing.assert_allclose(g, gr, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(d, dr, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(np.linalg.norm(Q - A, axis=2).max(1), g, rtol=1e-9, atol=1e-12)
+    est = ops.aligned_members(A, nrm, B[lab], code, oriented)
+    np.testing.assert_allclose(est, REF.aligned_members(A, nrm, B[lab], code, oriented), atol=1e-9)
+
+
+@SETTINGS
+@given(n=sides, seed=seeds, oriented=st.booleans(), k=st.integers(1, 12))
+def test_the_pruned_search_equals_brute_force(ops, n, seed, oriented, k):
+    A, nrm, B = case(n, seed, f=20, k=k, noise=0.2)
+    lab, D, code, evals = ops.nearest_class(A, nrm, B, oriented, return_stats=True)
+    Dm, _ = REF.distance_matrix(A, nrm, B, oriented)
+    np.testing.assert_allclose(D, Dm.min(1), rtol=1e-9, atol=1e-12)
+    assert np.all(Dm[np.arange(len(A)), lab] <= Dm.min(1) * (1 + 1e-9) + 1e-12)
+    assert len(A) <= evals <= len(A) * k
+    np.testing.assert_allclose(ops.pair_distances_sorted(A), REF.pair_distances_sorted(A),
+                               atol=1e-12)
+
+
+@SETTINGS
+@given(n=sides, seed=seeds, oriented=st.booleans())
+def test_the_procrustes_fit_equals_the_reference(ops, n, seed, oriented):
+    A, nrm, B = case(n, seed, f=30, k=3, noise=0.02)
+    lab, _, _ = REF.nearest_class(A, nrm, B, oriented)
+    fit = ops.fit_canonical(A, nrm, lab, B, oriented, steps=2)
+    np.testing.assert_allclose(fit, REF.fit_canonical(A, nrm, lab, B, oriented, steps=2), atol=1e-8)
+
+
+@pytest.mark.parametrize("oriented", [False, True])
+def test_symmetric_and_flat_faces(ops, oriented):
+    """A square on a square (8 equal correspondences), a face whose p x q vanishes (a collinear
+    class): the kernels answer what the reference answers."""
+    sq = np.array([[1.0, 1, 0], [-1, 1, 0], [-1, -1, 0], [1, -1, 0]])
+    A = np.stack([sq, sq[::-1] * [1, 1, 0]])
+    nrm = REF.polygon_normals(A)
+    B = REF.centred(np.array([[[0.0, 0], [2, 0], [2, 2], [0, 2]], [[0.0, 0], [1, 0], [2, 0], [3, 0.0]]]))
+    D, _ = ops.distance_matrix(A, nrm, B, oriented)
+    np.testing.assert_allclose(D, REF.distance_matrix(A, nrm, B, oriented)[0], atol=1e-12)
+    assert D[0, 0] == pytest.approx(0.0, abs=1e-12)
+    for j in (0, 1):
+        Bj = np.repeat(B[j:j + 1], 2, axis=0)
+        Q, _, g, _, _ = ops.best_placement(A, nrm, Bj, oriented)
+        np.testing.assert_allclose(g, REF.best_placement(A, nrm, Bj, oriented)[2], atol=1e-12)
+        assert np.isfinite(Q).all()
+
+
+def test_the_backend_is_chosen_once():
+    from equiclass.core import kernels
+    assert backend.COMPILED == kernels.AVAILABLE
+    assert ("compiled" in BACKENDS) == kernels.AVAILABLE
+    assert backend.polygons.COMPILED == backend.COMPILED
+    if backend.COMPILED:
+        from equiclass.core import polykernels
+        assert backend.polygons.nearest_class is polykernels.nearest_class
