@@ -36,11 +36,12 @@ UNIT_ABBREVIATIONS = {
 
 MAX_REPORT_CLASSES = 40
 
-#: the Sheets output nests at most this many panels (a few seconds); larger results get a warning and
-#: an empty Sheets output (``equiclass nest`` on the saved result has no such limit)
-HOPS_MAX_NESTED_PANELS = 5000
-#: seconds of the Hops budget kept back per panel for the nesting of the Sheets output
-NEST_SECONDS_PER_PANEL = 1e-3
+#: the Sheets output nests every result (the strip nesting takes about a second for 50k panels); a
+#: smaller number here gives larger results a warning and an empty Sheets output
+HOPS_MAX_NESTED_PANELS = float("inf")
+#: seconds of the Hops budget kept back per panel for the nesting of the Sheets output (measured:
+#: 25-85 us a panel on a loaded 2-core machine)
+NEST_SECONDS_PER_PANEL = 1e-4
 
 
 def hops_words(message: str) -> str:

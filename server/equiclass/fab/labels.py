@@ -61,6 +61,15 @@ def incenter(tri: np.ndarray) -> np.ndarray:
     return (w[:, None] * t).sum(0) / s if s > 0 else t.mean(0)
 
 
+def incenters(tris: np.ndarray) -> np.ndarray:
+    """:func:`incenter` of every triangle of ``tris`` (n, 3, d) at once."""
+    t = np.asarray(tris, float)
+    w = np.linalg.norm(t[:, [1, 2, 0]] - t[:, [2, 0, 1]], axis=2)             # side opposite each corner
+    s = w.sum(axis=1)
+    c = (w[:, :, None] * t).sum(axis=1) / np.where(s > 0, s, 1.0)[:, None]
+    return np.where((s > 0)[:, None], c, t.mean(axis=1))
+
+
 def inradius(tri: np.ndarray) -> float:
     t = np.asarray(tri, float)
     e = np.linalg.norm(t[[1, 2, 0]] - t, axis=1)

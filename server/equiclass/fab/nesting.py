@@ -31,7 +31,7 @@ import numpy as np
 from ..core.result import _plain  # the one numpy -> plain JSON converter
 
 from . import shelves
-from .labels import LabelTable, PanelLabel
+from .labels import LabelTable, PanelLabel, incenters, text_layout
 
 DEFAULT_SHEET = (3210.0, 6000.0)
 
@@ -783,6 +783,10 @@ class PartList(collections.abc.Sequence):
         return PlacedPart(face=f, class_id=int(cls[i]), label=self._text[f], mirrored=bool(mir[i]),
                           sheet=int(sheet[i]), strip=int(strip[i]), outline=self._outlines[i])
 
+    def labels(self) -> List[str]:
+        """Every part's label, in part order."""
+        return [self._text[f] for f in self._a[0].tolist()]
+
     def __eq__(self, other):
         if isinstance(other, (list, tuple, PartList)):
             return len(self) == len(other) and all(a == b for a, b in zip(self, other))
@@ -911,25 +915,52 @@ def nesting_polylines(layout: Layout, gap: Optional[float] = None, parts: bool =
     (default: a tenth of the sheet width).  Each polyline is a (k, 3) array whose last point equals its
     first: 5 points for a sheet border, 4 for a part."""
     out: List[np.ndarray] = []
-    for s, off in zip(layout.sheets, sheet_offsets(layout, gap)):
+    offsets = sheet_offsets(layout, gap)
+    closed = _closed_parts(layout, offsets) if parts else None
+    for s, off in zip(layout.sheets, offsets):
         border = np.array([[0, 0], [s.width, 0], [s.width, s.height], [0, s.height], [0, 0]], float)
         out.append(_lift(border, off))
-        for i in (s.parts if parts else ()):
-            o = layout.parts[i].outline
-            out.append(_lift(np.vstack([o, o[:1]]), off))
+        if closed is not None:
+            out.extend(closed[i] for i in s.parts)
     return out
+
+
+def _closed_parts(layout: Layout, offsets: List[float]):
+    """Every part's closed outline in 3D on its sheet's offset: an (n, 4, 3) array for a layout with
+    ``outlines``, else a list of (k + 1, 3) arrays."""
+    n = len(layout.parts)
+    dx = np.zeros(n)
+    for s, off in zip(layout.sheets, offsets):
+        dx[list(s.parts)] = off
+    O = layout.outlines
+    if O is not None and len(O) == n and O.ndim == 3:
+        P = np.zeros((n, O.shape[1] + 1, 3))
+        P[:, :-1, :2] = O
+        P[:, -1, :2] = O[:, 0]
+        P[:, :, 0] += dx[:, None]
+        return P
+    return [_lift(np.vstack([p.outline, p.outline[:1]]), dx[i]) for i, p in enumerate(layout.parts)]
 
 
 def nesting_labels(layout: Layout, gap: Optional[float] = None) -> List[Tuple[str, np.ndarray]]:
     """(text, point (3,)) for each part label and each sheet name, placed as :func:`nesting_polylines`."""
-    from .labels import text_layout
+    offsets = sheet_offsets(layout, gap)
+    n = len(layout.parts)
+    O = layout.outlines
+    if O is not None and len(O) == n and O.ndim == 3 and O.shape[1] == 3:
+        centers = incenters(O)                        # where text_layout puts a triangle's label
+    else:
+        centers = np.array([text_layout(p.outline, p.label)["center"] for p in layout.parts]).reshape(-1, 2)
+    parts = layout.parts
+    texts = parts.labels() if isinstance(parts, PartList) else [p.label for p in parts]
+    pts = np.zeros((n, 3))
+    pts[:, :2] = centers
     out = []
-    for s, off in zip(layout.sheets, sheet_offsets(layout, gap)):
+    for s, off in zip(layout.sheets, offsets):
         out.append((s.name, np.array([off, -0.02 * s.height, 0.0])))
-        for i in s.parts:
-            p = layout.parts[i]
-            t = text_layout(p.outline, p.label)
-            out.append((p.label, np.array([t["center"][0] + off, t["center"][1], 0.0])))
+        idx = list(s.parts)
+        pts[idx, 0] += off
+        out.extend(zip((texts[i] for i in idx), pts[idx]))
     return out
 
 
