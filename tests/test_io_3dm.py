@@ -381,3 +381,46 @@ def test_layout_outlines_grid():
         layout_outlines(classes, spacing=-1)
     with pytest.raises(ValueError, match="bbox"):
         layout_outlines(classes, bbox=[1, 2, 3])
+
+
+def _kinds(f):
+    """{layer full path: {geometry type name: count}} of a model read back."""
+    paths = {i: lay.FullPath for i, lay in enumerate(f.Layers)}
+    out: dict = {}
+    for o in f.Objects:
+        k = out.setdefault(paths[o.Attributes.LayerIndex], {})
+        k[type(o.Geometry).__name__] = k.get(type(o.Geometry).__name__, 0) + 1
+    return out
+
+
+def test_written_file_keeps_every_layer_and_object_kind(tmp_path):
+    """Every layer the writer makes, with the object kinds and counts it has always had: the
+    panels mesh, a mesh per class, an outline and a dot per class, a dot per face, and per sheet a
+    border, its parts and their dots; the optimized mesh keeps its doubles and its normals."""
+    import equiclass
+    from equiclass.fab import nest
+    V, T, _ = sheet(4, offset=(1e3, 0, 0))
+    res = equiclass.discretize(V, T, **FAST)
+    p = write_result_3dm(tmp_path / "r.3dm", res, name="roof", units="m")
+    f = rhino3dm.File3dm.Read(str(p))
+    k, m = len(res.classes), len(res.faces)
+    layout = nest(res, sheet=(3.21, 6.0), units="m")
+    sheets = layout.n_sheets
+    kinds = _kinds(f)
+    want = {"roof::panels": {"Mesh": 1}, "roof::outlines": {"PolylineCurve": k, "TextDot": k},
+            "roof::labels": {"TextDot": m},
+            "roof::nesting": {"PolylineCurve": sheets + m, "TextDot": sheets + m}}
+    want.update({f"roof::classes::C{c.id:02d}": {"Mesh": 1} for c in res.classes if c.count})
+    assert kinds == want
+    assert {"roof", "roof::classes"} <= set(layers_of(f))
+    g = objects_on(f, "roof::panels")[0].Geometry
+    assert np.array_equal(R.mesh_vertices(g), res.vertices)
+    assert np.array_equal(R.mesh_face_tuples(g)[:, :3], res.faces)
+    n = np.array([(v.X, v.Y, v.Z) for v in (g.Normals[i] for i in range(len(g.Normals)))])
+    assert len(n) == len(V) and np.allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-6)
+    for o in objects_on(f, "roof::classes::C00"):
+        sel = json.loads(o.Geometry.GetUserString("equiclass.faces"))
+        assert np.allclose(np.sort(R.mesh_vertices(o.Geometry), 0),
+                           np.sort(res.vertices[np.unique(res.faces[sel])], 0))
+    dots = [o for o in objects_on(f, "roof::nesting") if isinstance(o.Geometry, rhino3dm.TextDot)]
+    assert all(o.Attributes.Name == o.Geometry.Text + " label" for o in dots)

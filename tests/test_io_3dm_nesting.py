@@ -89,7 +89,9 @@ def check_nesting_layer(f, name, res, sheet_size):
         P = points_of(g)
         face = int(o.Attributes.GetUserString("face"))
         lab = labels[face]
-        assert o.Attributes.Name == lab.text == g.GetUserString("label")
+        assert o.Attributes.Name == lab.text == o.Attributes.GetUserString("label")
+        # the part's user strings live on its attributes only (half the bytes of a part)
+        assert g.UserStringCount == 0
         # the part is its class's triangle, on its own sheet
         assert np.allclose(edges(P), np.sort(res.classes[lab.class_id].edge_lengths), rtol=1e-6)
         b = boxes[o.Attributes.GetUserString("sheet")]

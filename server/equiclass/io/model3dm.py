@@ -30,10 +30,12 @@ For a processed mesh named ``membrane`` the output has, under a top-level layer 
     where the part's corner "A" goes).
 ``membrane::nesting``
     the sheet layouts (:func:`equiclass.fab.nest`) laid flat in the XY plane right of the outlines,
-    sheets side by side: each sheet border as a closed PolylineCurve named ``sheet_001`` ..., each
-    part as a closed PolylineCurve through its corners A, B, C named after its label (user strings
-    ``label``, ``face``, ``class``, ``mirrored``, ``sheet``), and text dots with the part labels and
-    sheet names.  By default the sheet is 3210 x 6000 mm in the model's units, with no kerf, margin
+    sheets side by side: each sheet border as a closed PolylineCurve named ``sheet_001`` ...
+    (user strings ``sheet``, ``width``, ``height``, ``parts``, ``yield``, ``units`` on the object
+    attributes and the curve), each part as a closed PolylineCurve through its corners A, B, C
+    named after its label (user strings ``label``, ``face``, ``class``, ``mirrored``, ``sheet`` on
+    the object attributes), and text dots with the part labels and sheet names (named
+    ``C07-012 label``, ``sheet_001 label``).  By default the sheet is 3210 x 6000 mm in the model's units, with no kerf, margin
     or spacing; ``nesting={"sheet": ..., "kerf": ..., "margin": ..., "spacing": ...}`` changes that
     and ``nesting=False`` leaves the layer out.  When a panel is larger than the sheet, or the
     result has more than 20000 panels (``"max_panels"`` in ``nesting``; None for no limit), the
@@ -56,7 +58,7 @@ import rhino3dm
 
 from ..core.mesh import MeshError
 from ..core.options import Options, parse_options
-from ..core.result import Result, class_to_json, result_to_json
+from ..core.result import Result, _plain, class_to_json
 from . import rhino as R
 from .meshfile import atomic_write, same_file
 from .outlines import label_point, layout_outlines
@@ -253,6 +255,28 @@ def _attrs(layer_index: int, name: str, color=None, user: Optional[Mapping[str, 
     return a
 
 
+class _Stamp:
+    """One ObjectAttributes reused for many objects of a layer (the table copies it on every
+    add): only the name and the user strings, the same keys each time, change between objects."""
+
+    def __init__(self, layer_index: int):
+        self.a = _attrs(layer_index, "")
+
+    def __call__(self, name: str, user: Mapping[str, str]) -> "rhino3dm.ObjectAttributes":
+        a = self.a
+        a.Name = name
+        for k, v in user.items():
+            a.SetUserString(k, v)
+        return a
+
+
+def _mesh(V: np.ndarray, F: np.ndarray) -> "rhino3dm.Mesh":
+    """A rhino3dm.Mesh of double-precision vertices, faces and vertex normals, decoded from the
+    archive written from the arrays (one call, not one per vertex and face)."""
+    from .archive import mesh_dict, vertex_normals
+    return rhino3dm.CommonObject.Decode(mesh_dict(V, F, vertex_normals(V, F)))
+
+
 def _fmt(x: float) -> float:
     return float(f"{float(x):.12g}")
 
@@ -321,7 +345,9 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
     if nesting is not False:
         layout, nest_warnings = nest_for_model(result, opts, units)
     colors = R.class_colors(k)
-    js = result_to_json(result)
+    js = {"labels": face_class.tolist(),
+          "classes": [class_to_json(c, polygons=is_poly) for c in result.classes],
+          "stats": _plain(result.stats), "warnings": list(result.warnings)}
     parent_i, parent_id = _ensure_layer(f, name, _NIL, PARENT_COLOR)
     panels_i, _ = _ensure_layer(f, "panels", parent_id, PANELS_COLOR)
     classes_i, classes_id = _ensure_layer(f, "classes", parent_id, PARENT_COLOR)
@@ -331,7 +357,7 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
              "warnings": list(nest_warnings)}
 
     # the optimized mesh, with the result on its geometry
-    mesh = R.polygons_to_mesh(V, result.polygons()) if is_poly else R.arrays_to_mesh(V, Fc)
+    mesh = R.polygons_to_mesh(V, result.polygons()) if is_poly else _mesh(V, Fc)
     mesh.SetUserString("equiclass.labels", json.dumps(js["labels"]))
     mesh.SetUserString("equiclass.classes", json.dumps(js["classes"]))
     mesh.SetUserString("equiclass.stats", json.dumps(js["stats"]))
@@ -352,7 +378,7 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
             sub = R.polygons_to_mesh(V[used], [inv[cuts[i]:cuts[i + 1]] for i in range(len(polys))])
         else:
             used, inv = np.unique(Fc[sel], return_inverse=True)
-            sub = R.arrays_to_mesh(V[used], inv.reshape(-1, 3))
+            sub = _mesh(V[used], inv.reshape(-1, 3))
         user = {"equiclass.class": str(int(c.id)), "equiclass.count": str(int(len(sel))),
                 "equiclass.mirrored": str(int(np.sum(np.asarray(result.mirrored)[sel])))
                 if np.size(result.mirrored) == len(face_class) else str(int(c.mirrored)),
@@ -391,12 +417,14 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
         from ..fab import panel_labels
         from ..fab.polygons import polygon_labels
         labels_i, _ = _ensure_layer(f, "labels", parent_id, LABELS_COLOR)
+        stamp, add, dot_at, point = _Stamp(labels_i), f.Objects.Add, rhino3dm.TextDot, rhino3dm.Point3d
+        ids = added["labels"]
         for lab in (polygon_labels(result) if is_poly else panel_labels(result)):
-            dot = rhino3dm.TextDot(lab.text, rhino3dm.Point3d(*map(float, lab.position)))
+            x, y, z = lab.position.tolist()
             user = {"label": lab.text, "face": str(int(lab.face)), "class": class_name(lab.class_id),
                     "instance": str(int(lab.instance)), "mirrored": str(int(bool(lab.mirrored))),
                     "corner_a": str(int(lab.corner_a))}
-            added["labels"].append(str(f.Objects.Add(dot, _attrs(labels_i, lab.text, user=user))))
+            ids.append(str(add(dot_at(lab.text, point(x, y, z)), stamp(lab.text, user))))
 
     # the sheet layouts, right of the model, of beside_x and of the outlines
     right = [x for x in (added["outlines_xmax"], beside_x,
@@ -409,8 +437,13 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
 
 
 def _add_nesting(f, layout, parent_id: str, added: dict, x0: float, y0: float) -> None:
+    """Sheet borders (user strings on the attributes and the curve), parts (on the attributes:
+    label, face, class, mirrored, sheet) and the text dots of part labels and sheet names."""
     nesting_i, _ = _ensure_layer(f, "nesting", parent_id, NESTING_COLOR)
     polys, dots = placed_sheets(layout, x0, y0)
+    ids = added["nesting"]
+    add_curve, point, curve_of = f.Objects.AddCurve, rhino3dm.Point3d, rhino3dm.PolylineCurve
+    stamp = _Stamp(nesting_i)
     k = 0
     for s in layout.sheets:
         user = {"sheet": s.name, "width": repr(_fmt(s.width)), "height": repr(_fmt(s.height)),
@@ -418,22 +451,23 @@ def _add_nesting(f, layout, parent_id: str, added: dict, x0: float, y0: float) -
         curve = R.polyline_curve(polys[k], closed=True)
         for kk, v in user.items():
             curve.SetUserString(kk, v)
-        added["nesting"].append(str(f.Objects.AddCurve(curve, _attrs(nesting_i, s.name, user=user))))
+        ids.append(str(f.Objects.AddCurve(curve, _attrs(nesting_i, s.name, user=user))))
         k += 1
         for i in s.parts:
             part = layout.parts[i]
-            user = {"label": part.label, "face": str(int(part.face)), "class": class_name(part.class_id),
-                    "mirrored": str(int(bool(part.mirrored))), "sheet": s.name}
-            curve = R.polyline_curve(polys[k], closed=True)
-            for kk, v in user.items():
-                curve.SetUserString(kk, v)
-            added["nesting"].append(str(f.Objects.AddCurve(curve, _attrs(nesting_i, part.label,
-                                                                         user=user))))
+            user = {"label": part.label, "face": str(int(part.face)),
+                    "class": class_name(part.class_id), "mirrored": str(int(bool(part.mirrored))),
+                    "sheet": s.name}
+            curve = curve_of([point(x, y, z) for x, y, z in polys[k].tolist()])
+            ids.append(str(add_curve(curve, stamp(part.label, user))))
             k += 1
+    # a dot's text is its label: named "<text> label", no user string needed
+    add, dot_at = f.Objects.Add, rhino3dm.TextDot
+    plain = _attrs(nesting_i, "")
     for text, p in dots:
-        dot = rhino3dm.TextDot(text, rhino3dm.Point3d(*map(float, p)))
-        added["nesting"].append(str(f.Objects.Add(dot, _attrs(nesting_i, f"{text} label",
-                                                              user={"label": text}))))
+        x, y, z = p.tolist()
+        plain.Name = f"{text} label"
+        ids.append(str(add(dot_at(text, point(x, y, z)), plain)))
     xs = [float(p[:, 0].max()) for p in polys]
     added["xmax"] = max([added["xmax"]] + xs if added["xmax"] is not None else xs)
 
