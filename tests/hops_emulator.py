@@ -354,6 +354,19 @@ class HopsEmulator:
         return self.decode_response(status, resp)
 
     def solve(self, inputs: dict, **kw) -> Response:
+        """One request, as Hops sends it for one iteration: an item-access input carries one item
+        per branch (several items are several iterations: :meth:`run`; compute_rhino3d-shaped
+        requests: :meth:`build_request` and :meth:`post`)."""
+        if self.description is None:
+            self.connect()
+        for name, v in inputs.items():
+            if name in self.description.input_names and self.description.access(name) == "item":
+                branches = v.values() if isinstance(v, dict) and all(
+                    isinstance(k, tuple) for k in v) else [v if isinstance(v, list) else [v]]
+                if any(len(b) > 1 for b in branches) or (isinstance(v, dict) and len(branches) > 1
+                                                         and all(isinstance(k, tuple) for k in v)):
+                    raise HopsFailure(f"Hops never sends several {name} items in one request "
+                                      "(one request per iteration): use run()")
         return self.post(self.build_request(inputs, **kw))
 
     # -- Solve + SetComponentOutputs + GooFromResthopperObject

@@ -112,6 +112,16 @@ def test_grafted_options_go_with_their_mesh(app, hops, meshes):
     assert len(sol.tree("Counts")[(0, 0)]) == 1 < len(sol.tree("Counts")[(0, 1)]) <= 6
 
 
+def test_the_emulator_sends_no_request_hops_would_not(hops, meshes):
+    with pytest.raises(HopsFailure, match="one request per iteration"):
+        hops.solve({"Mesh": meshes[:2]})
+    with pytest.raises(HopsFailure, match="one request per iteration"):
+        hops.solve({"Mesh": {(0, 0): [meshes[0]], (0, 1): [meshes[1]]}})
+    with pytest.raises(HopsFailure, match="failed to collect data"):
+        hops.run({"Tolerance": 1.0})                         # no mesh: Grasshopper does not solve
+    assert hops.posts == 0
+
+
 def test_the_emulator_iterates_as_grasshopper_does():
     """Longest list over item access inputs, branch by branch; list inputs whole."""
     t = {"A": {(0,): [1, 2, 3]}, "B": {(0,): [10]}, "L": {(0,): [5, 6]}}

@@ -254,16 +254,28 @@ def test_several_meshes_in_one_solve_come_back_branch_by_branch(hops, mesh3, sol
     V2, F2 = grid_mesh(2)
     m2 = rhino_mesh(V2, F2)
     single2 = hops.solve({"Mesh": m2, **MOVING})
-    # a list of meshes in one branch
-    r = hops.solve({"Mesh": [mesh3[2], m2], **MOVING})
+    # Hops: a list of meshes into the item-access Mesh input is one request per mesh, filed by
+    # iteration; a grafted list keeps the branches the answers name
+    posts = hops.posts
+    sol = hops.run({"Mesh": [mesh3[2], m2], **MOVING})
+    assert hops.posts - posts == 2 and sol.errors == []
+    assert sorted(sol.tree("Labels")) == [(0,), (1,)]
+    assert sol.tree("Labels")[(0,)] == solved.values("Labels")
+    assert sol.tree("Labels")[(1,)] == single2.values("Labels")
+    sol = hops.run({"Mesh": {(0, 0): [mesh3[2]], (0, 1): [m2]}, **MOVING})
+    for name in OUTPUTS:
+        assert sorted(sol.tree(name)) == [(0, 0), (0, 1)], name
+    assert sol.tree("Counts")[(0, 1)] == single2.values("Counts")
+    # compute_rhino3d may send a list of meshes in one request: one output branch per mesh
+    r = hops.post(hops.build_request({"Mesh": [mesh3[2], m2], **MOVING}))
     assert r.status == 200, r.errors
     assert sorted(r.outputs["Labels"]) == [(0, 0), (0, 1)]
     assert r.outputs["Labels"][(0, 0)] == solved.values("Labels")
     assert r.outputs["Labels"][(0, 1)] == single2.values("Labels")
     for name in OUTPUTS:
         assert sorted(r.outputs[name]) == [(0, 0), (0, 1)]
-    # one mesh per branch, options matched by Grasshopper's longest-list rule
-    r = hops.solve({"Mesh": {(0, 0): [mesh3[2]], (0, 1): [m2]}, **MOVING})
+    # or one mesh per branch, options matched by Grasshopper's longest-list rule
+    r = hops.post(hops.build_request({"Mesh": {(0, 0): [mesh3[2]], (0, 1): [m2]}, **MOVING}))
     assert r.status == 200
     assert r.outputs["Counts"][(0, 1)] == single2.values("Counts")
     assert r.outputs["Labels"][(0, 0)] == solved.values("Labels")
@@ -397,10 +409,16 @@ def test_bad_input_gets_a_json_error_naming_the_problem(hops, client, case):
 def test_one_bad_mesh_among_several_fails_only_its_branch(hops):
     V, F = grid_mesh(2)
     flat = _mesh_from([(0, 0, 0), (1, 0, 0), (2, 0, 0)], [(0, 1, 2)])
-    r = hops.solve({"Mesh": [rhino_mesh(V, F), flat], **MOVING})
+    # several meshes in one request (compute_rhino3d)
+    r = hops.post(hops.build_request({"Mesh": [rhino_mesh(V, F), flat], **MOVING}))
     assert r.status == 422
     assert len(r.outputs["Labels"][(0, 0)]) == len(F) and r.outputs["Labels"][(0, 1)] == []
     assert any("mesh 1" in e and "zero area" in e for e in r.errors)
+    # Hops: one request per mesh; the bad one answers its error, the good one its outputs
+    sol = hops.run({"Mesh": [rhino_mesh(V, F), flat], **MOVING})
+    assert [x.status for x in sol.responses] == [200, 422]
+    assert len(sol.tree("Labels")[(0,)]) == len(F) and (1,) not in sol.tree("Labels")
+    assert any("zero area" in e for e in sol.errors)
 
 
 def test_limits_on_request_size_and_face_count():
