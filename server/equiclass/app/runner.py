@@ -234,12 +234,17 @@ def build_geometry(r) -> dict:
     labels = np.asarray(r.labels, np.int64).reshape(-1)
     palette = np.asarray(rh.class_colors(len(r.classes)), np.uint8).reshape(-1, 4)[:, :3]
     bbox = (V.min(0), V.max(0)) if len(V) else None
+    t0 = time.perf_counter()
+    mesh = archive.mesh_json(V, F, archive.vertex_normals(V, F))
+    t1 = time.perf_counter()
+    panels = archive.mesh_json(P, Fp, archive.vertex_normals(P, Fp), palette[np.repeat(labels, 3)])
+    t2 = time.perf_counter()
     flat = [np.asarray(o, float) for o in layout_outlines(r.classes, bbox=bbox)]
-    return {"Mesh": archive.mesh_json(V, F, archive.vertex_normals(V, F)),
-            "Panels": archive.mesh_json(P, Fp, archive.vertex_normals(P, Fp),
-                                        palette[np.repeat(labels, 3)]),
-            "Outlines": archive.polylines_json(flat),
-            "outline_points": [o.tolist() for o in flat]}
+    outlines = archive.polylines_json(flat)
+    t3 = time.perf_counter()
+    return {"Mesh": mesh, "Panels": panels, "Outlines": outlines,
+            "outline_points": [o.tolist() for o in flat],
+            "seconds": {"Mesh": t1 - t0, "Panels": t2 - t1, "Outlines": t3 - t2}}
 
 
 def _polygon_geometry(r) -> dict:
@@ -270,6 +275,7 @@ def build_sheets(r, units: str, outlines: list, max_panels: int = HOPS_MAX_NESTE
     if mm_per_unit(units) is None:
         warnings.append(f"the document units {units!r} are not known here: the Sheets output "
                         f"uses a {default_sheet('mm')[0]:g} x {default_sheet('mm')[1]:g} sheet")
+    t0 = time.perf_counter()
     layout, more = nest_for_model(r, None, units, max_panels=max_panels)
     warnings += more
     if layout is None or not layout.n_sheets:
@@ -277,8 +283,8 @@ def build_sheets(r, units: str, outlines: list, max_panels: int = HOPS_MAX_NESTE
     V = np.asarray(r.vertices, float)
     right = [float(V[:, 0].max())] + [max(p[0] for p in o) for o in outlines]
     polys, _ = placed_sheets(layout, max(right) + sheet_gap(layout), float(V[:, 1].min()))
-    return {"Sheets": polylines_json(polys),
-            "summary": layout.summary(), "warnings": warnings}
+    return {"Sheets": polylines_json(polys), "summary": layout.summary(), "warnings": warnings,
+            "seconds": time.perf_counter() - t0}
 
 
 def _where_solves_run(out: Outcome, fn, *args):
@@ -393,10 +399,50 @@ def report_text(out: Outcome, req: Optional[SolveRequest], warnings: list,
     return "\n".join(lines)
 
 
-def answer_for(out: Outcome, req: Optional[SolveRequest], budget: Optional[float]) -> MeshAnswer:
-    """Output items for one solved mesh."""
+#: the outputs whose items depend on the result alone (built once per cached result)
+RESULT_OUTPUTS = ("Mesh", "Labels", "Outlines", "Counts", "Panels", "MaxGap")
+
+
+def _result_items(out: Outcome, seconds: dict) -> dict:
+    """The items of :data:`RESULT_OUTPUTS`, built once per cached result; ``seconds`` gets what
+    each output cost when it is built now (nothing when it came from the cache)."""
+    new_geometry = "hops_geometry" not in out.entry.extras
+    geo = _geometry_outputs(out)      # not inside build: the entry's lock is held there
+
+    def build():
+        r = out.result
+        spent = dict(geo.get("seconds", {})) if new_geometry else {}
+        t = time.perf_counter()
+        labels = [hops.encode_item("Integer", x) for x in np.asarray(r.labels).tolist()]
+        spent["Labels"] = time.perf_counter() - t
+        t = time.perf_counter()
+        counts = [hops.encode_item("Integer", int(c.count)) for c in r.classes]
+        max_gap = r.stats.get("max_gap")
+        gap = ([hops.encode_item("Number", max_gap)]
+               if max_gap is not None and math.isfinite(float(max_gap)) else [])
+        spent["Counts"] = spent["MaxGap"] = 0.5 * (time.perf_counter() - t)
+        t = time.perf_counter()
+        items = {"Mesh": [hops.encode_item("Mesh", geo["Mesh"])], "Labels": labels,
+                 "Outlines": [hops.encode_item("Curve", c) for c in geo["Outlines"]],
+                 "Counts": counts, "Panels": [hops.encode_item("Mesh", geo["Panels"])],
+                 "MaxGap": gap}
+        wrap = (time.perf_counter() - t) / 3.0
+        for k in ("Mesh", "Outlines", "Panels"):
+            spent[k] = spent.get(k, 0.0) + wrap
+        return items, spent
+    fresh = []
+    items, spent = out.entry.extra("hops_items", lambda: fresh.append(1) or build())
+    if fresh:
+        seconds.update(spent)
+    return items
+
+
+def answer_for(out: Outcome, req: Optional[SolveRequest], budget: Optional[float],
+               seconds: Optional[dict] = None) -> MeshAnswer:
+    """Output items for one solved mesh.  ``seconds`` (a dict) gets the seconds each output took
+    to build and encode in this call (outputs answered from the result's cache cost nothing)."""
+    seconds = {} if seconds is None else seconds
     r = out.result
-    geo = _geometry_outputs(out)
     warnings = list(out.warnings)
     hit = budget is not None and out.stopped_by_time
     if hit:
@@ -415,22 +461,31 @@ def answer_for(out: Outcome, req: Optional[SolveRequest], budget: Optional[float
         warnings.append(f"the tolerance ({_fmt_len(tol, req)}) is below the document's absolute "
                         f"tolerance ({_fmt_len(req.absolute_tolerance, req)}); Rhino cannot tell "
                         "such gaps apart")
-    sheets = _sheet_outputs(out, req)
+    items = dict(_result_items(out, seconds))
+    t = time.perf_counter()
+    fresh = []
+    built = _sheet_outputs(out, req)  # not inside the build below: the entry's lock is held there
+    sheets = out.entry.extra(f"hops_sheet_items:{_units_key(req)}",
+                             lambda: fresh.append(1) or _sheet_items(built))
+    if fresh:
+        seconds["Sheets"] = time.perf_counter() - t
     warnings += [w for w in sheets["warnings"] if w not in warnings]
-    counts = [int(c.count) for c in r.classes]
-    max_gap = r.stats.get("max_gap")
-    items = {
-        "Mesh": [hops.encode_item("Mesh", geo["Mesh"])],
-        "Labels": [hops.encode_item("Integer", x) for x in np.asarray(r.labels).tolist()],
-        "Outlines": [hops.encode_item("Curve", c) for c in geo["Outlines"]],
-        "Counts": [hops.encode_item("Integer", c) for c in counts],
-        "Panels": [hops.encode_item("Mesh", geo["Panels"])],
-        "MaxGap": ([hops.encode_item("Number", max_gap)]
-                   if max_gap is not None and math.isfinite(float(max_gap)) else []),
-        "Report": [hops.encode_item("Text", report_text(out, req, warnings, hit, sheets["summary"]))],
-        "Sheets": [hops.encode_item("Curve", c) for c in sheets["Sheets"]],
-    }
+    items["Sheets"] = sheets["items"]
+    t = time.perf_counter()
+    items["Report"] = [hops.encode_item("Text", report_text(out, req, warnings, hit,
+                                                            sheets["summary"]))]
+    seconds["Report"] = time.perf_counter() - t
     return MeshAnswer(items=items, warnings=warnings)
+
+
+def _units_key(req: Optional[SolveRequest]) -> str:
+    units = req.model_units if req is not None and req.model_units else "Millimeters"
+    return str(units).strip().lower()
+
+
+def _sheet_items(sheets: dict) -> dict:
+    return {"items": [hops.encode_item("Curve", c) for c in sheets["Sheets"]],
+            "summary": sheets["summary"], "warnings": sheets["warnings"]}
 
 
 # --------------------------------------------------------------------------------------------
@@ -511,8 +566,11 @@ def run_discretize(req: SolveRequest, solver: Solver, budget: float,
                                reuse=req.cache_solve)
             timings["solve"] += time.perf_counter() - t
             t = time.perf_counter()
-            ans = answer_for(out, req, budget)
+            spent: dict = {}
+            ans = answer_for(out, req, budget, spent)
             timings["encode"] += time.perf_counter() - t
+            for name, sec in spent.items():   # each output's share (Server-Timing out.<name>)
+                timings[f"out.{name}"] = timings.get(f"out.{name}", 0.0) + sec
         except (MeshError, OptionsError, HopsError) as e:
             if not many:
                 raise
