@@ -54,7 +54,13 @@ CASES = {
                   lambda: E.quad_grid(40, 40, "wavy")),
     "hex": ("hexagons on a saddle, 20 rings", lambda: E.hex_mesh(20, "saddle")),
     "mixed": ("mixed tri/quad on the wavy roof, 36x36", lambda: E.mixed_grid(36, 36, "wavy", angle=20)),
+    # 110 quads 0.05-0.089 % of the diagonal from planar: run with --tolerance 0.05 --cases
+    # freeform (converged within the deviation budget, or the diagnosis in seconds)
+    "freeform": ("freeform dome with a bump, 30x30 quads (not on curvature lines)",
+                 lambda: E.quad_grid(30, 30, "freeform")),
 }
+#: left out unless named
+EXTRA = ("freeform",)
 
 
 def _split(F):
@@ -110,7 +116,7 @@ def spawn(python: str, args: list, own_path: bool) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tolerance", type=float, default=0.01, help="percent of the diagonal")
-    ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument("--cases", default=",".join(c for c in CASES if c not in EXTRA))
     ap.add_argument("--time-limit", type=float, default=300.0)
     ap.add_argument("--triangles", action="store_true",
                     help="also run the triangle engine on the same meshes split into triangles")

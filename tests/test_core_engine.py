@@ -295,3 +295,44 @@ def test_a_result_says_its_face_model_and_keeps_it_through_json(dome_result):
         back = result_from_json(result_to_json(res))
         assert back.face_model == res.face_model
         assert back.polygons() == res.polygons()
+
+
+def test_polygons_a_looser_step_from_a_result_that_failed_its_tolerance_starts_over():
+    """The warm-start rule of the triangle engine, on planar quads."""
+    from equiclass.core import polygon_examples as E
+    V, F = E.quad_grid(6, 6, "dome", angle=25)
+    opts = dict(polygons=True, max_classes=2, merge_trials=1, time_limit=30)
+    failed = equiclass.discretize(V, F, tolerance=0.002, **opts)
+    assert not failed.converged
+    looser = equiclass.discretize(V, F, tolerance=0.3, initial=failed, **opts)
+    cold = equiclass.discretize(V, F, tolerance=0.3, **opts)
+    assert any("did not reach its tolerance" in w for w in looser.warnings), looser.warnings
+    assert looser.stats["warm_start"] is False and looser.converged
+    assert looser.stats["iterations"] == cold.stats["iterations"]
+    np.testing.assert_array_equal(looser.vertices, cold.vertices)
+    tighter = equiclass.discretize(V, F, tolerance=0.001, initial=failed, **opts)
+    assert tighter.stats["warm_start"] is True
+
+
+def test_polygons_a_layout_that_cannot_be_planar_within_the_budget_is_diagnosed_with_numbers():
+    """The freeform quad grid: 110 quads 0.05-0.089 % of the diagonal from planar, at 0.05 %: the
+    run says at once how far from planar they are and that the budget cannot planarize them."""
+    import re
+    from equiclass.core import polygon_examples as E
+    V, F = E.quad_grid(30, 30, "freeform")
+    r = equiclass.discretize(V, F, polygons=True, tolerance=0.05)
+    assert not r.converged
+    msg = [w for w in r.warnings if "cannot be made planar" in w]
+    assert msg, r.warnings
+    n, worst, budget = re.search(r"(\d+) faces are up to ([\d.]+)% of the diagonal from planar; "
+                                 r"this quad layout cannot be made planar within ([\d.]+)% "
+                                 r"deviation", msg[0]).groups()
+    assert int(n) == 110 and float(worst) == pytest.approx(0.089, abs=1e-3)
+    assert float(budget) == pytest.approx(0.1)
+    assert "re-mesh along curvature lines" in msg[0]
+    assert r.stats["iterations"] == 0            # no class search that could not succeed
+    check = np.asarray(r.stats["max_planarity_percent"])
+    assert check <= 0.0886                       # nothing made worse: the input geometry
+    # within a tolerance the faces meet, no diagnosis
+    ok = equiclass.discretize(V, F, polygons=True, tolerance=0.2, time_limit=60)
+    assert not any("cannot be made planar" in w for w in ok.warnings)

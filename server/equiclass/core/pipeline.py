@@ -26,7 +26,7 @@ from .mesh import bbox_diagonal, face_areas, face_normals, validate_mesh
 from .options import Options, parse_options, same_request
 from .polypipeline import discretize_polygons
 from .result import CanonicalClass, Result
-from .setup import model_lengths, pinned_and_boundary, previous_vertices
+from .setup import looser_than_failed, model_lengths, pinned_and_boundary, previous_vertices
 from .solve import GlobalSolver, SurfaceProjector
 
 #: vertex closeness at the start, relative to ``closeness``: loose, raised per vertex as it nears its
@@ -82,15 +82,7 @@ def _warm_state(eng: Engine, initial, warnings) -> Optional[State]:
     X = previous_vertices(initial, eng.V0, F, warnings=warnings)
     if X is None:
         return None
-    stats = getattr(initial, "stats", None) or {}
-    prev_eps = stats.get("tolerance")
-    if stats.get("converged") is False and isinstance(prev_eps, (int, float)) \
-            and eng.eps > prev_eps * (1 + 1e-9):
-        # a state that failed its tolerance is no start for a looser one: the climb from one
-        # class can reach it where that state cannot (bunny at 0.12 %: 172 classes, converged,
-        # from the start; stuck at max_classes from the 0.1 % result)
-        warnings.append("initial: the previous result did not reach its tolerance; this looser "
-                        "one is solved from the start")
+    if looser_than_failed(initial, eng.eps, warnings):
         return None
     classes = list(initial.classes)
     rep = [c for c in classes if not getattr(c, "custom", False)]

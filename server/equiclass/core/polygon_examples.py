@@ -13,6 +13,10 @@ SURFACES = {
     "saddle": lambda u, v: 0.2 * (u * u - v * v),                 # hyperbolic paraboloid
     "wavy": lambda u, v: 0.1 * np.sin(2.5 * u) * np.cos(2.0 * v) + 0.1 * u,
     "flat": lambda u, v: 0.0 * u,
+    # a shallow dome with a steep bump: doubly curved, the plan grid far from its curvature lines
+    # near the bump (on a 30 x 30 grid 110 quads 0.05-0.089 % of the diagonal from planar)
+    "freeform": lambda u, v: 0.25 * (1 - 0.5 * u * u) * (1 - 0.4 * v * v)
+    + 0.54 * np.exp(-((u - 0.3) ** 2 + (v + 0.2) ** 2) / 0.125),
 }
 
 

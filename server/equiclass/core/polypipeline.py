@@ -36,7 +36,7 @@ from .backend import polygons as P
 from .iterate import raise_if_cancelled
 from .mesh import bbox_diagonal, fan_triangles, polygon_half_edges, validate_mesh
 from .options import Options, parse_options, same_request
-from .setup import model_lengths, pinned_and_boundary, previous_vertices
+from .setup import looser_than_failed, model_lengths, pinned_and_boundary, previous_vertices
 from .polysolve import PolygonSolver, SolveTerms
 from .result import CanonicalClass, Result
 from .solve import SurfaceProjector, adaptive_pull, rotate_toward
@@ -495,6 +495,54 @@ def _iterate(run: _Run, st: _State, n_iter: int, stop_at_tol: bool = True, allow
     return best, reached
 
 
+#: the closeness of the planarity probe: weak, so that only the deviation budget holds a vertex
+PROBE_CLOSENESS = 1e-3
+
+
+def _planarity_probe(run: _Run, budget: float, iterations: int = 40, seconds: float = 1.5):
+    """Can the faces that are further from planar than the tolerance be made planar within it
+    while every vertex stays within ``budget`` of the surface?  A few global solves toward each
+    face's own planar projection (no classes: the least any panel layout needs), the closeness
+    grown where a vertex passes half the budget, as in the loop.  Returns None when they can (or
+    no face is over), else (faces over, their max defect, the max defect reached, the max
+    deviation then)."""
+    mesh, eps = run.mesh, run.eps
+    pl = _planarity(mesh, run.V0)
+    over = pl > eps
+    if not over.any():
+        return None
+    n_over, pl0 = int(over.sum()), float(pl.max())
+    m = len(mesh.F)
+    own = np.ones(m, bool)
+    X = run.V0.copy()
+    vw = np.ones(len(X))
+    t_end = time.perf_counter() + seconds
+    _, pv, _ = run.proj.closest(X, track="probe", exact=True)
+    dev = np.zeros(len(X))
+    for _ in range(iterations):
+        run.check_cancel()
+        T = np.zeros((m, P.MAX_SIDES, 3))
+        _own_panels(mesh, mesh.frames(X), own, T)
+        for k, idx in mesh.groups.items():
+            T[idx, k:] = T[idx, :1]
+        _, pc, _ = run.proj.closest(_centroids(mesh, X), track="probe centroids")
+        tb = run.proj.closest_on_boundary(X[run.boundary]) if len(run.boundary) else None
+        terms = SolveTerms(free=run.free, boundary=run.boundary, alpha=PROBE_CLOSENESS,
+                           beta=run.opts.boundary, vertex_weight=vw, face_weight=np.ones(m),
+                           anchor_weight=np.zeros(len(X)), anchor=run.V0)
+        X = run.solver.solve(X, T, terms, pv, pc, tb)
+        d2, pv, _ = run.proj.closest(X, track="probe")
+        dev = np.sqrt(np.maximum(d2, 0))
+        pl = _planarity(mesh, X)
+        if pl.max() <= eps and dev.max() <= budget:
+            return None
+        ov = dev / (0.5 * budget)
+        vw = np.minimum(np.maximum(vw, np.where(ov > 1, ov ** 2 / PROBE_CLOSENESS, 0)), 1e6)
+        if time.perf_counter() > t_end:
+            break
+    return n_over, pl0, float(pl.max()), float(dev.max())
+
+
 def _restarts(run: _Run, start: _State, best: _State, n: int) -> _State:
     """As the triangle engine: re-run from the start with a more patient schedule, capped at one
     class fewer than the best so far and at 1.5x the iterations the first run needed; keep it only
@@ -657,7 +705,7 @@ def _warm_state(run: _Run, initial, warnings: list) -> Optional[_State]:
     mesh = run.mesh
     X = previous_vertices(initial, run.V0, mesh.F, sides=mesh.sides, what="polygon mesh",
                           warnings=warnings)
-    if X is None:
+    if X is None or looser_than_failed(initial, run.eps, warnings):
         return None
     rep = [c for c in initial.classes if not getattr(c, "custom", False)]
     if not rep or len(rep) > run.opts.max_classes:
@@ -726,7 +774,20 @@ def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None,
                face_weight=np.ones(m))
 
     warm = _warm_state(run, initial, warnings) if initial is not None else None
-    baseline = None if warm is not None else \
+    # faces further from planar than the tolerance: first whether they can be made planar at all
+    # within the deviation budget (else the class search cannot succeed; say so in seconds)
+    budget = dev_limit if dev_limit is not None else 2.0 * eps
+    probe = _planarity_probe(run, budget) if warm is None else None
+    if probe is not None:
+        pct = 100.0 / diag
+        n_over, pl0, pl1, dev1 = probe
+        layout = "quad" if set(mesh.groups) == {4} else "polygon"
+        warnings.append(
+            f"{n_over} faces are up to {pl0 * pct:.2g}% of the diagonal from planar; this "
+            f"{layout} layout cannot be made planar within {budget * pct:.2g}% deviation "
+            f"(planarizing alone, without classes, reached {pl1 * pct:.2g}% at {dev1 * pct:.2g}% "
+            "deviation): raise the tolerance or max_deviation, or re-mesh along curvature lines")
+    baseline = None if warm is not None or probe is not None else \
         clustering_only(V0, mesh, eps, opts.oriented, max_classes=opts.max_classes,
                         deadline=t0 + min(0.25 * opts.time_limit, 30.0), max_work=2e6,
                         check=run.check_cancel)
@@ -753,7 +814,8 @@ def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None,
                 st, reached = _iterate(run, st, opts.max_iterations, max_classes=opts.max_classes)
             if reached and opts.merge:
                 st = _merge_pass(run, st, max_failures=1)
-    elif not reached and (baseline is None or _n_classes(baseline[0]) > len(mesh.groups)):
+    elif not reached and probe is None and (baseline is None
+                                             or _n_classes(baseline[0]) > len(mesh.groups)):
         st, reached = _iterate(run, st, opts.max_iterations, max_classes=max_classes)
     if warm is None and reached and opts.restarts and _n_classes(st.B) > len(mesh.groups):
         st = _restarts(run, start, st, opts.restarts)

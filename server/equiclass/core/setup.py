@@ -82,3 +82,18 @@ def previous_vertices(initial, V0: np.ndarray, F: np.ndarray, sides=None,
                             "vertices or faces); solved from the start")
         return None
     return X
+
+
+def looser_than_failed(initial, eps: float, warnings: list) -> bool:
+    """True (with a warning) when ``initial`` failed its tolerance and this run's ``eps`` is
+    looser: a state that failed its tolerance is no start for a looser one, the climb from one
+    class can reach it where that state cannot (bunny at 0.12 %: 172 classes, converged, from the
+    start; stuck at max_classes from the 0.1 % result).  The same rule for both face models."""
+    stats = getattr(initial, "stats", None) or {}
+    prev_eps = stats.get("tolerance")
+    if stats.get("converged") is False and isinstance(prev_eps, (int, float)) \
+            and eps > prev_eps * (1 + 1e-9):
+        warnings.append("initial: the previous result did not reach its tolerance; this looser "
+                        "one is solved from the start")
+        return True
+    return False
