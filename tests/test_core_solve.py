@@ -83,3 +83,26 @@ def test_new_weights_refactor_on_the_same_pattern():
     ldl = G._lu
     G.solve(V.copy(), T, terms, V, V[F].mean(1), None)   # same weights: no refactorization
     assert G.factorizations == 3 and G._lu is ldl
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(3, 10))
+def test_one_solver_for_both_face_models(seed, n):
+    """Triangles given as padded polygons (sides 3) solve to the same positions as triangles: the
+    polygon half-edges, target edges and vertex means are the triangle ones."""
+    rng = np.random.default_rng(seed)
+    V, F = examples.wavy_sheet(n)
+    nv, m = len(V), len(F)
+    free = np.ones(nv, bool)
+    free[rng.choice(nv, 2, replace=False)] = False
+    terms = S.SolveTerms(free=free, boundary=np.flatnonzero(free)[:3], alpha=0.3, beta=10.0,
+                         vertex_weight=rng.uniform(1, 4, nv), face_weight=rng.uniform(0.5, 8, m),
+                         anchor_weight=rng.uniform(0, 1, nv), anchor=V)
+    targets = V[F] + 0.01 * rng.normal(size=(m, 3, 3))
+    tv, tc, tb = V + 0.01, V[F].mean(1), V[terms.boundary]
+    Xt = S.GlobalSolver(nv, F, np.ones(m)).solve(V.copy(), targets, terms, tv, tc, tb)
+    Fp = np.c_[F, -np.ones((m, 5), np.int64)]
+    Tp = np.concatenate([targets, np.repeat(targets[:, :1], 5, axis=1)], axis=1)
+    Xp = S.GlobalSolver(nv, Fp, np.ones(m), sides=np.full(m, 3)).solve(V.copy(), Tp, terms, tv,
+                                                                       tc, tb)
+    np.testing.assert_allclose(Xp, Xt, rtol=0, atol=1e-12 * np.abs(V).max())

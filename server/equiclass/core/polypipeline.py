@@ -10,8 +10,8 @@ iteration:
      (polygons.nearest_class, exact pruned search);
   2. place every canonical polygon on its face by the best rigid motion, rotate it toward the
      original normal (section 3.2, with the adaptive pull of the triangle engine);
-  3. one global solve (polysolve.PolygonSolver): edge vectors of every face to its placed planar
-     polygon, closeness, boundary;
+  3. one global solve (solve.GlobalSolver on polygon half-edges): edge vectors of every face to
+     its placed planar polygon, closeness, boundary;
   4. measure the max panel gap (which contains each face's non-planarity) and the deviation; stop at
      the tolerance, add classes at the worst faces when progress stalls.
 The restart re-runs the loop from the start with minimax face weights (faces near or over the
@@ -37,9 +37,8 @@ from .iterate import raise_if_cancelled
 from .mesh import bbox_diagonal, fan_triangles, polygon_half_edges, validate_mesh
 from .options import Options, parse_options, same_request
 from .setup import looser_than_failed, model_lengths, pinned_and_boundary, previous_vertices
-from .polysolve import PolygonSolver, SolveTerms
 from .result import CanonicalClass, Result
-from .solve import SurfaceProjector, adaptive_pull, rotate_toward
+from .solve import GlobalSolver, SolveTerms, SurfaceProjector, adaptive_pull, rotate_toward
 
 
 # ---------------------------------------------------------------- faces grouped by sides
@@ -340,7 +339,7 @@ class _Run:
     dev_limit: Optional[float]
     dev_target: np.ndarray
     proj: SurfaceProjector
-    solver: PolygonSolver
+    solver: GlobalSolver
     free: np.ndarray
     boundary: np.ndarray
     t0: float
@@ -768,7 +767,7 @@ def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None,
     for k, idx in mesh.groups.items():
         areas[idx] = P.polygon_areas(V0[F[idx, :k]])
     run = _Run(V0=V0, mesh=mesh, opts=opts, eps=eps, dev_limit=dev_limit, dev_target=dev_target,
-               proj=proj, solver=PolygonSolver(n, F, sides, areas), free=~pinned, boundary=boundary,
+               proj=proj, solver=GlobalSolver(n, F, areas, sides=sides), free=~pinned, boundary=boundary,
                t0=t0, deadline=t0 + opts.time_limit, progress=progress, cancel=cancel,
                vertex_weight=np.ones(n), anchor_weight=np.zeros(n), n0=_normals(mesh, V0),
                face_weight=np.ones(m))

@@ -14,6 +14,10 @@ E_v  the same at every vertex (ours): holding only centroids lets faces tilt abo
 E_b  boundary vertices to their closest point on the ORIGINAL boundary polylines (the paper's term).
 Pinned vertices (boundary corners, user ``fixed``) are eliminated from the system.
 
+The same solver serves planar polygon faces (3..8 sides, ``GlobalSolver(..., sides=)``): E_g on
+every polygon edge (all n edge vectors of a face fix it up to a translation, so matching them to a
+planar target pulls the face planar) and E_c at each polygon's vertex mean.
+
 All weights are dimensionless and multiply length^2 terms, so the result does not depend on the
 model's units or size.  Per-vertex weights ``vertex_weight`` let the caller raise the closeness of
 vertices that drift too far (``max_deviation``).
@@ -29,7 +33,8 @@ import scipy.sparse.linalg as spla
 
 from . import kernels as K
 from .congruence import place, to_3d
-from .mesh import boundary_loops, face_normals, faces_across_edges, vertex_faces
+from .mesh import (boundary_loops, face_normals, faces_across_edges, polygon_half_edges,
+                   vertex_faces)
 
 try:  # LDL^T with numeric updates (qdldl wheels for Windows, macOS and Linux)
     import qdldl as _qdldl
@@ -187,12 +192,27 @@ class GlobalSolver:
     right-hand side" of the engineering notes).
     """
 
-    def __init__(self, n_vertices: int, faces: np.ndarray, original_areas: np.ndarray):
+    def __init__(self, n_vertices: int, faces: np.ndarray, original_areas: np.ndarray,
+                 sides: Optional[np.ndarray] = None):
+        """faces (m, 3) triangles, or with ``sides`` (m,) polygons (m, 8) padded with -1."""
         faces = np.asarray(faces, np.int64)
         m = len(faces)
-        he = np.stack([faces.reshape(-1), np.roll(faces, -1, axis=1).reshape(-1)], 1)
-        self._setup(n_vertices, faces, np.full(m, 3, np.int64), he,
-                    np.repeat(np.arange(m), 3), original_areas)
+        #: the corner each half-edge starts from (polygons: to pick the target edge
+        #: T_{i+1} - T_i; None for triangles, whose target edges are one roll)
+        self.corner = None
+        if sides is None:
+            he = np.stack([faces.reshape(-1), np.roll(faces, -1, axis=1).reshape(-1)], 1)
+            self._setup(n_vertices, faces, np.full(m, 3, np.int64), he,
+                        np.repeat(np.arange(m), 3), original_areas)
+            return
+        sides = np.asarray(sides, np.int64)
+        he, hf = polygon_half_edges(faces, sides)
+        self._setup(n_vertices, faces, sides, np.asarray(he, np.int64), np.asarray(hf, np.int64),
+                    original_areas)
+        k = faces.shape[1]
+        valid = np.arange(k)[None, :] < sides[:, None]
+        self.corner = np.broadcast_to(np.arange(k), faces.shape)[valid]
+        self.next_corner = (self.corner + 1) % sides[self.hf]
 
     def _setup(self, n_vertices: int, faces: np.ndarray, sides: np.ndarray, he: np.ndarray,
                hf: np.ndarray, original_areas: np.ndarray) -> None:
@@ -333,14 +353,17 @@ class GlobalSolver:
 
         X        : (n, 3) current positions (pinned vertices keep theirs)
         targets  : (m, 3, 3) placed (and normal-pulled) canonical triangles, vertex l on corner l
+                   (polygons: (m, 8, 3) placed planar polygons, padding unused)
         target_v : (n, 3) closest points of the vertices on the original surface
         target_c : (m, 3) closest points of the face centroids on the original surface
         target_b : (b, 3) closest points of ``terms.boundary`` on the original boundary
         Returns new X (n, 3).
         """
         self._factor(terms)
-        m = len(self.faces)
-        t_edges = (np.roll(targets, -1, axis=1) - targets).reshape(3 * m, 3)
+        if self.corner is None:
+            t_edges = (np.roll(targets, -1, axis=1) - targets).reshape(-1, 3)
+        else:
+            t_edges = targets[self.hf, self.next_corner] - targets[self.hf, self.corner]
         rhs = self.G.T @ (self._wf[:, None] * t_edges)
         rhs += self._wv[:, None] * target_v
         if terms.anchor is not None:
