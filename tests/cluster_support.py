@@ -1,8 +1,10 @@
-"""A real Dask cluster for the tests: ``dask scheduler`` and ``dask worker`` subprocesses on free
-127.0.0.1 ports, always stopped (every wait bounded)."""
+"""A real Dask cluster for the tests: ``dask scheduler`` and ``dask worker`` subprocesses on ports
+the OS gives them (port 0; the scheduler writes its address to a scheduler file, the workers are
+found by name), always stopped (every wait bounded)."""
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
 import socket
@@ -13,11 +15,19 @@ from pathlib import Path
 
 import pytest
 
+from conftest import stop_process
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+
+def unused_address() -> str:
+    """A 127.0.0.1 address where nothing listens: a port the OS gave a socket that stays bound
+    (never listening) until the test session ends, so nothing else gets it meanwhile."""
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    _HELD.append(s)
+    return f"127.0.0.1:{s.getsockname()[1]}"
+
+
+_HELD: list = []
 
 
 def dask_command() -> list:
@@ -46,13 +56,19 @@ class Cluster:
 
 
 def _stop(proc) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+    stop_process(proc, timeout=5)
+
+
+def _warm_up():
+    """A function sent to the workers by value (they cannot import this module): import the engine
+    and solve 4 faces."""
+    def warm_up() -> None:
+        import numpy as np
+        import equiclass
+        V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.5, 0.5, 0.2]], float)
+        F = np.array([[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])
+        equiclass.discretize(V, F, tolerance=1.0)
+    return warm_up
 
 
 @contextlib.contextmanager
@@ -67,34 +83,31 @@ def dask_cluster(tmp: Path, n_workers: int = 2, *, nanny: bool = False, preload=
     distributed = pytest.importorskip("distributed")
     logs = tmp / "dask-logs"
     logs.mkdir(parents=True, exist_ok=True)
-    port = free_port()
-    address = f"tcp://127.0.0.1:{port}"
     procs = []
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1",
                PYTHONUNBUFFERED="1")
+    info = tmp / "scheduler.json"
     try:
         sched = subprocess.Popen(
-            dask_command() + ["scheduler", "--host", "127.0.0.1", "--port", str(port),
-                              "--no-dashboard", "--no-show"],
+            dask_command() + ["scheduler", "--host", "127.0.0.1", "--port", "0",
+                              "--scheduler-file", str(info), "--no-dashboard", "--no-show"],
             env=dict(env, **(scheduler_env or {})), stdin=subprocess.DEVNULL,
             stdout=open(logs / "scheduler.log", "wb"), stderr=subprocess.STDOUT)
         procs.append(sched)
         deadline = time.monotonic() + timeout
-        while True:  # the scheduler accepts connections
+        address = None
+        while address is None:  # the scheduler has written where it listens
             try:
-                socket.create_connection(("127.0.0.1", port), timeout=1).close()
-                break
-            except OSError:
+                address = json.loads(info.read_text())["address"]
+            except (OSError, ValueError, KeyError):
                 if sched.poll() is not None or time.monotonic() > deadline:
                     raise RuntimeError("the dask scheduler did not start:\n" +
                                        (logs / "scheduler.log").read_text(errors="replace"))
                 time.sleep(0.1)
-        workers = []
+        started = []
         for i in range(n_workers):
-            wport = free_port()
             cmd = dask_command() + ["worker", address, "--nthreads", "1", "--host", "127.0.0.1",
-                                    "--worker-port", str(wport), "--no-dashboard",
-                                    "--name", f"w{i}", "--death-timeout", "60"]
+                                    "--no-dashboard", "--name", f"w{i}", "--death-timeout", "60"]
             cmd += ["--nanny"] if nanny else ["--no-nanny"]
             if preload:
                 cmd += ["--preload", str(preload)]
@@ -102,9 +115,14 @@ def dask_cluster(tmp: Path, n_workers: int = 2, *, nanny: bool = False, preload=
                                  stdout=open(logs / f"worker{i}.log", "wb"),
                                  stderr=subprocess.STDOUT)
             procs.append(w)
-            workers.append((w, f"tcp://127.0.0.1:{wport}"))
+            started.append(w)
         with distributed.Client(address, timeout=timeout) as c:
             c.wait_for_workers(n_workers, timeout=timeout)
+            # every worker imports the engine and loads its kernels now, so that a test's first
+            # file is not the one paying for it (it has a per-file time limit)
+            c.run(_warm_up())
+            by_name = {w["name"]: a for a, w in c.scheduler_info(n_workers=-1)["workers"].items()}
+        workers = [(w, by_name[f"w{i}"]) for i, w in enumerate(started)]
         yield Cluster(address, sched, workers, logs)
     finally:
         for p in reversed(procs):

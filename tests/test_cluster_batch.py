@@ -14,7 +14,7 @@ import rhino3dm
 
 pytest.importorskip("distributed")
 
-from cluster_support import dask_cluster, free_port  # noqa: E402
+from cluster_support import dask_cluster, unused_address  # noqa: E402
 from test_batch import FAST, FAST_OPTS, checksums, read_csv, sheet, write_3dm  # noqa: E402
 
 from equiclass import cluster  # noqa: E402
@@ -117,7 +117,7 @@ def test_unusable_scheduler_addresses_are_bad_input(tmp_path, capsys):
     t0 = time.monotonic()
     with pytest.raises(BatchError, match="cannot reach the Dask scheduler"):
         run_batch([str(tmp_path / "a.obj")], tmp_path / "o", FAST_OPTS,
-                  scheduler=f"tcp://127.0.0.1:{free_port()}", cluster_options={"timeout": 2})
+                  scheduler=f"tcp://{unused_address()}", cluster_options={"timeout": 2})
     assert time.monotonic() - t0 < 30
     assert not (tmp_path / "o").exists()  # nothing was started
 
@@ -133,13 +133,22 @@ def test_killing_a_worker_mid_file_loses_nothing(tmp_path):
     _slow_files(d, 3)
     write_mesh(d / "a_quick.obj", *sheet(2, amp=0.0)[:2])  # congruent already: done at once
     out = tmp_path / "out"
-    with dask_cluster(tmp_path, 2) as c:
+    from distributed import Client
+    with dask_cluster(tmp_path, 2) as c, Client(c.address, timeout=30) as watcher:
         killed = []
 
+        def executing(worker) -> int:
+            return watcher.run(lambda dask_worker: len(dask_worker.state.executing),
+                               workers=[worker])[worker]
+
         def kill_the_other_worker(row):
-            # the quick file is first and done at once: the other worker has just started s0
-            if not killed:
+            # the quick file is done at once; the other worker is killed once it runs a slow file
+            if not killed and row.get("workers"):
                 victim = next(w for _, w in c.workers if w != row["workers"][-1])
+                deadline = time.monotonic() + 60
+                while not executing(victim):
+                    assert time.monotonic() < deadline, "the other worker never started a file"
+                    time.sleep(0.02)
                 c.kill_worker(victim)
                 killed.append(victim)
         rows = run_batch([str(d)], out, SLOW_OPTS, scheduler=c.address, progress=False,

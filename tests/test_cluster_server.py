@@ -3,6 +3,7 @@
 progress and cancel."""
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -13,7 +14,8 @@ import pytest
 
 pytest.importorskip("distributed")
 
-from cluster_support import dask_cluster, free_port  # noqa: E402
+from cluster_support import dask_cluster  # noqa: E402
+from conftest import stop_process  # noqa: E402
 from hops_emulator import HopsEmulator, grid_mesh, http_transport, rhino_mesh  # noqa: E402
 
 pytestmark = pytest.mark.skipif(os.name != "posix", reason="starts and kills dask processes")
@@ -48,14 +50,19 @@ def _wait(cond, timeout, what):
 def served(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("serve-dask")
     with dask_cluster(tmp, 2) as c:
-        port = free_port()
         log = open(tmp / "serve.log", "wb")
-        proc = subprocess.Popen([sys.executable, "-m", "equiclass", "serve", "--port", str(port),
+        proc = subprocess.Popen([sys.executable, "-m", "equiclass", "serve", "--port", "0",
                                  "--scheduler", c.address], stdout=log, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, env=dict(os.environ,
                                                                    PYTHONUNBUFFERED="1"))
-        url = f"http://127.0.0.1:{port}"
         try:
+            def banner():     # the port the OS gave the server, from its banner
+                assert proc.poll() is None, (tmp / "serve.log").read_text()
+                m = re.search(r"http://127\.0\.0\.1:(\d+)/discretize",
+                              (tmp / "serve.log").read_text(errors="replace"))
+                return m and f"http://127.0.0.1:{m.group(1)}"
+            url = _wait(banner, 60, "the server's banner")
+
             def up():
                 assert proc.poll() is None, (tmp / "serve.log").read_text()
                 try:
@@ -65,12 +72,7 @@ def served(tmp_path_factory):
             health = _wait(up, 60, "the server")
             yield url, c, health
         finally:
-            proc.terminate()
-            try:
-                proc.wait(15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(10)
+            stop_process(proc, timeout=15)
             log.close()
 
 

@@ -411,8 +411,9 @@ def test_same_input_same_result_bit_identical():
 # caps, progress and cancellation
 
 def test_time_limit_respected_and_reported():
-    # 3200 faces, all different: one class per face is out of reach in a second
-    V, F = examples.wavy_sheet(40)
+    # 288 faces, all different, at a tolerance one class per face reaches only after hundreds of
+    # iterations: out of reach in a second (and the brute-force check of the answer stays short)
+    V, F = examples.wavy_sheet(12)
     t0 = time.perf_counter()
     r = equiclass.discretize(V, F, tolerance=1e-5, time_limit=1.0, max_classes=5000)
     took = time.perf_counter() - t0
