@@ -15,6 +15,8 @@ from typing import List, Optional
 import numpy as np
 
 from .labels import PanelLabel, class_tag, label_widths, panel_labels
+from .layout import is_polygonal
+from .polygons import polygon_cutlist_csv, polygon_cutlist_json, polygon_labels
 
 
 def corner_angles(edges) -> List[float]:
@@ -69,7 +71,16 @@ def check_counts(result, rows: List[dict]) -> List[str]:
     return out
 
 
+def labels_of(result) -> list:
+    """The panel labels of either face model: :func:`panel_labels` or, for polygon panels,
+    :func:`equiclass.fab.polygons.polygon_labels`."""
+    return polygon_labels(result) if is_polygonal(result) else panel_labels(result)
+
+
 def cutlist_json(result, units: str = "mm", labels: Optional[List[PanelLabel]] = None) -> dict:
+    """The cut list of either face model: classes, panels, totals and warnings."""
+    if is_polygonal(result):
+        return polygon_cutlist_json(result, units, labels)
     if labels is None:
         labels = panel_labels(result)
     rows = cut_list(result, labels)
@@ -91,7 +102,10 @@ CSV_COLUMNS = ["id", "tag", "edge_ab", "edge_bc", "edge_ca", "angle_a", "angle_b
 
 def cutlist_csv(rows: List[dict], units: str = "mm") -> str:
     """CSV text: a header (lengths in ``units``, angles in degrees), one line per class; face ids are
-    separated by spaces."""
+    separated by spaces.  Rows of polygon classes (with ``sides``) get the polygon columns (n edges and
+    n angles, space separated: :func:`equiclass.fab.polygons.polygon_cutlist_csv`)."""
+    if rows and "sides" in rows[0]:
+        return polygon_cutlist_csv(rows, units)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     head = list(CSV_COLUMNS)

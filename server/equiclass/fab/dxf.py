@@ -6,7 +6,7 @@ from __future__ import annotations
 import io
 
 from .labels import text_layout
-from .nesting import Layout
+from .layout import Layout
 
 # $INSUNITS codes (AutoCAD)
 INSUNITS = {"unitless": 0, "in": 1, "ft": 2, "mi": 3, "mm": 4, "cm": 5, "m": 6, "km": 7, "um": 13,
@@ -25,7 +25,7 @@ def units_code(units: str) -> int:
 
 def sheet_dxf(layout: Layout, index: int):
     """The ezdxf document of sheet ``index``."""
-    import ezdxf
+    import ezdxf                                  # heavy: loaded when a sheet is drawn, not with fab
     from ezdxf.enums import TextEntityAlignment
 
     doc = ezdxf.new("R2010", setup=False)

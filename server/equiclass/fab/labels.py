@@ -100,7 +100,6 @@ def text_layout(outline2d: np.ndarray, text: str) -> dict:
     from the incenter, clear of the label whatever the angle at A."""
     o = np.asarray(outline2d, float)
     if len(o) != 3:  # a polygon panel (polygons=True)
-        from .polygons import label_spot
         c, h, mark, mh = label_spot(o, text)
         return {"center": c, "height": h, "mark": mark, "mark_height": mh}
     r = inradius(o)
@@ -108,6 +107,24 @@ def text_layout(outline2d: np.ndarray, text: str) -> dict:
     height = min(0.4 * r, r / (0.62 * n))
     return {"center": incenter(o), "height": height, "mark": mark_point(o, 0, MARK_DEPTH),
             "mark_height": 0.25 * r}
+
+
+def label_spot(o: np.ndarray, text: str):
+    """Centre, text height, mark point and mark height inside a part outline (n, 2): the label at the
+    vertex mean, sized by the shortest distance from there to an edge."""
+    o = np.asarray(o, float)
+    c = o.mean(0)
+    n = len(o)
+    r = min(_pt_seg(c, o[i], o[(i + 1) % n]) for i in range(n))
+    height = min(0.4 * r, r / (0.62 * max(len(text), 1)))
+    mark = o[0] + 0.3 * (c - o[0])
+    return c, height, mark, 0.25 * r
+
+
+def _pt_seg(x, a, b):
+    ab = b - a
+    t = np.clip(np.dot(x - a, ab) / max(np.dot(ab, ab), 1e-300), 0, 1)
+    return float(np.linalg.norm(x - (a + t * ab)))
 
 
 _PERMS = np.array(_EVEN + _ODD)              # rows: panel vertex of corners A, B, C; first 3 even

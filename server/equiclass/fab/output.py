@@ -10,16 +10,16 @@ import json
 from pathlib import Path
 from typing import Dict, Optional
 
-from .cutlist import cutlist_csv, cutlist_json
+from ..io.meshfile import write_text
+from .cutlist import cutlist_csv, cutlist_json, labels_of
 from .dxf import sheet_dxf_text, units_code
-from .labels import panel_labels
-from .nesting import DEFAULT_SHEET, Layout, nest
+from .layout import DEFAULT_SHEET, Layout
+from .nesting import nest
 from .svg import sheet_svg
 
 
 def _atomic_write(path: Path, text: str) -> None:
     """Into a folder made on demand, by the io layer's one atomic text writer."""
-    from ..io.meshfile import write_text
     path.parent.mkdir(parents=True, exist_ok=True)
     write_text(path, text)
 
@@ -27,14 +27,10 @@ def _atomic_write(path: Path, text: str) -> None:
 def fabrication_files(result, sheet=DEFAULT_SHEET, kerf: float = 0.0, margin: float = 0.0,
                       spacing: float = 0.0, units: str = "mm", one_sided: bool = True,
                       layout: Optional[Layout] = None, method: str = "best"):
-    """(files: {relative path: text}, layout, report) without touching the disk."""
+    """(files: {relative path: text}, layout, report) without touching the disk, for either face model
+    (strip nesting for triangles, box nesting for polygon panels: :func:`~equiclass.fab.nesting.nest`)."""
     units_code(units)   # unknown units -> ValueError before any work
-    if getattr(result, "sides", None) is not None:   # planar polygon panels
-        from .polygons import polygon_fabrication_files
-        return polygon_fabrication_files(result, sheet=sheet, kerf=kerf, margin=margin,
-                                         spacing=spacing, units=units, one_sided=one_sided,
-                                         layout=layout)
-    labels = panel_labels(result)
+    labels = labels_of(result)
     cl = cutlist_json(result, units, labels)
     if layout is None:
         layout = nest(result, sheet=sheet, kerf=kerf, margin=margin, spacing=spacing, units=units,

@@ -1,5 +1,6 @@
-"""Fabrication of planar polygon panels (``polygons=True`` results): labels, cut list (n edges, n
-angles per class), nesting without overlap, DXF and SVG sheets.
+"""Fabrication of planar polygon panels (``polygons=True`` results): labels, cut list rows (n edges, n
+angles per class) and nesting without overlap.  The files (cut list, DXF and SVG sheets) are written by
+the writers both face models share (:mod:`equiclass.fab.output`).
 
 Corners of a class are named after its canonical outline: A = outline[0], B = outline[1], ...; edge i
 runs from corner i to corner i + 1 (the class's ``edge_lengths``).  Every face's label says which of
@@ -19,24 +20,19 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
+import rectpack
 
-from ..core.result import _plain
-from .nesting import DEFAULT_SHEET, Layout, NestingError, PlacedPart, SheetLayout, parse_sheet
+from .labels import label_spot  # noqa: F401  (where a polygon part's label goes, for the writers)
+from .layout import (DEFAULT_SHEET, Layout, NestingError, PlacedPart, SheetLayout, is_polygonal,
+                     parse_sheet)
 
 __all__ = ["PolygonLabel", "polygon_labels", "polygon_cut_list", "polygon_cutlist_json",
-           "polygon_cutlist_csv", "nest_polygons", "polygon_sheet_dxf_text", "polygon_sheet_svg",
-           "polygon_fabrication_files", "is_polygonal"]
-
-
-def is_polygonal(result) -> bool:
-    return getattr(result, "sides", None) is not None
+           "polygon_cutlist_csv", "nest_polygons", "parts_overlap", "is_polygonal", "label_spot"]
 
 
 def _area(o: np.ndarray) -> float:
@@ -230,7 +226,6 @@ def nest_polygons(result, sheet=DEFAULT_SHEET, kerf: float = 0.0, margin: float 
     ``one_sided``: a mirrored panel is cut as the mirror image of its class outline.
     Raises NestingError for a bad sheet or a panel that does not fit.  (``method`` is accepted for
     the triangle nesting's signature; polygon parts have one packer.)"""
-    import rectpack
     W, H = parse_sheet(sheet)
     for nm, v in (("kerf", kerf), ("margin", margin), ("spacing", spacing)):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -382,112 +377,3 @@ def _polys_close(A, B, d) -> bool:
             if seg_dist(A[i], A[(i + 1) % len(A)], B[j], B[(j + 1) % len(B)]) < d - 1e-9:
                 return True
     return False
-
-
-# ------------------------------------------------------------------------------------- DXF and SVG
-
-def label_spot(o: np.ndarray, text: str):
-    """Centre, text height, mark point and mark height inside a part outline (n, 2): the label at the
-    vertex mean, sized by the shortest distance from there to an edge."""
-    o = np.asarray(o, float)
-    c = o.mean(0)
-    n = len(o)
-    r = min(_pt_seg(c, o[i], o[(i + 1) % n]) for i in range(n))
-    height = min(0.4 * r, r / (0.62 * max(len(text), 1)))
-    mark = o[0] + 0.3 * (c - o[0])
-    return c, height, mark, 0.25 * r
-
-
-def _pt_seg(x, a, b):
-    ab = b - a
-    t = np.clip(np.dot(x - a, ab) / max(np.dot(ab, ab), 1e-300), 0, 1)
-    return float(np.linalg.norm(x - (a + t * ab)))
-
-
-def polygon_sheet_dxf_text(layout: Layout, index: int) -> str:
-    """One DXF sheet: layers CUT (closed outline per part), TEXT (label and the mark "A"), SHEET."""
-    import ezdxf
-    from ezdxf.enums import TextEntityAlignment
-
-    from .dxf import LAYERS, METRIC, units_code
-    doc = ezdxf.new("R2010", setup=False)
-    doc.header["$INSUNITS"] = units_code(layout.units)
-    doc.header["$MEASUREMENT"] = 1 if layout.units in METRIC else 0
-    doc.header["$LUNITS"] = 2
-    for name, colour in LAYERS.items():
-        doc.layers.add(name, color=colour)
-    msp = doc.modelspace()
-    s = layout.sheets[index]
-    msp.add_lwpolyline([(0, 0), (s.width, 0), (s.width, s.height), (0, s.height)], close=True,
-                       dxfattribs={"layer": "SHEET"})
-    for i in s.parts:
-        p = layout.parts[i]
-        msp.add_lwpolyline([tuple(map(float, v)) for v in p.outline], close=True,
-                           dxfattribs={"layer": "CUT"})
-        c, h, mark, mh = label_spot(p.outline, p.label)
-        if h > 0:
-            msp.add_text(p.label, height=h, dxfattribs={"layer": "TEXT"}).set_placement(
-                tuple(map(float, c)), align=TextEntityAlignment.MIDDLE_CENTER)
-            msp.add_text("A", height=mh, dxfattribs={"layer": "TEXT"}).set_placement(
-                tuple(map(float, mark)), align=TextEntityAlignment.MIDDLE_CENTER)
-    buf = io.StringIO()
-    doc.write(buf)
-    return buf.getvalue()
-
-
-def polygon_sheet_svg(layout: Layout, index: int, max_px: int = 1000) -> str:
-    from xml.sax.saxutils import escape
-
-    from .svg import class_colour
-    s = layout.sheets[index]
-    W, H = s.width, s.height
-    scale = max_px / max(W, H)
-    line = max(W, H) / 1500.0
-
-    def pt(x, y):
-        return f"{x:.4f},{H - y:.4f}"
-    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{W * scale:.0f}" height="{H * scale:.0f}" '
-           f'viewBox="0 0 {W:.6g} {H:.6g}">',
-           f'<title>{escape(s.name)}: {len(s.parts)} parts, yield {100 * s.yield_:.1f}% '
-           f'({escape(layout.units)})</title>',
-           f'<rect x="0" y="0" width="{W:.6g}" height="{H:.6g}" fill="#f4f4f0" stroke="#555" '
-           f'stroke-width="{2 * line:.4g}"/>']
-    for i in s.parts:
-        p = layout.parts[i]
-        pts = " ".join(pt(x, y) for x, y in p.outline)
-        out.append(f'<polygon points="{pts}" fill="{class_colour(p.class_id, p.mirrored)}" stroke="#c00" '
-                   f'stroke-width="{line:.4g}"><title>{escape(p.label)} (face {p.face}'
-                   f'{", mirrored" if p.mirrored else ""})</title></polygon>')
-        c, h, mark, mh = label_spot(p.outline, p.label)
-        out.append(f'<text x="{c[0]:.4f}" y="{H - c[1]:.4f}" font-size="{h:.4g}" font-family="sans-serif" '
-                   f'text-anchor="middle" dominant-baseline="middle">{escape(p.label)}</text>')
-        out.append(f'<text x="{mark[0]:.4f}" y="{H - mark[1]:.4f}" font-size="{mh:.4g}" '
-                   f'font-family="sans-serif" font-weight="bold" fill="#00c" text-anchor="middle" '
-                   f'dominant-baseline="middle">A</text>')
-    out.append("</svg>")
-    return "\n".join(out) + "\n"
-
-
-def polygon_fabrication_files(result, sheet=DEFAULT_SHEET, kerf: float = 0.0, margin: float = 0.0,
-                              spacing: float = 0.0, units: str = "mm", one_sided: bool = True,
-                              layout: Optional[Layout] = None):
-    """(files {relative path: text}, layout, report) for a polygon result, as
-    :func:`equiclass.fab.fabrication_files` for triangles."""
-    from .dxf import units_code
-    units_code(units)
-    labels = polygon_labels(result)
-    cl = polygon_cutlist_json(result, units, labels)
-    if layout is None:
-        layout = nest_polygons(result, sheet=sheet, kerf=kerf, margin=margin, spacing=spacing,
-                               units=units, one_sided=one_sided, labels=labels)
-    files: Dict[str, str] = {"cutlist.csv": polygon_cutlist_csv(cl["classes"], units),
-                             "cutlist.json": json.dumps(cl, indent=1) + "\n"}
-    for s in layout.sheets:
-        files[f"sheets/{s.name}.dxf"] = polygon_sheet_dxf_text(layout, s.index)
-        files[f"sheets/{s.name}.svg"] = polygon_sheet_svg(layout, s.index)
-    nesting = layout.to_json()
-    files["nesting.json"] = json.dumps(nesting, indent=1) + "\n"
-    report = {k: v for k, v in nesting.items() if k != "layout"}
-    report["files"] = sorted(files)
-    report["warnings"] = list(cl["warnings"])
-    return files, layout, report

@@ -5,7 +5,7 @@ import colorsys
 from xml.sax.saxutils import escape
 
 from .labels import text_layout
-from .nesting import Layout
+from .layout import Layout
 
 
 def class_colour(class_id: int, mirrored: bool = False) -> str:
