@@ -20,7 +20,8 @@ CASE = """
 import json, sys
 sys.path.insert(0, {here!r})
 from fab_support import congruent_result
-from equiclass.fab import nest, shelves
+from equiclass.fab import nest, nesting, shelves
+nesting._SIDE_TRIES_PLAIN = (nesting._SIDE_TRIES, nesting._SIDE_WORK)   # the same side search both ways
 res = congruent_result([(1000, 1100, 1200), (800, 800, 800), (600, 800, 1000), (700, 1300, 900)],
                        [120, 60, 41, 77], [50, 0, 20, 11], seed=1)
 lay = nest(res, sheet=(3210, 6000), kerf=3, margin=20, spacing=5, method="shelves")

@@ -440,7 +440,8 @@ def _improve_sides(tables: shelves.Tables, groups, grid, start):
     key, sides, long_x, rows = start
     n_strips = max(len(rows), 1)
     work = max(len(groups), 1) * n_strips
-    budget = int(max(6, min(_SIDE_TRIES, _SIDE_WORK // work)))
+    tries, room = (_SIDE_TRIES, _SIDE_WORK) if shelves.AVAILABLE else _SIDE_TRIES_PLAIN
+    budget = int(max(6, min(tries, room // work)))
     order = sorted(range(len(groups)), key=lambda gi: -len(groups[gi].members) * abs(signed_area(groups[gi].tri)))
     cap_u, cap_v = _caps(grid, long_x)
     improved = True
@@ -466,6 +467,8 @@ def _improve_sides(tables: shelves.Tables, groups, grid, start):
 #: costs about that many steps of the packer)
 _SIDE_TRIES = 200
 _SIDE_WORK = 2_000_000
+#: the same without numba (the packer as plain Python, some 100x slower): the tries of 41ccef8
+_SIDE_TRIES_PLAIN = (60, 250_000)
 
 
 def _groups(result, table: LabelTable, one_sided: bool) -> List[_Group]:
