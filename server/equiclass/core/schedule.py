@@ -137,8 +137,16 @@ class Outcome:
     fell_back: bool = False
 
 
+class Candidate(NamedTuple):
+    """A state a pass produced, with the pass (its origin) and the engine context (weights,
+    closeness, limit) to go on from it."""
+    origin: str
+    state: State
+    context: "_Context"
+
+
 class _Passes:
-    """Bookkeeping of the passes: first and last iteration, class count and gap at the end."""
+    """The pass log: first and last iteration, class count and gap at the end of each pass."""
 
     def __init__(self, eng: Engine):
         self.eng = eng
@@ -159,187 +167,220 @@ class _Passes:
         if note:
             d["note"] = note
 
+    def mark(self, name: str, st: State, note: str = "") -> None:
+        """A pass that takes no iteration (a warm start that already holds, the baseline)."""
+        it = self.eng.iterations
+        d = {"pass": name, "first_iteration": it, "last_iteration": it, "iterations": 0,
+             "classes": st.k, "max_gap": st.max_gap, "reached": True}
+        if note:
+            d["note"] = note
+        self.items.append(d)
+
 
 def run(eng: Engine, start: State, warm: Optional[State] = None,
         warm_same_tolerance: bool = False) -> Outcome:
+    """The passes of the module docstring, in order; each takes and returns values (states,
+    candidates), the engine carries the iteration count, the history and the weights."""
     opts = eng.opts
-    out = Outcome(start, False)
-    P = _Passes(eng)
-    F, V0 = eng.F, eng.V0
-    none = np.zeros(len(F), bool)
-
-    # estimate ----------------------------------------------------------------------------------
-    a0 = face_frames(V0[F])[3]
-    out.estimate = classes_without_moving_lower_bound(a0, eng.eps, cap=max(4 * opts.max_classes, 50))
-
-    # baseline: clustering alone, first, when it is cheap ------------------------------------
-    # (faces x classes bounded): it caps the climb, and is kept when the climb cannot beat it
-    base = None
-    if out.estimate <= opts.max_classes and warm is None:
-        base = clustering_only(V0, F, eng.eps, opts.oriented, max_classes=opts.max_classes,
-                               deadline=eng.t0 + min(0.25 * opts.time_limit, 30.0),
-                               max_work=BASELINE_MAX_WORK, check=eng.check_cancel)
+    log = _Passes(eng)
+    estimate, base = _estimate_and_baseline(eng, warm)
     k_base = len(base[0]) if base is not None else None
 
-    # climb -------------------------------------------------------------------------------------
     st = warm if warm is not None else start
     if warm is not None:
         eng.tilt_hold_from = WARM_TILT_HOLD_FROM
     reached = eng.reached(st)
     if warm is not None and reached and warm_same_tolerance:
         # the previous answer already holds at these options: nothing to do
-        out.state, out.reached, out.kept = st, True, "warm start"
-        out.passes = [{"pass": "warm start", "first_iteration": eng.iterations,
-                       "last_iteration": eng.iterations, "iterations": 0, "classes": st.k,
-                       "max_gap": st.max_gap, "reached": True}]
-        return out
+        log.mark("warm start", st)
+        return Outcome(st, True, passes=log.items, kept="warm start", estimate=estimate)
     kept = "warm start" if warm is not None else "start"
-    climb_iterations = 0
-    snapshots: list = []
+    climb_iterations, snapshots = 0, []
     climb_cap = opts.max_classes if k_base is None else max(1, min(opts.max_classes, k_base - 1))
     if not reached and (k_base is None or k_base > 1):
-        d = P.start("climb")
-        if warm is None:
-            st, reached = iterate(eng, st, opts.max_iterations, patience=CLIMB_PATIENCE,
-                                  max_classes=climb_cap, on_add=lambda s: snapshots.append(s))
-        else:
-            st, reached = iterate(eng, st, opts.max_iterations, patience=WARM_PATIENCE,
-                                  max_classes=climb_cap, cap_wait=WARM_CAP_WAIT, warm=True)
+        st, reached, snapshots, climb_iterations = _climb(eng, st, warm is not None, climb_cap, log)
         kept = "climb"
-        note = ""
-        top = max((h[1] for h in eng.history if h[0] >= d["first_iteration"]), default=st.k)
-        if not reached and max(top, st.k) >= climb_cap:
-            note = ("max_classes reached" if climb_cap == opts.max_classes
-                    else "as many classes as clustering alone")
-        P.end(d, st, reached, note)
-        climb_iterations = d["iterations"]
 
-    # restart from a good state (unless the loose climbs, restarts with more freedom, run) ----
     loose = reached and warm is None and st.k > 2 and st.max_dev < LOOSE_BELOW * eng.dev_budget \
-        and len(V0) <= LOOSE_MAX_VERTICES
+        and len(eng.V0) <= LOOSE_MAX_VERTICES
     if reached and opts.restarts and st.k > 2 and snapshots and warm is None and not loose \
-            and len(V0) <= RESTART_MAX_VERTICES:
-        for i in range(opts.restarts):
-            if eng.out_of_time() or st.k <= 2:
-                break
-            target = 0.6 * st.k
-            snap = min(snapshots, key=lambda s: (abs(s.k - target), s.k))
-            if snap.k >= st.k - 1:
-                break
-            d = P.start("restart")
-            alt, ok = iterate(eng, snap, max(20, eng.iterations - snap.iteration),
-                              max_classes=st.k - 1, patience=5 + 2 * i)
-            P.end(d, alt, ok)
-            if ok and alt.k < st.k:
-                st, kept = alt, "restart"
+            and len(eng.V0) <= RESTART_MAX_VERTICES:
+        st, kept = _restart(eng, st, kept, snapshots, log)
 
-    # loose: the climb again, spending the deviation budget ------------------------------------
     main = _context(eng)
     rejected = (eng.rejected_b, eng.rejected_gap)
-    cands = []      # (pass that produced it, state, engine context to merge it in)
-    if reached:
-        cands.append((kept, st, main))
+    cands = [Candidate(kept, st, main)] if reached else []
     if loose:
-        for i, (closeness, hold_from) in enumerate(LOOSE):
-            best = cands[0][1]
-            if best.k <= 2 or eng.out_of_time() or (i > 0 and cands[0][0] != "loose"):
-                break   # (the next one runs only where the first found fewer classes)
-            _set_context(eng, _Context(np.ones_like(eng.vertex_weight),
-                                       np.zeros_like(eng.anchor_weight),
-                                       closeness * opts.closeness, eng.dev_budget, hold_from))
-            d = P.start("loose")
-            alt, ok = iterate(eng, start, max(20, int(LOOSE_ITERATIONS * climb_iterations)),
-                              patience=CLIMB_PATIENCE, max_classes=best.k - 1,
-                              cap_wait=LOOSE_CAP_WAIT)
-            P.end(d, alt, ok, f"closeness x{closeness:g}, held from {hold_from:g} of the target")
-            if ok and alt.k < best.k:
-                cands = [("loose", alt, _context(eng))]
-            _set_context(eng, main)
-
-    # clustering alone, merged too, when the optimizer did not beat it clearly ------------------
-    # (merging from the undisturbed surface, with the whole deviation budget left, was measured
-    # to end with fewer classes than merging from the optimized one: Xochimilco 58 against 60)
-    k_opt, reached_opt = (cands[0][1].k, True) if cands else (st.k, False)
-    if base is not None and (not cands or cands[0][1].k >= BASELINE_CONSIDER * k_base):
-        b, lab, gap = base
-        bst = State(V0.copy(), b, lab, none, float(gap.max()), 0.0, 0.0, eng.iterations)
-        eng.pass_name = "baseline"
-        eng.record(bst.k, bst.max_gap, 0.0)
-        P.items.append({"pass": "baseline", "first_iteration": eng.iterations,
-                        "last_iteration": eng.iterations, "iterations": 0, "classes": bst.k,
-                        "max_gap": bst.max_gap, "reached": True,
-                        "note": "clustering alone, no vertex moved"})
-        # the optimizer's state is not merged when it needs nearly as many classes
-        if cands and cands[0][1].k >= BASELINE_PREFERRED * k_base:
-            cands = []
-        cands.insert(0, ("baseline", bst, main))
+        cands = _loose(eng, start, cands, climb_iterations, main, log)
+    k_opt, reached_opt = (cands[0].state.k, True) if cands else (st.k, False)
+    if base is not None and (not cands or cands[0].state.k >= BASELINE_CONSIDER * k_base):
+        cands = _with_baseline(eng, base, cands, main, log)
         reached = True
 
-    # merge -------------------------------------------------------------------------------------
-    # every candidate, each in its own engine context (weights, closeness, limit); the fewest
-    # classes wins (then the smaller deviation, then the first)
     origin = kept
-    if reached and opts.merge and any(c[1].k > 1 for c in cands):
-        done = []
-        for name, cst, ctx in cands:
-            _set_context(eng, ctx.copy())
-            first = name
-            if cst.k > 1 and not eng.out_of_time():
-                d = P.start("merge")
-                # a warm start re-solves a slider step: past its first failed removal it goes on
-                # only while within a share of the iterations of the solve it descends from
-                large = len(V0) > WARM_LARGE_VERTICES
-                until = None if warm is None else int(
-                    (WARM_MERGE_SHARE_LARGE if large else WARM_MERGE_SHARE) * eng.cold_iterations)
-                m = _merge_pass(eng, cst, max_failures=opts.merge_trials, until=until,
-                                strict=large)
-                P.end(d, m, True, f"{cst.k - m.k} classes removed from the {name} state")
-                if m.k < cst.k:
-                    name, cst = "merge", m
-            done.append((cst.k, cst.max_dev, len(done), name, first, cst, _context(eng)))
-        *_, kept, origin, st, ctx = min(done, key=lambda c: c[:3])
-        cands = [(kept, st, ctx)]
+    if reached and opts.merge and any(c.state.k > 1 for c in cands):
+        best, origin = _merge_candidates(eng, cands, warm is not None, log)
+        cands = [best]
     elif cands:
-        origin = cands[0][0]
+        origin = cands[0].origin
     if cands:
         kept, st, ctx = cands[0]
         # the pass's weights and closeness go on (custom panels); the limit is the user's again
         _set_context(eng, ctx._replace(dev_limit=main.dev_limit))
-    fell_back = origin == "baseline"
     eng.rejected_b, eng.rejected_gap = rejected
 
-    # custom panels -----------------------------------------------------------------------------
     if reached and opts.max_custom > 0:
-        d = P.start("custom")
+        d = log.start("custom")
         k_before = st.k
         st = _custom_pass(eng, st)
-        P.end(d, st, True)
+        log.end(d, st, True)
         if st.k < k_before:
             kept = "custom"
+    st, kept, reached = _guard(eng, st, kept, reached)
+    out = Outcome(st, reached, passes=log.items, kept=kept, estimate=estimate,
+                  fell_back=origin == "baseline")
+    if out.fell_back:
+        got = (f"the optimizer's best needs {k_opt}" if reached_opt
+               else "the optimizer found no fewer")
+        out.warnings.append(f"clustering alone reaches the tolerance with {k_base} classes ({got})"
+                            + (f"; merging from there reached {st.k}" if st.k < k_base
+                               else ", so no vertex was moved"))
+    return out
 
-    # guard -------------------------------------------------------------------------------------
+
+def _estimate_and_baseline(eng: Engine, warm: Optional[State]):
+    """estimate: a lower bound of the classes clustering alone needs; baseline: clustering alone
+    at the tolerance, first, when it is cheap (faces x classes bounded): it caps the climb, and
+    is kept when the climb cannot beat it.  Returns (estimate, (b, labels, gap) or None)."""
+    opts, F, V0 = eng.opts, eng.F, eng.V0
+    a0 = face_frames(V0[F])[3]
+    estimate = classes_without_moving_lower_bound(a0, eng.eps, cap=max(4 * opts.max_classes, 50))
+    base = None
+    if estimate <= opts.max_classes and warm is None:
+        base = clustering_only(V0, F, eng.eps, opts.oriented, max_classes=opts.max_classes,
+                               deadline=eng.t0 + min(0.25 * opts.time_limit, 30.0),
+                               max_work=BASELINE_MAX_WORK, check=eng.check_cancel)
+    return estimate, base
+
+
+def _climb(eng: Engine, st: State, warm: bool, cap: int, log: _Passes):
+    """The paper's loop from ``st`` up to ``cap`` classes.  Returns the state, whether it reached
+    the tolerance, the snapshots taken where classes were added (cold climbs) and the
+    iterations."""
+    opts = eng.opts
+    snapshots: list = []
+    d = log.start("climb")
+    if not warm:
+        st, reached = iterate(eng, st, opts.max_iterations, patience=CLIMB_PATIENCE,
+                              max_classes=cap, on_add=snapshots.append)
+    else:
+        st, reached = iterate(eng, st, opts.max_iterations, patience=WARM_PATIENCE,
+                              max_classes=cap, cap_wait=WARM_CAP_WAIT, warm=True)
+    note = ""
+    top = max((h[1] for h in eng.history if h[0] >= d["first_iteration"]), default=st.k)
+    if not reached and max(top, st.k) >= cap:
+        note = ("max_classes reached" if cap == opts.max_classes
+                else "as many classes as clustering alone")
+    log.end(d, st, reached, note)
+    return st, reached, snapshots, d["iterations"]
+
+
+def _restart(eng: Engine, st: State, kept: str, snapshots: list, log: _Passes):
+    """From the climb's state at about 60% of its class count, a more patient climb capped at one
+    class fewer; kept when it reaches the tolerance with fewer classes.  Returns (state, kept)."""
+    for i in range(eng.opts.restarts):
+        if eng.out_of_time() or st.k <= 2:
+            break
+        target = 0.6 * st.k
+        snap = min(snapshots, key=lambda s: (abs(s.k - target), s.k))
+        if snap.k >= st.k - 1:
+            break
+        d = log.start("restart")
+        alt, ok = iterate(eng, snap, max(20, eng.iterations - snap.iteration),
+                          max_classes=st.k - 1, patience=5 + 2 * i)
+        log.end(d, alt, ok)
+        if ok and alt.k < st.k:
+            st, kept = alt, "restart"
+    return st, kept
+
+
+def _loose(eng: Engine, start: State, cands: list, climb_iterations: int, main: "_Context",
+           log: _Passes) -> list:
+    """The climb again from ``start``, spending the deviation budget (``LOOSE``); the best
+    replaces the candidate when it reaches the tolerance with fewer classes."""
+    opts = eng.opts
+    for i, (closeness, hold_from) in enumerate(LOOSE):
+        best = cands[0].state
+        if best.k <= 2 or eng.out_of_time() or (i > 0 and cands[0].origin != "loose"):
+            break   # (the next one runs only where the first found fewer classes)
+        _set_context(eng, _Context(np.ones_like(eng.vertex_weight),
+                                   np.zeros_like(eng.anchor_weight),
+                                   closeness * opts.closeness, eng.dev_budget, hold_from))
+        d = log.start("loose")
+        alt, ok = iterate(eng, start, max(20, int(LOOSE_ITERATIONS * climb_iterations)),
+                          patience=CLIMB_PATIENCE, max_classes=best.k - 1,
+                          cap_wait=LOOSE_CAP_WAIT)
+        log.end(d, alt, ok, f"closeness x{closeness:g}, held from {hold_from:g} of the target")
+        if ok and alt.k < best.k:
+            cands = [Candidate("loose", alt, _context(eng))]
+        _set_context(eng, main)
+    return cands
+
+
+def _with_baseline(eng: Engine, base, cands: list, main: "_Context", log: _Passes) -> list:
+    """Clustering alone on the undisturbed surface as a candidate too, first (merging from it,
+    with the whole deviation budget left, was measured to end with fewer classes than merging
+    from the optimized one: Xochimilco 58 against 60); the only one when the optimizer's state
+    needs nearly as many classes."""
+    b, lab, gap = base
+    bst = State(eng.V0.copy(), b, lab, np.zeros(len(eng.F), bool), float(gap.max()), 0.0, 0.0,
+                eng.iterations)
+    eng.pass_name = "baseline"
+    eng.record(bst.k, bst.max_gap, 0.0)
+    log.mark("baseline", bst, "clustering alone, no vertex moved")
+    if cands and cands[0].state.k >= BASELINE_PREFERRED * len(b):
+        cands = []
+    return [Candidate("baseline", bst, main)] + cands
+
+
+def _merge_candidates(eng: Engine, cands: list, warm: bool, log: _Passes):
+    """The merge pass on every candidate, each in its own engine context; the fewest classes win
+    (then the smaller deviation, then the first).  Returns (the candidate, the pass it came
+    from before the merge)."""
+    opts = eng.opts
+    done = []       # (candidate after its merge, the pass it came from)
+    for name, cst, ctx in cands:
+        _set_context(eng, ctx.copy())
+        first = name
+        if cst.k > 1 and not eng.out_of_time():
+            d = log.start("merge")
+            # a warm start re-solves a slider step: past its first failed removal it goes on
+            # only while within a share of the iterations of the solve it descends from
+            large = len(eng.V0) > WARM_LARGE_VERTICES
+            until = None if not warm else int(
+                (WARM_MERGE_SHARE_LARGE if large else WARM_MERGE_SHARE) * eng.cold_iterations)
+            m = _merge_pass(eng, cst, max_failures=opts.merge_trials, until=until, strict=large)
+            log.end(d, m, True, f"{cst.k - m.k} classes removed from the {name} state")
+            if m.k < cst.k:
+                name, cst = "merge", m
+        done.append((Candidate(name, cst, _context(eng)), first))
+    i = min(range(len(done)), key=lambda i: (done[i][0].state.k, done[i][0].state.max_dev, i))
+    return done[i]
+
+
+def _guard(eng: Engine, st: State, kept: str, reached: bool):
+    """The returned state keeps every limit: else the undisturbed mesh with its classes; and
+    when every state that came closer broke a limit, their classes on the undisturbed surface
+    when that is better than the best admissible state.  Returns (state, kept, reached)."""
     if not eng.admissible(st):
-        st = kmeans_state(eng, V0.copy(), st.b, st.custom)
+        st = kmeans_state(eng, eng.V0.copy(), st.b, st.custom)
         kept = "undisturbed"
         reached = eng.reached(st)
     if not reached and eng.rejected_b is not None:
-        # every state that came closer broke a limit: their classes on the undisturbed surface
-        # are still a better answer than the best admissible state
-        alt = kmeans_state(eng, V0.copy(), eng.rejected_b, none)
+        alt = kmeans_state(eng, eng.V0.copy(), eng.rejected_b, np.zeros(len(eng.F), bool))
         if alt.max_gap < st.max_gap:
             st, kept, reached = alt, "undisturbed", eng.reached(alt)
-    out.state, out.reached, out.kept, out.fell_back = st, reached, kept, fell_back
-    out.passes = P.items
-    if fell_back:
-        got = (f"the optimizer's best needs {k_opt}" if reached_opt
-               else "the optimizer found no fewer")
-        if st.k < k_base:
-            out.warnings.append(f"clustering alone reaches the tolerance with {k_base} classes "
-                                f"({got}); merging from there reached {st.k}")
-        else:
-            out.warnings.append(f"clustering alone reaches the tolerance with {k_base} classes "
-                                f"({got}), so no vertex was moved")
-    return out
+    return st, kept, reached
 
 
 class _Context(NamedTuple):
