@@ -1,0 +1,199 @@
+"""Plant wrong answers in equiclass and count the test files that notice.
+
+    python bench/bench_mutants.py                       # every mutant, its test files
+    python bench/bench_mutants.py engine_moves_nothing  # one mutant
+    python bench/bench_mutants.py --baseline            # first check the files pass unmutated
+    python bench/bench_mutants.py --list
+
+Each mutant is installed in every Python process of a subprocess ``pytest`` run (the test process,
+the server's spawned solver processes, Dask workers) by a ``sitecustomize`` module this script
+writes into a temporary folder on PYTHONPATH, which calls :func:`install` with the mutant named by
+``EQUICLASS_MUTANT``.  Each test file runs on its own (``-x``: it stops at its first failure); a
+file that fails has *killed* the mutant.  A mutant survives when none of its files fails.
+
+The mutants are the wrong answers the layers around the engine must not pass on:
+
+- ``engine_moves_nothing``: the engine returns the input vertices with its labels, classes, gaps and
+  "converged";
+- ``hops_mesh_is_input``: the Hops/ComputeFetch Mesh output is the input mesh;
+- ``rest_vertices_are_input``: the REST and jobs result JSON has the input vertices;
+- ``polygon_panels_are_faces``: every polygon panel is its own face (not its class's shape);
+- ``gaps_halved``: the certificate reports half the real gaps (per face and max/mean);
+- ``labels_shifted``: each face is labelled with the next class (counts kept consistent).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SERVER = ["tests/test_server_hops.py", "tests/test_server_live.py", "tests/test_server_rest.py"]
+POLY = ["tests/test_polygons_io.py", "tests/test_core_polypipeline.py", "tests/test_core_polygons.py"]
+MUTANTS = {
+    "engine_moves_nothing": SERVER + ["tests/test_polygons_io.py", "tests/test_core_pipeline.py",
+                                      "tests/test_core_polypipeline.py"],
+    "hops_mesh_is_input": ["tests/test_server_hops.py", "tests/test_server_live.py",
+                           "tests/test_polygons_io.py"],
+    "rest_vertices_are_input": ["tests/test_server_rest.py", "tests/test_polygons_io.py"],
+    "polygon_panels_are_faces": POLY,
+    "gaps_halved": SERVER + ["tests/test_core_pipeline.py", "tests/test_core_polypipeline.py",
+                             "tests/test_polygons_io.py"],
+    "labels_shifted": SERVER + ["tests/test_polygons_io.py", "tests/test_core_pipeline.py"],
+}
+
+SITECUSTOMIZE = """\
+import os
+if os.environ.get("EQUICLASS_MUTANT"):
+    import bench_mutants
+    bench_mutants.install(os.environ["EQUICLASS_MUTANT"])
+"""
+
+
+# ---------------------------------------------------------------------------------------------
+# the mutants (module-level functions: a solver process unpickles them by name)
+
+_REAL = {}
+
+
+def _input_vertices(r):
+    return np.array(r.original_vertices if r.original_vertices is not None else r.vertices, float)
+
+
+def _mutate_result(r, name):
+    if name == "engine_moves_nothing":
+        return dataclasses.replace(r, vertices=_input_vertices(r))
+    if name == "polygon_panels_are_faces" and r.sides is not None:
+        P = np.array(r.panels, float)
+        X = np.asarray(r.vertices, float)
+        for i, (f, s) in enumerate(zip(np.asarray(r.faces), r.sides)):
+            P[i, :s] = X[f[:s]]
+        return dataclasses.replace(r, panels=P)
+    if name == "gaps_halved":
+        stats = dict(r.stats)
+        for k in ("max_gap", "mean_gap"):
+            if stats.get(k) is not None:
+                stats[k] = 0.5 * stats[k]
+        return dataclasses.replace(r, gaps=0.5 * np.asarray(r.gaps, float), stats=stats)
+    if name == "labels_shifted" and len(r.classes) >= 2:
+        k = len(r.classes)
+        labels = (np.asarray(r.labels) + 1) % k
+        counts = np.bincount(labels, minlength=k)
+        classes = [dataclasses.replace(c, count=int(n)) for c, n in zip(r.classes, counts)]
+        return dataclasses.replace(r, labels=labels, classes=classes)
+    return r
+
+
+def mutant_discretize(*args, **kwargs):
+    return _mutate_result(_REAL["discretize"](*args, **kwargs), os.environ["EQUICLASS_MUTANT"])
+
+
+def mutant_build_geometry(r):
+    from equiclass.io import rhino as rh
+    geo = dict(_REAL["build_geometry"](r))
+    V = _input_vertices(r)
+    mesh = (rh.polygons_to_mesh(V, r.polygons()) if r.sides is not None
+            else rh.arrays_to_mesh(V, r.faces))
+    geo["Mesh"] = rh.encode_json(mesh)
+    return geo
+
+
+def mutant_result_to_json(r):
+    d = dict(_REAL["result_to_json"](r))
+    d["vertices"] = _input_vertices(r).tolist()
+    return d
+
+
+def install(name: str) -> None:
+    """Plant mutant ``name`` in this process."""
+    if name not in MUTANTS:
+        raise SystemExit(f"unknown mutant {name!r}")
+    if name in ("engine_moves_nothing", "polygon_panels_are_faces", "gaps_halved",
+                "labels_shifted"):      # the one entry point, both face models
+        import equiclass.core.pipeline as pipeline
+        _REAL["discretize"] = pipeline.discretize
+        pipeline.discretize = mutant_discretize
+    elif name == "hops_mesh_is_input":
+        import equiclass.app.runner as runner
+        _REAL["build_geometry"] = runner.build_geometry
+        runner.build_geometry = mutant_build_geometry
+    elif name == "rest_vertices_are_input":
+        import equiclass.app.factory as factory
+        import equiclass.app.service as service
+        _REAL["result_to_json"] = factory.result_to_json
+        factory.result_to_json = mutant_result_to_json
+        service.result_to_json = mutant_result_to_json
+
+
+# ---------------------------------------------------------------------------------------------
+# the run
+
+
+def run_file(path: str, mutant, site: Path, extra: list) -> tuple:
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(site), str(ROOT / "bench"), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
+    env.pop("EQUICLASS_MUTANT", None)
+    if mutant:
+        env["EQUICLASS_MUTANT"] = mutant
+    t0 = time.monotonic()
+    p = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
+                        path] + extra, cwd=ROOT, env=env, capture_output=True, text=True,
+                       timeout=3600)
+    first = next((line for line in p.stdout.splitlines() if line.startswith(("FAILED", "ERROR"))),
+                 "")
+    return p.returncode, time.monotonic() - t0, first
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("mutants", nargs="*", help="mutants to plant (default: all)")
+    ap.add_argument("--baseline", action="store_true", help="first run each file unmutated")
+    ap.add_argument("--list", action="store_true")
+    ap.add_argument("--pytest", default="", help="extra pytest arguments, e.g. '-m \"not slow\"'")
+    a = ap.parse_args(argv)
+    if a.list:
+        for m, files in MUTANTS.items():
+            print(m, " ".join(files))
+        return 0
+    chosen = a.mutants or list(MUTANTS)
+    extra = a.pytest.split() if a.pytest else []
+    with tempfile.TemporaryDirectory(prefix="equiclass-mutants-") as tmp:
+        site = Path(tmp)
+        (site / "sitecustomize.py").write_text(SITECUSTOMIZE)
+        if a.baseline:
+            files = sorted({f for m in chosen for f in MUTANTS[m]})
+            for f in files:
+                rc, took, first = run_file(f, None, site, extra)
+                print(f"baseline {f}: {'passes' if rc == 0 else 'FAILS ' + first} ({took:.0f} s)",
+                      flush=True)
+                if rc != 0:
+                    return 1
+        rows = []
+        for m in chosen:
+            killed = 0
+            for f in MUTANTS[m]:
+                rc, took, first = run_file(f, m, site, extra)
+                hit = rc not in (0, 5)
+                killed += hit
+                print(f"  {m:26s} {f:36s} {'killed' if hit else 'SURVIVED'} ({took:.0f} s) "
+                      f"{first[:90]}", flush=True)
+            rows.append((m, killed, len(MUTANTS[m])))
+    print()
+    print(f"{'mutant':26s}  files that killed it")
+    for m, k, n in rows:
+        print(f"{m:26s}  {k}/{n}")
+    dead = sum(k > 0 for _, k, _ in rows)
+    print(f"\nmutants killed: {dead}/{len(rows)}")
+    return 0 if dead == len(rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
