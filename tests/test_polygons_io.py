@@ -161,10 +161,9 @@ def test_hops_polygons_input(app, moving_quads_reference):
                        max_gap=r.single("MaxGap"), counts=r.values("Counts"), planar=True)
 
 
-def test_compute_rhino3d_client_keeps_quads(app, moving_quads_reference):
+def test_compute_rhino3d_client_keeps_quads(app, moving_quads_reference, live_server):
     import compute_rhino3d.Util as cu
-    from hops_emulator import LiveServer
-    s = LiveServer(app)
+    s = live_server(app)                     # the module's app, closed with the server
     old = cu.url
     try:
         cu.url = s.url + "/"
@@ -181,7 +180,6 @@ def test_compute_rhino3d_client_keeps_quads(app, moving_quads_reference):
                            counts=res["counts"], planar=True)
     finally:
         cu.url = old
-        s.close()
 
 
 def test_fabrication_files_for_polygons(tmp_path):
@@ -277,41 +275,37 @@ def test_polylines_refused_with_their_index():
     assert len(vp.faces) == len(F) and any("winding" in w for w in vp.warnings)
 
 
-def test_hops_polylines_component_on_a_live_server():
+def test_hops_polylines_component_on_a_live_server(live_server):
     """The panels of a hexagon mesh as closed polylines in two branches (as a panelization tool
     outputs them), through real HTTP: one polygon mesh with its hexagons, n-point outlines."""
-    from equiclass.app import create_app
-    from hops_emulator import HopsEmulator, LiveServer, http_transport
+    from hops_emulator import HopsEmulator, http_transport
     V, F = E.hex_mesh(3, "saddle", size=1000.0)
     curves = _curves(V, F)
-    s = LiveServer(create_app({"EQUICLASS_HOPS_TIME_BUDGET": 30.0}))
-    try:
-        base = s.url + "/discretize_polylines"
-        h = HopsEmulator(http_transport(60.0), base)
-        d = h.connect()
-        assert d.access("Polylines") == "tree" and "Polygons" not in d.input_names
-        half = len(curves) // 2
-        r = h.solve({"Polylines": {(0,): curves[:half], (1,): curves[half:]}, "Tolerance": 0.1,
-                     "MaxClasses": 8})
-        assert r.status == 200, r.errors
-        vp = R.mesh_to_polygons(r.single("Mesh"))
-        assert [len(p) for p in vp.polygons()] == [6] * len(F)
-        got = np.asarray(vp.vertices)[np.asarray(vp.polygons())]     # face i is polyline i,
-        edge = np.linalg.norm(V[F[0][1]] - V[F[0][0]])              # corner j on corner j
-        assert np.abs(got - V[np.asarray(F)]).max() < 0.05 * edge
-        outlines = r.values("Outlines")
-        assert outlines and all(c.IsClosed and c.PointCount == 7 for c in outlines)
-        assert len(r.values("Labels")) == len(F) and sum(r.values("Counts")) == len(F)
-        # bad input: a clear 4xx naming the item, never a crash
-        bad = h.solve({"Polylines": curves[:3] + [rhino3dm.PolylineCurve(
-            [rhino3dm.Point3d(*p) for p in V[F[3]].tolist()])]})
-        assert bad.status == 422 and "{0}[3]" in " ".join(bad.errors) and "open" in " ".join(bad.errors)
-        wrong = h.solve({"Polylines": [R.polygons_to_mesh(V, F)]})
-        assert wrong.status == 400 and "closed polyline" in " ".join(wrong.errors)
-        empty = h.solve({"Polylines": None})
-        assert empty.status == 400 and "no curves" in " ".join(empty.errors)
-    finally:
-        s.close()
+    s = live_server(EQUICLASS_HOPS_TIME_BUDGET=30.0)
+    base = s.url + "/discretize_polylines"
+    h = HopsEmulator(http_transport(60.0), base)
+    d = h.connect()
+    assert d.access("Polylines") == "tree" and "Polygons" not in d.input_names
+    half = len(curves) // 2
+    r = h.solve({"Polylines": {(0,): curves[:half], (1,): curves[half:]}, "Tolerance": 0.1,
+                 "MaxClasses": 8})
+    assert r.status == 200, r.errors
+    vp = R.mesh_to_polygons(r.single("Mesh"))
+    assert [len(p) for p in vp.polygons()] == [6] * len(F)
+    got = np.asarray(vp.vertices)[np.asarray(vp.polygons())]     # face i is polyline i,
+    edge = np.linalg.norm(V[F[0][1]] - V[F[0][0]])              # corner j on corner j
+    assert np.abs(got - V[np.asarray(F)]).max() < 0.05 * edge
+    outlines = r.values("Outlines")
+    assert outlines and all(c.IsClosed and c.PointCount == 7 for c in outlines)
+    assert len(r.values("Labels")) == len(F) and sum(r.values("Counts")) == len(F)
+    # bad input: a clear 4xx naming the item, never a crash
+    bad = h.solve({"Polylines": curves[:3] + [rhino3dm.PolylineCurve(
+        [rhino3dm.Point3d(*p) for p in V[F[3]].tolist()])]})
+    assert bad.status == 422 and "{0}[3]" in " ".join(bad.errors) and "open" in " ".join(bad.errors)
+    wrong = h.solve({"Polylines": [R.polygons_to_mesh(V, F)]})
+    assert wrong.status == 400 and "closed polyline" in " ".join(wrong.errors)
+    empty = h.solve({"Polylines": None})
+    assert empty.status == 400 and "no curves" in " ".join(empty.errors)
 
 
 def test_3dm_closed_polylines_on_a_layer_and_in_a_group(tmp_path):
