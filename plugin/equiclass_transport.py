@@ -572,13 +572,13 @@ def choose_bases(sources, owners, reuse_own=True, preferred=None):
     for sid, name in sources:
         me = {str(sid).strip().lower()}
         allowed = me if reuse_own else set()
+        base = clean_layer_name(name)
         last = preferred.get(str(sid).strip().lower())
-        if (reuse_own and last and "::" not in last and layer_key(last) not in used
+        if (reuse_own and last and _named_after(last, base) and layer_key(last) not in used
                 and owners.get(layer_key(last), set()) <= me):
             used.add(layer_key(last))
             out.append(last)
             continue
-        base = clean_layer_name(name)
         k = 1
         while True:
             if base:
@@ -592,6 +592,17 @@ def choose_bases(sources, owners, reuse_own=True, preferred=None):
         used.add(key)
         out.append(cand)
     return out
+
+
+def _named_after(layer, base):
+    """Whether ``layer`` is one of the parent layers ``choose_bases`` gives a mesh named ``base``
+    (``base``, ``base_2``...; ``mesh01``... for an unnamed one): a renamed mesh's previous layer is not."""
+    key, stem = layer_key(layer), layer_key(base)
+    if "::" in key:
+        return False
+    if not stem:
+        return key.startswith("mesh") and key[4:].isdigit()
+    return key == stem or (key.startswith(stem + "_") and key[len(stem) + 1:].isdigit())
 
 
 def run_record(base, ids):

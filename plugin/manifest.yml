@@ -13,7 +13,8 @@ description: >
   with an icon and a read-me. The package holds no compiled plug-in (.rhp), so it does
   not register a command by itself: add the alias EquiclassDiscretize once, as
   misc/README.txt says.
-  The command sends the selected triangle meshes to the local equiclass server
+  The command sends the selected triangle meshes (Breps and SubDs meshed with their
+  render mesh settings) to the local equiclass server
   (Singh & Schaefer 2010, "Triangle Surfaces with Discrete Equivalence Classes") and
   bakes the optimized mesh, a layer per panel class, the flat outlines with their
   quantities, the panel labels and the sheet layouts. It needs the equiclass server

@@ -332,6 +332,10 @@ def test_keep_and_replace_choose_their_parent_layers():
     assert transport.choose_bases([(A, "membrane")], owners, preferred={A: "membrane_2"}) == ["membrane_2"]
     # Keep: the mesh's own results count as taken, the new ones go beside them
     assert transport.choose_bases([(A, "membrane")], owners, reuse_own=False) == ["membrane_3"]
+    # a renamed mesh goes to its new name (the old layers are purged when left empty)
+    assert transport.choose_bases([(A, "roof")], owners, preferred={A: "membrane_2"}) == ["roof"]
+    assert transport.choose_bases([(A, None)], transport.owners_by_base([("mesh03::panels", A)]),
+                                  preferred={A: "mesh03"}) == ["mesh03"]
     # a previous layer another mesh has taken meanwhile is not used
     owners = transport.owners_by_base([("membrane_2::panels", B)])
     assert transport.choose_bases([(A, "membrane")], owners, preferred={A: "membrane_2"}) == ["membrane"]
