@@ -14,7 +14,8 @@ is per case.  Reference meshes are read from ../shared/reference/meshes when tha
 Columns: faces, tolerance (% of diagonal), classes (this engine, and the other one), classes of
 clustering alone at the same tolerance (no vertex moved), certified max gap (% diag), max
 deviation (% diag) and the deviation budget used (max deviation / deviation target), max change
-of a face normal (degrees), outer iterations and iterations per class, seconds (both engines and
+of a face normal (degrees), outer iterations (this engine, and the other one) and iterations per
+class, seconds (both engines and
 their ratio), peak memory (MB), converged, the pass that produced the kept state (climb, restart,
 loose, baseline, merge, ...), and the warm starts of a tolerance step (the same mesh re-solved from
 this result at 0.8x, "-", and 1.2x, "+", the tolerance): seconds, ratio to a cold solve there, and
@@ -89,6 +90,7 @@ def run_case(name: str, warm: bool, baseline: bool) -> dict:
     V, F = mesh
     opts = dict(tolerance=tol, time_limit=600.0)
     opts.update(extra)
+    import equiclass.core.pipeline  # noqa: F401  (the engine loaded before the clock starts)
     t = time.perf_counter()
     r = equiclass.discretize(V, F, **opts)
     secs = time.perf_counter() - t
@@ -197,7 +199,8 @@ def main():
         return
     names = args.cases or [c for c in CASES if c not in SLOW]
     head = (f"{'case':<12} {'faces':>6} {'tol%':>6} {'classes':>7} {'before':>6} {'clust.only':>10} "
-            f"{'max gap%':>8} {'max dev%':>8} {'budget':>6} {'normal':>6} {'iters':>5} {'it/cls':>6} "
+            f"{'max gap%':>8} {'max dev%':>8} {'budget':>6} {'normal':>6} {'iters':>5} {'before':>6} "
+            f"{'it/cls':>6} "
             f"{'sec':>7} {'before':>7} {'speedup':>7} {'MB':>5} {'conv':>4} {'kept':<11}"
             + "".join(f" {'warm' + t + ' s':>7} {'w/cold':>6} {'cls w/c':>7}" for t, _ in STEPS))
     print(head)
@@ -226,7 +229,8 @@ def main():
         print(f"{name:<12} {r['faces']:>6} {r['tolerance']:>6.3f} {r['classes']:>7} "
               f"{fmt(o.get('classes'), 'd'):>6} {co:>10} {r['max_gap']:>8.4f} "
               f"{r['max_dev']:>8.4f} {r['dev_used']:>6.2f} {r['normal']:>6.2f} "
-              f"{r['iterations']:>5} {r['iterations'] / max(1, r['classes']):>6.1f} "
+              f"{r['iterations']:>5} {fmt(o.get('iterations'), 'd'):>6} "
+              f"{r['iterations'] / max(1, r['classes']):>6.1f} "
               f"{r['seconds']:>7.2f} {fmt(o.get('seconds'), '7.2f'):>7} {fmt(ratio, '6.1f'):>6}x "
               f"{r['peak_mb']:>5.0f} {'yes' if r['converged'] else 'NO':>4} "
               f"{r.get('kept', '-'):<11}{steps}", flush=True)

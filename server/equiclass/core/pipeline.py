@@ -25,7 +25,7 @@ from .iterate import Cancelled, Engine, State, clustering_only, measure  # noqa:
 from .mesh import bbox_diagonal, face_areas, face_normals, validate_mesh
 from .options import Options, parse_options, same_request
 from .polypipeline import discretize_polygons
-from .result import CanonicalClass, Result
+from .result import CanonicalClass, Result, measured_stats, unmet_limits
 from .setup import looser_than_failed, model_lengths, pinned_and_boundary, previous_vertices
 from .solve import GlobalSolver, SurfaceProjector
 
@@ -216,6 +216,7 @@ def _result(eng: Engine, out: "schedule.Outcome", warnings: list) -> Result:
         final_labels[f] = cid
 
     normal_change = _normal_change(V0, X, F)
+    measured = measured_stats(eps, dev_limit, diag, gaps, dev, used, normal_change)
     n_classes = sum(1 for c_ in classes if not c_.custom)
     pct = 100.0 / diag
     if not converged:
@@ -237,26 +238,15 @@ def _result(eng: Engine, out: "schedule.Outcome", warnings: list) -> Result:
                 f"vertex, and with {opts.max_classes} classes (max_classes) the optimizer's best "
                 f"max gap is {best_gap * pct:.4g}% ({best_gap / eps:.2f}x the tolerance): raise "
                 f"the tolerance or max_classes, allow custom panels (max_custom) or remesh")
-        if max_gap > eps:
-            warnings.append(f"tolerance not reached: certified max gap {max_gap:.6g} > {eps:.6g}")
-        if dev_limit is not None and max_dev > dev_limit:
-            warnings.append(f"max_deviation not met: {max_dev:.6g} > {dev_limit:.6g}")
+        warnings += unmet_limits(measured)
     if out.kept == "undisturbed":
         warnings.append(f"no optimized state kept every face within {eng.normal_limit:g} degrees "
                         "of its original normal: the undisturbed mesh is returned")
     kept_it = int(st.iteration)
     stats = {
-        "tolerance": eps, "tolerance_percent": eps * pct,
-        "max_gap": max_gap, "mean_gap": float(gaps.mean()),
-        "max_gap_percent": max_gap * pct, "mean_gap_percent": float(gaps.mean()) * pct,
-        "max_deviation": max_dev, "mean_deviation": float(dev[used].mean()),
-        "max_deviation_percent": max_dev * pct, "mean_deviation_percent": float(dev[used].mean()) * pct,
-        "max_deviation_limit": dev_limit,
-        "deviation_target": float(dev_limit if dev_limit is not None else 2.0 * eps),
-        "max_normal_change_deg": float(normal_change.max()),
-        "mean_normal_change_deg": float(normal_change.mean()),
+        **measured,
         "normal_change_limit_deg": float(eng.normal_limit),
-        "bbox_diagonal": diag, "classes": n_classes,
+        "classes": n_classes,
         "custom_panels": int(st.custom.sum()), "faces": m, "vertices": n,
         "iterations": eng.iterations, "converged": bool(converged),
         "seconds": time.perf_counter() - eng.t0, "history": eng.history,

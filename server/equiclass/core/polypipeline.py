@@ -37,7 +37,7 @@ from .iterate import raise_if_cancelled
 from .mesh import bbox_diagonal, fan_triangles, polygon_half_edges, validate_mesh
 from .options import Options, parse_options, same_request
 from .setup import looser_than_failed, model_lengths, pinned_and_boundary, previous_vertices
-from .result import CanonicalClass, Result
+from .result import CanonicalClass, Result, measured_stats, unmet_limits
 from .solve import GlobalSolver, SolveTerms, SurfaceProjector, adaptive_pull, rotate_toward
 
 
@@ -873,29 +873,20 @@ def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None,
         classes.append(CanonicalClass(id=len(classes), outline=o, count=1, mirrored=0, custom=True))
     n1 = _normals(mesh, X)
     normal_change = np.degrees(np.arccos(np.clip((run.n0 * n1).sum(1), -1, 1)))
+    measured = measured_stats(eps, dev_limit, diag, gaps, dev, used, normal_change)
     if not converged:
         if time.perf_counter() > run.deadline:
             warnings.append(f"time limit of {opts.time_limit:g} s reached before the tolerance; "
                             "returning the best result so far")
         elif _n_classes(st.B) >= opts.max_classes:
             warnings.append(f"max_classes ({opts.max_classes}) reached before the tolerance")
-        if max_gap > eps:
-            warnings.append(f"tolerance not reached: certified max gap {max_gap:.6g} > {eps:.6g}")
-        if dev_limit is not None and max_dev > dev_limit:
-            warnings.append(f"max_deviation not met: {max_dev:.6g} > {dev_limit:.6g}")
+        warnings += unmet_limits(measured)
     pct = 100.0 / diag
     stats = {
-        "tolerance": eps, "tolerance_percent": eps * pct,
-        "max_gap": max_gap, "mean_gap": float(gaps.mean()),
-        "max_gap_percent": max_gap * pct, "mean_gap_percent": float(gaps.mean()) * pct,
-        "max_deviation": max_dev, "mean_deviation": float(dev[used].mean()),
-        "max_deviation_percent": max_dev * pct, "mean_deviation_percent": float(dev[used].mean()) * pct,
-        "max_deviation_limit": dev_limit,
-        "max_normal_change_deg": float(normal_change.max()),
-        "mean_normal_change_deg": float(normal_change.mean()),
+        **measured,
         "max_planarity": float(planar.max()), "max_planarity_percent": float(planar.max()) * pct,
         "mean_planarity": float(planar.mean()),
-        "bbox_diagonal": diag, "classes": n_classes, "custom_panels": int(custom.sum()), "faces": m,
+        "classes": n_classes, "custom_panels": int(custom.sum()), "faces": m,
         "vertices": n, "iterations": run.iterations, "converged": bool(converged),
         "seconds": time.perf_counter() - t0, "history": run.history, "oriented": opts.oriented,
         "polygons": True,

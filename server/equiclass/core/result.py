@@ -255,6 +255,38 @@ def dumps(result: Result, **kw) -> str:
     return json.dumps(result_to_json(result), **kw)
 
 
+def measured_stats(eps: float, dev_limit, diag: float, gaps: np.ndarray, dev: np.ndarray,
+                   used: np.ndarray, normal_change: np.ndarray) -> dict:
+    """The stats both face models report from a certified result: the tolerance, the gaps (m,),
+    the deviations of the used vertices (n,), the deviation limit and target, the normal changes
+    (degrees), in model units and in % of the bounding-box diagonal (DESIGN.md)."""
+    pct = 100.0 / diag
+    max_gap, max_dev = float(gaps.max()), float(dev.max())
+    return {
+        "tolerance": eps, "tolerance_percent": eps * pct,
+        "max_gap": max_gap, "mean_gap": float(gaps.mean()),
+        "max_gap_percent": max_gap * pct, "mean_gap_percent": float(gaps.mean()) * pct,
+        "max_deviation": max_dev, "mean_deviation": float(dev[used].mean()),
+        "max_deviation_percent": max_dev * pct, "mean_deviation_percent": float(dev[used].mean()) * pct,
+        "max_deviation_limit": dev_limit,
+        "deviation_target": float(dev_limit if dev_limit is not None else 2.0 * eps),
+        "max_normal_change_deg": float(normal_change.max()),
+        "mean_normal_change_deg": float(normal_change.mean()),
+        "bbox_diagonal": diag,
+    }
+
+
+def unmet_limits(stats: dict) -> list:
+    """The warnings of a certified result over its tolerance or its max_deviation."""
+    out = []
+    eps, lim = stats["tolerance"], stats["max_deviation_limit"]
+    if stats["max_gap"] > eps:
+        out.append(f"tolerance not reached: certified max gap {stats['max_gap']:.6g} > {eps:.6g}")
+    if lim is not None and stats["max_deviation"] > lim:
+        out.append(f"max_deviation not met: {stats['max_deviation']:.6g} > {lim:.6g}")
+    return out
+
+
 def describe_passes(stats: dict) -> str:
     """One line naming the passes of the run and the state that was kept, e.g.
     ``passes: climb 1-113 (62 classes), merge 114-125 (60 classes); kept: merge, iteration 125``.
