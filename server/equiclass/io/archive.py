@@ -274,6 +274,26 @@ def polylines_json(polylines: Sequence, closed: bool = True) -> list:
         head = b"\x10" + struct.pack("<i", k)
         tail = struct.pack("<i", k) + np.arange(k, dtype="<f8").tobytes() + struct.pack("<i", 3)
         pts = np.ascontiguousarray(P, "<f8").reshape(len(idx), -1)
-        for j, i in enumerate(idx):
-            out[i] = _as_json(_object(_POLYLINE_UUID, [head + pts[j].tobytes() + tail]))
+        # every archive of the group has one layout: only the points and the data chunk's CRC
+        # differ, so the chunk headers are written once and the archives base64-encoded together
+        first = _object(_POLYLINE_UUID, [head + pts[0].tobytes() + tail])
+        size = len(head) + pts.shape[1] * 8 + len(tail)
+        pre = first[:len(first) - size - 4 - 12]          # up to the data chunk's bytes
+        end = first[len(first) - 12:]                      # the class end chunk
+        blobs = []
+        for row in pts:
+            data = head + row.tobytes() + tail
+            blobs.append(pre + data + struct.pack("<I", zlib.crc32(data)) + end)
+        h = _header()
+        lead = (f'{{"version": {h["version"]}, "archive3dm": {h["archive3dm"]}, "opennurbs": '
+                f'{h["opennurbs"]}, "data": "')
+        n = len(first)
+        if n % 3 == 0:
+            text = base64.b64encode(b"".join(blobs)).decode("ascii")
+            w = n // 3 * 4
+            for j, i in enumerate(idx):
+                out[i] = lead + text[j * w:(j + 1) * w] + '"}'
+        else:
+            for j, i in enumerate(idx):
+                out[i] = lead + base64.b64encode(blobs[j]).decode("ascii") + '"}'
     return out
