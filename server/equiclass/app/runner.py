@@ -282,7 +282,8 @@ def build_sheets(r, units: str, outlines: list, max_panels: int = HOPS_MAX_NESTE
         return {"Sheets": [], "summary": None, "warnings": warnings}
     V = np.asarray(r.vertices, float)
     right = [float(V[:, 0].max())] + [max(p[0] for p in o) for o in outlines]
-    polys, _ = placed_sheets(layout, max(right) + sheet_gap(layout), float(V[:, 1].min()))
+    polys, _ = placed_sheets(layout, max(right) + sheet_gap(layout), float(V[:, 1].min()),
+                             labels=False)
     return {"Sheets": polylines_json(polys), "summary": layout.summary(), "warnings": warnings,
             "seconds": time.perf_counter() - t0}
 

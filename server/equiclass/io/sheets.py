@@ -136,18 +136,34 @@ def sheet_gap(layout) -> float:
     return 0.1 * float(layout.sheet[0])
 
 
+def _shifted(polys: list, shift: np.ndarray) -> list:
+    """Each (k, 3) array moved by ``shift``; arrays of one shape moved together (50k parts)."""
+    out: list = [None] * len(polys)
+    by_shape: dict = {}
+    for i, p in enumerate(polys):
+        by_shape.setdefault(np.shape(p), []).append(i)
+    for idx in by_shape.values():
+        moved = np.asarray([polys[i] for i in idx], float) + shift
+        for j, i in enumerate(idx):
+            out[i] = moved[j]
+    return out
+
+
 def placed_sheets(layout, x0: float, y0: float = 0.0, gap: Optional[float] = None,
-                  parts: bool = True) -> Tuple[List[np.ndarray], List[Tuple[str, np.ndarray]]]:
+                  parts: bool = True, labels: bool = True
+                  ) -> Tuple[List[np.ndarray], List[Tuple[str, np.ndarray]]]:
     """The sheet borders and parts of ``layout`` (closed (k, 3) arrays, as
     :func:`equiclass.fab.nesting_polylines`) and their labels ((text, (3,) point) pairs, as
-    :func:`equiclass.fab.nesting_labels`), moved so that the first sheet's lower-left corner is at
-    (x0, y0, 0).  Sheet names sit just below their sheets."""
+    :func:`equiclass.fab.nesting_labels`; none without ``labels``), moved so that the first
+    sheet's lower-left corner is at (x0, y0, 0).  Sheet names sit just below their sheets."""
     from ..fab import nesting_labels, nesting_polylines
     g = sheet_gap(layout) if gap is None else float(gap)
     if not (math.isfinite(x0) and math.isfinite(y0)):
         raise ValueError("the sheets' position must be finite")
     shift = np.array([float(x0), float(y0), 0.0])
-    polys = [np.asarray(p, float) + shift for p in nesting_polylines(layout, gap=g, parts=parts)]
+    polys = _shifted(nesting_polylines(layout, gap=g, parts=parts), shift)
+    if not labels:
+        return polys, []
     labels = [(t, np.asarray(p, float) + shift) for t, p in nesting_labels(layout, gap=g)]
     if not parts:
         names = {s.name for s in layout.sheets}
