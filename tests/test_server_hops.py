@@ -22,7 +22,7 @@ FAST = {"Tolerance": 1.0, "MaxClasses": 4}  # loose tolerance, few classes: quic
 MOVING = {"Tolerance": MOVING_TOLERANCE, "MaxClasses": MOVING_MAX_CLASSES}
 
 INPUTS = ["Mesh", "Tolerance", "AbsTolerance", "Classes", "MaxClasses", "Oriented", "Fixed",
-          "MaxDeviation", "Polygons"]
+          "MaxDeviation", "Polygons", "Flips"]
 OUTPUTS = ["Mesh", "Labels", "Outlines", "Counts", "Panels", "MaxGap", "Report", "Sheets"]
 
 

@@ -198,9 +198,13 @@ def _discretize_component() -> Component:
                    "Optional: keep quads as planar quad panels (instead of splitting them into "
                    "triangles); Outlines are then closed n-point polylines",
                    minimum=None, maximum=None, required=False),
+        _from_spec("flips", "Flips", "Fl", "Boolean",
+                   "Optional: may flip interior edges where the surface is nearly flat, kept "
+                   "only when that gives fewer classes (the Mesh output then has the new faces)",
+                   minimum=None, maximum=None, required=False),
     )
     outputs = (
-        OutputParam("Mesh", "M", "Mesh", "Optimized mesh (same faces, moved vertices)"),
+        OutputParam("Mesh", "M", "Mesh", "Optimized mesh (moved vertices; with Flips, its faces flipped)"),
         OutputParam("Labels", "L", "Integer",
                     "Class id of each face of the output mesh (index into Outlines and Counts)"),
         OutputParam("Outlines", "O", "Curve",
@@ -245,7 +249,7 @@ def _discretize_polylines_component() -> Component:
         "The panels as closed polylines (3 to 8 corners each), all branches together: corners "
         "within the document tolerance are welded into one polygon mesh; keeps quads and n-gons "
         "as planar panels", tree=True)
-    inputs = (polylines,) + tuple(p for p in base.inputs if p.name not in ("Mesh", "Polygons"))
+    inputs = (polylines,) + tuple(p for p in base.inputs if p.name not in ("Mesh", "Polygons", "Flips"))
     return Component(
         name="discretize_polylines",
         description=("Move the corners of polygon panels given as closed polylines (welded into "

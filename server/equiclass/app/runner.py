@@ -198,6 +198,8 @@ def options_for(values: dict, j: int, component: hops.Component, time_limit: flo
     opts["fixed"] = list(values["Fixed"])
     if "Polygons" in values:
         opts["polygons"] = bool(_pick(values["Polygons"], j, False))
+    if "Flips" in values and _pick(values["Flips"], j, False):
+        opts["flips"] = True
     if "Polylines" in component.input_names:   # closed polylines are polygon panels
         opts["polygons"] = True
     return opts
@@ -374,6 +376,12 @@ def report_text(out: Outcome, req: Optional[SolveRequest], warnings: list,
         sides = ", ".join(f"{v} with {k} sides" for k, v in (st.get("faces_by_sides") or {}).items())
         lines.append(f"planar panels ({sides}): max planarity defect "
                      f"{_fmt_len(st.get('max_planarity'), req)} ({pct(st.get('max_planarity'))})")
+    if st.get("flips") is not None:   # option flips: the Mesh output has the new faces
+        before = st.get("classes_without_flips")
+        lines.append(f"edge flips: {int(st['flips'])} edges flipped"
+                     + (f" ({before} classes without flips)" if before is not None else
+                        " (none paid: the triangulation is the input's)" if not st["flips"]
+                        else ""))
     line = f"iterations: {st.get('iterations', 'n/a')}"
     if st.get("seconds") is not None:
         line += f", solve time: {float(st['seconds']):.1f} s"
@@ -681,6 +689,7 @@ def fetch_answer(out: Outcome, model_units: Optional[str] = None, layers: tuple 
         "classes": [class_to_json(c, polygons=getattr(r, "sides", None) is not None)
                     for c in r.classes],
         "stats": r.stats,
+        **({"flipped": r.flipped} if getattr(r, "flipped", None) is not None else {}),
         "warnings": warnings,
         "report": report_text(out, req, warnings, False, sheets["summary"]),
         "cached": out.cached,

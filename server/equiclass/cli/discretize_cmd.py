@@ -140,6 +140,10 @@ def summary_table(rows: list) -> str:
                       f"{s['max_gap_percent']:.4f}", f"{s['mean_gap_percent']:.4f}",
                       f"{s['max_deviation_percent']:.4f}", f"{s['max_normal_change_deg']:.2f}",
                       str(s["iterations"]), f"{s['seconds']:.1f}", "yes" if s["converged"] else "NO"])
+    if any(r.stats.get("flips") is not None for _, r in rows):   # option flips
+        head.insert(3, "flips")
+        for line, (_, r) in zip(lines, rows):
+            line.insert(3, str(r.stats.get("flips", "-")))
     w = [max(len(h), *(len(l[i]) for l in lines)) for i, h in enumerate(head)]
     fmt = "  ".join("{:>%d}" % x for x in w)
     out = [fmt.format(*head), fmt.format(*("-" * x for x in w))]

@@ -26,6 +26,12 @@ def draw_preview(result, path: Path, title: str = "") -> Path:
         else V[F]   # polygon panels: faces of variable length
     ax.add_collection3d(Poly3DCollection(polys, facecolors=colors, edgecolors=(0, 0, 0, 0.25),
                                          linewidths=0.2))
+    flipped = getattr(result, "flipped", None)
+    if flipped is not None and len(flipped):   # the edges added by flips, in red
+        from mpl_toolkits.mplot3d.art3d import Line3DCollection
+        added = np.asarray(flipped, np.int64).reshape(-1, 2, 2)[:, 1]
+        ax.computed_zorder = False   # drawn over the faces, not sorted among them
+        ax.add_collection3d(Line3DCollection(V[added], colors="red", linewidths=1.6, zorder=10))
     lo, hi = V.min(0), V.max(0)
     c, r = (lo + hi) / 2, (hi - lo).max() / 2
     ax.set_xlim(c[0] - r, c[0] + r)
@@ -33,7 +39,8 @@ def draw_preview(result, path: Path, title: str = "") -> Path:
     ax.set_zlim(c[2] - r, c[2] + r)
     ax.set_axis_off()
     s = result.stats
-    ax.set_title(f"{title}  {s['faces']} faces -> {s['classes']} classes")
+    ax.set_title(f"{title}  {s['faces']} faces -> {s['classes']} classes"
+                 + (f", {s['flips']} edges flipped (red)" if s.get("flips") else ""))
     ax2 = fig.add_subplot(1, 2, 2)
     h = np.asarray(s.get("history") or [[0, k, s["max_gap"]]], float)
     pct = 100.0 / s["bbox_diagonal"]

@@ -92,6 +92,9 @@ OPTION_SPECS: tuple[OptionSpec, ...] = (
     OptionSpec("polygons", "bool", False,
                "keep quads and n-gons (3 to 8 sides) as planar polygon panels instead of "
                "splitting them into triangles"),
+    OptionSpec("flips", "bool", False,
+               "may flip interior edges where the surface is nearly flat, kept only when the "
+               "certified result has fewer classes (off: the triangulation is the designer's)"),
 )
 
 SPEC_BY_NAME = {s.name: s for s in OPTION_SPECS}
@@ -120,6 +123,7 @@ class Options:
     max_tilt: float = 10.0
     pin_corners: bool = True
     polygons: bool = False
+    flips: bool = False
 
     def to_dict(self) -> dict:
         """Plain-JSON form (lists, floats, ints, bools, None)."""
@@ -274,6 +278,8 @@ def parse_options(options: Optional[Mapping[str, Any]] = None, **kwargs: Any) ->
         c = values.get("classes", SPEC_BY_NAME["classes"].default)
         if c > mc:
             problems.append(f"classes ({c}) must be <= max_classes ({mc})")
+        if values.get("flips") and values.get("polygons"):
+            problems.append("flips applies to triangle meshes; it cannot be used with polygons")
     if problems:
         raise OptionsError(problems)
     return Options(**values)

@@ -21,6 +21,7 @@ from . import schedule
 from .assign import ClassIndex
 from .clustering import seed_clusters
 from .congruence import face_frames, normal_form, outline_coords, place, to_3d
+from .flips import discretize_flips
 from .iterate import Cancelled, Engine, State, clustering_only, measure  # noqa: F401 (re-exported)
 from .mesh import bbox_diagonal, face_areas, face_normals, validate_mesh
 from .options import Options, parse_options, same_request
@@ -54,7 +55,7 @@ def certify(X: np.ndarray, F: np.ndarray, b: np.ndarray, custom: np.ndarray, ori
     return best_lab, panels, best_gap, mirrored
 
 
-def _setup(V0, F, opts: Options, progress, cancel, t0, warnings) -> Engine:
+def _setup(V0, F, opts: Options, progress, cancel, t0, warnings, surface=None) -> Engine:
     n, m = len(V0), len(F)
     used = np.zeros(n, bool)
     used[F.reshape(-1)] = True
@@ -64,7 +65,7 @@ def _setup(V0, F, opts: Options, progress, cancel, t0, warnings) -> Engine:
     # A vertex that leaves the surface by more than a tenth of its edges tilts its faces by more
     # than ~10 degrees, whatever the global target: cap the target by the local edge length.
     dev_target = np.minimum(dev_target, 0.1 * _local_edge_length(V0, F))
-    proj = SurfaceProjector(V0, F)
+    proj = SurfaceProjector(V0, F if surface is None else surface)
     pinned, boundary = pinned_and_boundary(V0, used, proj, opts, warnings)
     return Engine(V0=V0, F=F, opts=opts, eps=eps, dev_limit=dev_limit, dev_target=dev_target,
                   normal_limit=opts.max_tilt if opts.max_tilt > 0 else DEFAULT_NORMAL_LIMIT,
@@ -137,7 +138,7 @@ def _carry_holds(eng: Engine, holds) -> None:
 
 def discretize(vertices, faces, *, progress: Optional[Callable] = None, cancel=None,
                quads: str = "split", max_faces: Optional[int] = None, options=None,
-               initial: Optional[Result] = None, **kwargs) -> Result:
+               initial: Optional[Result] = None, surface=None, **kwargs) -> Result:
     """Move the vertices so every triangle is congruent to one of a few canonical triangles.
 
     vertices : (n, 3) float, faces : (m, 3) int (quads split with a warning unless quads="refuse")
@@ -148,7 +149,9 @@ def discretize(vertices, faces, *, progress: Optional[Callable] = None, cancel=N
     cancel   : a threading.Event (or a callable returning True) that stops the run: Cancelled
     initial  : a previous Result of the same mesh (e.g. at another tolerance): the run starts from
                its vertices, classes and labels (a warm start); an identical request returns at
-               once with the same certified answer
+               once with the same certified answer; with ``flips`` a flipped result's faces are kept
+    surface  : (m, 3) int, other faces on the same vertices that the result is held to and
+               measured against (the input's, when ``faces`` are flipped: flips.py)
     Returns a Result; ``stats["converged"]`` is true only when the certified max gap is within the
     tolerance (and the deviation within max_deviation when given).
     """
@@ -156,12 +159,15 @@ def discretize(vertices, faces, *, progress: Optional[Callable] = None, cancel=N
     if opts.polygons:  # planar quads and n-gons: their own face model (polypipeline.py)
         return discretize_polygons(vertices, faces, progress=progress, cancel=cancel,
                                    max_faces=max_faces, options=opts, initial=initial)
+    if opts.flips:   # edge flips around this solve (flips.py)
+        return discretize_flips(discretize, vertices, faces, opts, progress=progress,
+                                cancel=cancel, quads=quads, max_faces=max_faces, initial=initial)
     t0 = time.perf_counter()
     vm = validate_mesh(vertices, faces, quads=quads, max_faces=max_faces)
     warnings = list(vm.warnings)
     V0, F = vm.vertices, vm.faces
     m = len(F)
-    eng = _setup(V0, F, opts, progress, cancel, t0, warnings)
+    eng = _setup(V0, F, opts, progress, cancel, t0, warnings, surface)
 
     warm = _warm_state(eng, initial, warnings) if initial is not None else None
     if warm is None:

@@ -70,6 +70,9 @@ class Result:
     sides    : polygon results only (``polygons=True``): (m,) int64 number of sides of each face;
                ``faces`` is then (m, 8) padded with -1, ``panels`` (m, 8, 3) padded with NaN
     planarity: polygon results only: (m,) max distance of each face's vertices to its best-fit plane
+    flipped  : with ``flips`` on: (r, 2, 2) int64, the edges flipped, each as the edge removed
+               and the edge added (vertex pairs); ``faces`` are then the faces after flipping
+               (same count, same vertex order, same boundary).  None with ``flips`` off.
     holds    : what a warm start (``initial=``) reuses besides the geometry: the closeness
                (``"vertex"``) and anchor (``"anchor"``) weight of each vertex that the run grew, as
                (n,) arrays multiplied by the closeness, the deviation targets they were grown
@@ -91,6 +94,7 @@ class Result:
     sides: Optional[np.ndarray] = None
     planarity: Optional[np.ndarray] = None
     holds: Optional[dict] = field(default=None, repr=False)
+    flipped: Optional[np.ndarray] = None
 
     @property
     def face_model(self) -> str:
@@ -172,7 +176,7 @@ def result_to_json(result: Result) -> dict:
             "stats": result.stats,
             "warnings": list(result.warnings),
         })
-    return _plain({
+    out = {
         "vertices": np.asarray(result.vertices, float),
         "faces": np.asarray(result.faces, np.int64),
         "labels": np.asarray(result.labels, np.int64),
@@ -182,7 +186,10 @@ def result_to_json(result: Result) -> dict:
         "gaps": np.asarray(result.gaps, float),
         "stats": result.stats,
         "warnings": list(result.warnings),
-    })
+    }
+    if result.flipped is not None:   # DESIGN.md, "Edge flips": [[a, b], [c, d]] per flip
+        out["flipped"] = np.asarray(result.flipped, np.int64).reshape(-1, 2, 2)
+    return _plain(out)
 
 
 def result_from_json(data: dict) -> Result:
@@ -208,6 +215,8 @@ def result_from_json(data: dict) -> Result:
             deviation=np.zeros(0),
             stats=dict(data.get("stats", {})),
             warnings=list(data.get("warnings", [])),
+            flipped=None if data.get("flipped") is None else
+            np.asarray(data["flipped"], np.int64).reshape(-1, 2, 2),
         )
     except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"not an equiclass result JSON: {e}") from None
