@@ -240,7 +240,7 @@ def nest_polygons(result, sheet=DEFAULT_SHEET, kerf: float = 0.0, margin: float 
     bw, bh = int(math.floor((uw + gap) / q)), int(math.floor((uh + gap) / q))
     # units to pack: single parts, or two copies of a triangle standing on a common side, the
     # second turned 180 degrees (a parallelogram, a rectangle for a right triangle), ``gap`` apart
-    singles, pairs = {}, {}
+    singles = {}
     groups: Dict[tuple, list] = {}
     for lab in labels:
         groups.setdefault((lab.class_id, bool(one_sided and lab.mirrored)), []).append(lab)
