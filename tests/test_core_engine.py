@@ -336,3 +336,21 @@ def test_polygons_a_layout_that_cannot_be_planar_within_the_budget_is_diagnosed_
     # within a tolerance the faces meet, no diagnosis
     ok = equiclass.discretize(V, F, polygons=True, tolerance=0.2, time_limit=60)
     assert not any("cannot be made planar" in w for w in ok.warnings)
+
+
+def test_polygons_carry_their_holds_and_a_chain_of_warm_starts_keeps_the_cold_iterations():
+    from equiclass.core import polygon_examples as E
+    V, F = E.quad_grid(10, 10, "dome", angle=25)
+    r = equiclass.discretize(V, F, tolerance=0.05, polygons=True)
+    h = r.holds
+    assert set(h) == {"vertex", "anchor", "target", "iterations"}
+    assert all(np.shape(h[k]) == (len(V),) and np.isfinite(h[k]).all() for k in h if k != "iterations")
+    assert h["iterations"] == r.stats["iterations"] > 0
+    w = equiclass.discretize(V, F, tolerance=0.04, polygons=True, initial=r)
+    assert w.stats["warm_start"] and w.converged
+    assert w.holds["iterations"] == r.stats["iterations"]
+    # resumed: never weaker than the previous run's grown weights (rescaled to the new targets)
+    scale = (h["target"] / w.holds["target"]) ** 2
+    cap = 1e4 * r.stats["options"]["closeness"]              # the loop's cap on a weight
+    assert (w.holds["vertex"] >= np.minimum(h["vertex"] * scale, cap) * (1 - 1e-9)).all()
+    assert (w.holds["anchor"] >= h["anchor"] - 1e-12).all()

@@ -27,7 +27,8 @@ from .mesh import bbox_diagonal, face_areas, face_normals, validate_mesh
 from .options import Options, parse_options, same_request
 from .polypipeline import discretize_polygons
 from .result import CanonicalClass, Result, measured_stats, unmet_limits
-from .setup import looser_than_failed, model_lengths, pinned_and_boundary, previous_vertices
+from .setup import (carry_holds as _carry_holds, cold_iterations, looser_than_failed,  # noqa: F401
+                    model_lengths, pinned_and_boundary, previous_vertices)
 from .solve import GlobalSolver, SurfaceProjector
 
 #: vertex closeness at the start, relative to ``closeness``: loose, raised per vertex as it nears its
@@ -101,39 +102,8 @@ def _warm_state(eng: Engine, initial, warnings) -> Optional[State]:
     X = np.where(eng.free[:, None], X, eng.V0)   # pinned vertices are where they were
     holds = getattr(initial, "holds", None)
     _carry_holds(eng, holds)
-    eng.cold_iterations = _cold_iterations(initial, holds)
+    eng.cold_iterations = cold_iterations(initial, holds)
     return measure(eng, State(X.copy(), b, labels, custom, np.inf, 0.0))
-
-
-def _cold_iterations(initial, holds) -> int:
-    """The iterations of the cold solve a warm start descends from (through a chain of warm
-    starts: ``holds["iterations"]``), else those of the previous result."""
-    try:
-        if isinstance(holds, dict) and "iterations" in holds:
-            return max(0, int(holds["iterations"]))
-        return max(0, int(initial.stats.get("iterations", 0)))
-    except (AttributeError, TypeError, ValueError):
-        return 0
-
-
-def _carry_holds(eng: Engine, holds) -> None:
-    """Start from the closeness and anchor weights the previous run grew (``Result.holds``),
-    where they are of this mesh: a vertex held back from its deviation target, or from tilting
-    its faces, is held at once instead of after the first iterations re-grow the weight (a
-    tighter step on mountain tilted faces to 16 degrees with fresh weights, and its climb added
-    classes that could not fix it)."""
-    if not isinstance(holds, dict) or eng.alpha <= 0:
-        return
-    # a vertex's closeness weight grows with (deviation / target)^2: it is rescaled to this
-    # run's deviation targets (weaker for a looser step, stronger for a tighter one)
-    t_old = np.asarray(holds.get("target", eng.dev_target), float)
-    scale = {"vertex": (t_old / eng.dev_target) ** 2 if t_old.shape == eng.dev_target.shape
-             else None, "anchor": 1.0}
-    for key, attr in (("vertex", "vertex_weight"), ("anchor", "anchor_weight")):
-        w = np.asarray(holds.get(key, ()), float)
-        cur = getattr(eng, attr)
-        if w.shape == cur.shape and scale[key] is not None and bool(np.isfinite(w).all()):
-            setattr(eng, attr, np.maximum(cur, scale[key] * w / eng.alpha))
 
 
 def discretize(vertices, faces, *, progress: Optional[Callable] = None, cancel=None,

@@ -36,7 +36,8 @@ from .backend import polygons as P
 from .iterate import raise_if_cancelled
 from .mesh import bbox_diagonal, fan_triangles, polygon_half_edges, validate_mesh
 from .options import Options, parse_options, same_request
-from .setup import looser_than_failed, model_lengths, pinned_and_boundary, previous_vertices
+from .setup import (carry_holds, cold_iterations, looser_than_failed, model_lengths,
+                    pinned_and_boundary, previous_vertices)
 from .result import CanonicalClass, Result, measured_stats, unmet_limits
 from .solve import GlobalSolver, SolveTerms, SurfaceProjector, adaptive_pull, rotate_toward
 
@@ -353,6 +354,11 @@ class _Run:
     minimax: bool = False
     history: list = field(default_factory=list)
     iterations: int = 0
+    cold_iterations: int = 0    # of the cold solve a warm start descends from (Result.holds)
+
+    @property
+    def alpha(self) -> float:
+        return self.opts.closeness
 
     def check_cancel(self):
         raise_if_cancelled(self.cancel)
@@ -718,6 +724,9 @@ def _warm_state(run: _Run, initial, warnings: list) -> Optional[_State]:
         return None
     B = {k: P.centred(np.asarray(v)) for k, v in B.items()}
     X = np.where(run.free[:, None], X, run.V0)     # pinned vertices are where they were
+    holds = getattr(initial, "holds", None)
+    carry_holds(run, holds)
+    run.cold_iterations = cold_iterations(initial, holds)
     return _measure(run, X, B)
 
 
@@ -897,4 +906,7 @@ def discretize_polygons(vertices, faces, *, progress: Optional[Callable] = None,
     }
     return Result(vertices=X, faces=F, labels=final, classes=classes, panels=panels,
                   mirrored=mirrored, gaps=gaps, deviation=dev, stats=stats, warnings=warnings,
-                  original_vertices=V0, sides=sides, planarity=planar)
+                  original_vertices=V0, sides=sides, planarity=planar,
+                  holds={"vertex": run.alpha * run.vertex_weight,
+                         "anchor": run.alpha * run.anchor_weight, "target": run.dev_target,
+                         "iterations": run.cold_iterations or run.iterations})

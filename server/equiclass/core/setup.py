@@ -97,3 +97,35 @@ def looser_than_failed(initial, eps: float, warnings: list) -> bool:
                         "one is solved from the start")
         return True
     return False
+
+
+def cold_iterations(initial, holds) -> int:
+    """The iterations of the cold solve a warm start descends from (through a chain of warm
+    starts: ``holds["iterations"]``), else those of the previous result."""
+    try:
+        if isinstance(holds, dict) and "iterations" in holds:
+            return max(0, int(holds["iterations"]))
+        return max(0, int(initial.stats.get("iterations", 0)))
+    except (AttributeError, TypeError, ValueError):
+        return 0
+
+
+def carry_holds(eng, holds) -> None:
+    """Start from the closeness and anchor weights the previous run grew (``Result.holds``),
+    where they are of this mesh: a vertex held back from its deviation target, or from tilting
+    its faces, is held at once instead of after the first iterations re-grow the weight (a
+    tighter step on mountain tilted faces to 16 degrees with fresh weights, and its climb added
+    classes that could not fix it).  ``eng``: the run of either face model (its ``alpha``,
+    ``dev_target``, ``vertex_weight`` and ``anchor_weight``)."""
+    if not isinstance(holds, dict) or eng.alpha <= 0:
+        return
+    # a vertex's closeness weight grows with (deviation / target)^2: it is rescaled to this
+    # run's deviation targets (weaker for a looser step, stronger for a tighter one)
+    t_old = np.asarray(holds.get("target", eng.dev_target), float)
+    scale = {"vertex": (t_old / eng.dev_target) ** 2 if t_old.shape == eng.dev_target.shape
+             else None, "anchor": 1.0}
+    for key, attr in (("vertex", "vertex_weight"), ("anchor", "anchor_weight")):
+        w = np.asarray(holds.get(key, ()), float)
+        cur = getattr(eng, attr)
+        if w.shape == cur.shape and scale[key] is not None and bool(np.isfinite(w).all()):
+            setattr(eng, attr, np.maximum(cur, scale[key] * w / eng.alpha))
