@@ -122,7 +122,7 @@ def stop(procs) -> None:
 
 
 def run(label: str, inputs: Path, out: Path, opts: dict, slots: int, fmt: str, **kw) -> dict:
-    from equiclass.io.batch import run_batch
+    from equiclass.batch import run_batch
     shutil.rmtree(out, ignore_errors=True)
     t0 = time.perf_counter()
     rows = run_batch([str(inputs)], out, opts, progress=False, fmt=fmt, **kw)

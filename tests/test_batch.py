@@ -1,4 +1,4 @@
-"""Batch conversion (equiclass.io.batch and ``equiclass batch``)."""
+"""Batch conversion (equiclass.batch and ``equiclass batch``)."""
 import csv
 import hashlib
 import json
@@ -12,7 +12,7 @@ import rhino3dm
 
 from equiclass.cli import EXIT_BAD_INPUT, EXIT_FAILED, main
 from equiclass.io import rhino as R
-from equiclass.io.batch import BatchError, plan_jobs, run_batch
+from equiclass.batch import BatchError, plan_jobs, run_batch
 from equiclass.io.meshfile import write_mesh
 
 FAST = ["--tolerance", "2", "--max-classes", "4", "--time-limit", "4"]

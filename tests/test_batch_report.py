@@ -14,8 +14,8 @@ from test_batch import FAST_OPTS, sheet, write_3dm
 
 from equiclass import discretize
 from equiclass.io.meshfile import write_mesh
-from equiclass.io.batch import run_batch
-from equiclass.io.report import panels_svg, previous_pictures
+from equiclass.batch import run_batch
+from equiclass.batch.report import panels_svg, previous_pictures
 from equiclass.io.rhino import class_colors
 
 IMG_RE = re.compile(r'<img data-output="([^"]*)"[^>]* src="data:image/svg\+xml;base64,([^"]*)"')

@@ -2,10 +2,12 @@
 of DESIGN.md, output meshes read back, the input left alone."""
 from __future__ import annotations
 
+import colorsys
 import hashlib
 import io
 import json
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -381,3 +383,30 @@ def test_demo_writes_its_files(tmp_path, capsys):
     assert np.array_equal(Fp, F) and np.array_equal(Vp, np.asarray(data["vertices"]))
     printed = capsys.readouterr().out
     assert "membrane" in printed and "C00" in printed
+
+
+def test_demo_draws_its_panels_without_matplotlib(tmp_path):
+    """Without the plot extra the demo still writes a picture (the batch report's SVG, one
+    path per face, one fill per class), says which file to open, and that preview.png needs
+    equiclass[plot]."""
+    out = tmp_path / "demo"
+    code = ("import sys\nsys.modules['matplotlib'] = None   # as if equiclass[plot] were missing\n"
+            "from equiclass.cli import main\n"
+            f"sys.exit(main(['demo', '--out', {str(out)!r}]))\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600,
+                       cwd=tmp_path)
+    assert p.returncode == EXIT_OK, p.stderr
+    svg = out / "membrane.svg"
+    assert svg.is_file() and not (out / "preview.png").exists()
+    assert "equiclass[plot]" in p.stderr and "preview.png" in p.stderr
+    assert f"open {svg}" in p.stdout.replace(str(tmp_path / "demo"), str(out))
+    text = svg.read_text(encoding="utf-8")
+    assert text.startswith("<svg") and text.endswith("</svg>")
+    data = strict_json(out / "result.json")
+    fills = re.findall(r'<path d="M[^"]+Z" fill="(#[0-9a-f]{6})"/>', text)
+    assert len(fills) == len(data["faces"])
+    # shaded by the normal (every channel scaled alike): a class has one hue, classes differ
+    hues = sorted(colorsys.rgb_to_hsv(*(int(f[i:i + 2], 16) / 255 for i in (1, 3, 5)))[0]
+                  for f in fills)
+    groups = 1 + sum(b - a > 0.02 for a, b in zip(hues, hues[1:]))
+    assert groups == len(data["classes"]) >= 2

@@ -81,3 +81,62 @@ def test_the_searches_compile_one_specialization_of_their_helpers(tmp_path):
         pytest.skip("numba is not installed")
     assert {"nearest_k", "second_nearest_k", "_nearest_one", "_d_one", "_gap_one"} <= set(counts)
     assert {n: c for n, c in counts.items() if c != 1} == {}
+
+
+def test_warm_up_covers_every_kernel_and_the_plan_deals_each_once():
+    from equiclass.core import kernels as K
+    if not K.AVAILABLE:
+        pytest.skip("numba is not installed")
+    entry = {n for n, d in vars(K).items() if n.endswith("_k") and hasattr(d, "signatures")}
+    assert entry == set(K.KERNELS) == set(K._samples())
+    for jobs in range(1, 9):
+        plan = K._plan(jobs)
+        assert 1 <= len(plan) <= jobs
+        dealt = [n for names in plan for n in names]
+        assert sorted(dealt) == sorted(K.KERNELS)
+
+
+_COMPILE = (
+    "import json, sys\n"
+    "from equiclass.core import kernels as K\n"
+    "notes = []\n"
+    "before = K.on_disk()\n"
+    "compiled = K.ensure_compiled(notes.append, jobs=2)\n"
+    "print(json.dumps([before, compiled, notes, K.on_disk()]))\n")
+
+_LOAD = (
+    "import json\n"
+    "from equiclass.core import kernels as K\n"
+    "K.warm_up(lambda m: print('notified', m))\n"
+    "print(json.dumps({n: [sum(getattr(K, n)._cache_hits.values()),\n"
+    "                      sum(getattr(K, n)._cache_misses.values())] for n in K.KERNELS}))\n")
+
+
+def test_processes_warming_up_together_compile_once_and_later_ones_only_load(tmp_path):
+    """The first run on a machine: two processes (a server's solvers, a batch's pool) that find
+    an empty cache compile the kernels once, one of them saying so; a later process loads every
+    kernel from the disk cache and says nothing."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    procs = [subprocess.Popen([sys.executable, "-c", _COMPILE], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    outs = []
+    for p in procs:
+        out, err = p.communicate(timeout=900)
+        assert p.returncode == 0, err
+        outs.append(json.loads(out.strip().splitlines()[-1]))
+    if outs[0][0] is None:
+        pytest.skip("numba is not installed (or its cache cannot be read)")
+    assert sorted(o[1] for o in outs) == [False, True]
+    for before, compiled, notes, after in outs:
+        assert after is True
+        assert len(notes) == (2 if compiled else 0)
+    notes = next(o[2] for o in outs if o[1])
+    assert "compiling" in notes[0] and "compiled in" in notes[1]
+    p = subprocess.run([sys.executable, "-c", _LOAD], env=env, capture_output=True, text=True,
+                       timeout=600)
+    assert p.returncode == 0, p.stderr
+    assert "notified" not in p.stdout
+    counts = json.loads(p.stdout.strip().splitlines()[-1])
+    from equiclass.core import kernels as K
+    assert set(counts) == set(K.KERNELS)
+    assert all(h >= 1 and m == 0 for h, m in counts.values()), counts

@@ -24,7 +24,7 @@ import time
 import uuid
 from typing import Any, Callable, Optional
 
-from .. import cluster
+from ..batch import cluster
 from .executor import (Busy, SolveExecutor, SolveHandle, WorkerLost, _safe_progress,
                        engine_cancelled, run_solve)
 
@@ -107,7 +107,7 @@ class DaskExecutor(SolveExecutor):
 
     queue_size : solves sent to the cluster beyond one per worker thread before ``Busy``
                  (default 4 per worker thread)
-    Raises :class:`equiclass.cluster.ClusterError` (a ValueError) when the cluster cannot be
+    Raises :class:`equiclass.batch.cluster.ClusterError` (a ValueError) when the cluster cannot be
     used: no Dask, unreachable scheduler, no workers, or workers with another equiclass version.
     """
     name = "dask"

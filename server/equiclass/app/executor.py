@@ -12,6 +12,7 @@ The server's request threads only decode, queue and encode; the engine runs behi
 * ``equiclass.app.dask_executor.DaskExecutor`` -- a Dask cluster (``pip install "equiclass[dask]"``).
 
 Every backend runs the engine through :func:`run_solve`, a module-level (picklable) function.
+``equiclass.app.backends.make_executor`` picks one by name:
 
     ex = make_executor(workers=2)
     h = ex.submit(vertices, faces, options.to_dict(), progress=print, cancel=threading.Event())
@@ -620,33 +621,3 @@ class ProcessExecutor(SolveExecutor):
         for s in self._slots:
             if not wait or s.thread.is_alive():
                 s.kill()
-
-
-# --------------------------------------------------------------------------------------------
-
-
-def make_executor(workers: int = 0, scheduler: Optional[str] = None, *,
-                  queue_size: Optional[int] = None) -> SolveExecutor:
-    """The backend for ``equiclass serve --workers N [--scheduler ADDRESS]``.
-
-    scheduler None or "process": :class:`ProcessExecutor` with ``workers`` processes (0: one per
-    core) and at most ``queue_size`` waiting solves; "inline": :class:`InlineExecutor`;
-    "local:N" or "tcp://host:port": ``equiclass.app.dask_executor.DaskExecutor(scheduler)``.
-    """
-    workers = int(workers or 0)
-    if workers < 0:
-        raise ValueError(f"workers must be >= 0 (0: one per core), got {workers}")
-    if scheduler in (None, "", "process"):
-        return ProcessExecutor(workers or None, queue_size=queue_size)
-    if scheduler == "inline":
-        return InlineExecutor(workers or 1)
-    s = str(scheduler)
-    if s.startswith("local:") or "://" in s:
-        try:
-            from .dask_executor import DaskExecutor
-        except ImportError as e:
-            raise ValueError(f"the scheduler {s!r} needs Dask: pip install \"equiclass[dask]\" "
-                             f"({e})") from None
-        return DaskExecutor(s, queue_size=queue_size)
-    raise ValueError(f"unknown scheduler {s!r}: use 'process' (worker processes, the default), "
-                     "'inline', 'local:N' or 'tcp://host:port' (Dask)")

@@ -16,8 +16,8 @@ from ..core.mesh import MeshError, ValidatedMesh, validate_mesh
 from ..core.options import Options, OptionsError, parse_options
 from ..core.result import result_to_json
 from .cache import Entry, ResultCache, mesh_key, result_key
-from .executor import Busy, SolveExecutor, WorkerLost, engine_accepts_initial, engine_cancelled, \
-    make_executor
+from .backends import make_executor
+from .executor import Busy, SolveExecutor, WorkerLost, engine_accepts_initial, engine_cancelled
 
 __all__ = ["Busy", "Cancelled", "JobManager", "Outcome", "Solver", "WorkerLost"]
 

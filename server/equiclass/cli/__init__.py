@@ -43,6 +43,44 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class KernelNote:
+    """What the CLI says while the engine's kernels compile (the first run on a machine): a line
+    before, the seconds ticking on a terminal, and how long it took.  ``notify`` of
+    :func:`equiclass.core.kernels.warm_up`."""
+
+    def __init__(self, stream=None):
+        self.stream = sys.stderr if stream is None else stream
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self._stop = None
+
+    def __call__(self, message: str) -> None:
+        import threading
+        import time
+        if self._stop is None:           # the first message: compiling starts
+            self._stop = threading.Event()
+            self.stream.write(f"equiclass: {message}\n")
+            self.stream.flush()
+            if self.tty:
+                t0 = time.monotonic()
+
+                def tick():
+                    while not self._stop.wait(1.0):
+                        self.stream.write(f"\r  compiling... {time.monotonic() - t0:.0f} s")
+                        self.stream.flush()
+                threading.Thread(target=tick, daemon=True).start()
+            return
+        self._stop.set()
+        self.stream.write(("\r" if self.tty else "") + f"equiclass: {message}        \n")
+        self.stream.flush()
+
+
+def warm_kernels(quiet: bool = False) -> None:
+    """Load the engine's compiled kernels, or compile them saying so (the first run on a
+    machine takes tens of seconds: the user sees why)."""
+    from ..core import kernels   # numba: imported when a command solves, not for --help
+    kernels.warm_up(None if quiet else KernelNote())
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_NOT_CONVERGED, EXIT_OK
+from . import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_NOT_CONVERGED, EXIT_OK, KernelNote
 
 HELP = "discretize many .3dm / .obj / .ply / .off / .stl files in parallel"
 
@@ -97,7 +97,7 @@ def _restore(previous) -> None:
 
 def run(args) -> int:
     from ..core.options import OptionsError
-    from ..io.batch import STATUS_FAILED, STATUS_NOT_CONVERGED, BatchError, format_table, run_batch
+    from ..batch import STATUS_FAILED, STATUS_NOT_CONVERGED, BatchError, format_table, run_batch
     if args.workers is not None and args.workers < 1:
         print("equiclass batch: --workers must be >= 1", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -107,6 +107,9 @@ def run(args) -> int:
         return EXIT_BAD_INPUT
     previous = _stop_on_sigterm()
     try:
+        if args.scheduler is None:   # local workers: compiled once here, loaded once by each
+            from ..core import kernels
+            kernels.ensure_compiled(None if args.quiet else KernelNote())
         rows = run_batch(args.inputs, args.outdir, _options(args), workers=args.workers,
                          force=args.force, fmt=args.fmt, write_json=args.json, layer=args.layer,
                          name=args.name, quads="refuse" if args.refuse_quads else "split",

@@ -7,7 +7,7 @@ import sys
 from importlib import resources
 from pathlib import Path
 
-from . import EXIT_NOT_CONVERGED, EXIT_OK
+from . import EXIT_NOT_CONVERGED, EXIT_OK, warm_kernels
 
 EXAMPLE = "membrane.obj"
 
@@ -39,6 +39,7 @@ def run(args) -> int:
     V, F, _ = read_mesh(src)
     print(f"equiclass demo: {src} ({len(F)} triangles, all different), tolerance "
           f"{args.tolerance}% of the diagonal")
+    warm_kernels()
     prog = Progress(True)
     r = discretize(V, F, tolerance=args.tolerance, progress=prog)
     prog.done()
@@ -61,11 +62,21 @@ def run(args) -> int:
         written.append(out / "cutlist")
     except Exception as e:
         print(f"warning: cut list not written: {e}", file=sys.stderr)
+    picture = None
+    try:   # the batch report's picture: no extra needed
+        from ..io.meshfile import write_text
+        from ..batch.report import panels_svg
+        picture = write_text(out / "membrane.svg", panels_svg([("membrane", r)], size=720),
+                             inputs=[src])
+        written.append(picture)
+    except Exception as e:  # noqa: BLE001 - the picture is a bonus here; say why it is missing
+        print(f"warning: membrane.svg not written: {e}", file=sys.stderr)
     try:
         from .preview import draw_preview
         written.append(draw_preview(r, out / "preview.png", title="membrane"))
     except ImportError:
-        print("note: preview.png needs matplotlib: pip install 'equiclass[plot]'", file=sys.stderr)
+        print("note: preview.png (with the convergence plot) needs matplotlib: "
+              "pip install 'equiclass[plot]'", file=sys.stderr)
     print(summary_table([("membrane", r)]))
     print("\nclasses (edge lengths in model units, quantity, mirrored):")
     for c in r.classes:
@@ -74,4 +85,6 @@ def run(args) -> int:
     print("\nwritten:")
     for w in written:
         print(f"  {w}")
+    if picture is not None:
+        print(f"\nopen {picture} in a browser to see the panels coloured by class")
     return EXIT_OK if r.converged else EXIT_NOT_CONVERGED

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 from typing import Optional
 
-from . import EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_OK
+from . import EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_OK, warm_kernels
 
 MESH_INPUTS = (".obj", ".ply", ".off", ".stl")
 
@@ -182,6 +182,7 @@ def run(args) -> int:
         return EXIT_BAD_INPUT
     quads = "refuse" if args.refuse_quads else "split"
     progress = Progress(not args.quiet)
+    warm_kernels(args.quiet)
     suffix = inp.suffix.lower()
     try:
         if suffix == ".3dm":

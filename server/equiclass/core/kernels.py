@@ -30,6 +30,8 @@ seconds, later processes load it in milliseconds.
 from __future__ import annotations
 
 import os
+import time
+from typing import Callable, Optional
 
 import numpy as np
 
@@ -688,32 +690,186 @@ def class_keys(b: np.ndarray):
     return np.ascontiguousarray(s[order]), order
 
 
-def warm_up() -> None:
-    """Compile (or load from the cache) every kernel, e.g. in a server worker before its first
-    request."""
-    if not AVAILABLE:
-        return
+def _samples() -> dict:
+    """name -> a call of that kernel on a tiny input of the types the engine passes (both
+    orientations where the kernel takes one)."""
     rng = np.random.default_rng(0)
     a = np.ascontiguousarray(rng.normal(size=(4, 3)) + 1j * rng.normal(size=(4, 3)))
     a -= a.mean(1, keepdims=True)
     b = a[:2].copy()
     s, order = class_keys(b)
-    for oriented in (False, True):
-        pair_distance_k(a, a, oriented)
-        pair_gap_k(a, a, oriented)
-        gap_of_code_k(a, a, np.zeros(4, np.int64), 0.0, oriented)
-        lab, _, _, _ = nearest_k(a, b, s, order, np.full(4, -1, np.int64), oriented)
-        smallest_gap_k(a, b, s, order, lab, oriented)
-        second_nearest_k(a, b, s, order, lab, oriented)
-        fit_step_k(a, lab, b, np.ones(4), oriented)
+    lab = np.array([0, 1, 1, 0], np.int64)
+    none = np.full(4, -1, np.int64)
     X = rng.normal(size=(4, 3))
     F = np.array([[0, 1, 2], [0, 2, 3]], np.int64)
-    c, e1, e2, nrm, fa = frames_k(X[F])
     vf_ptr = np.array([0, 2, 3, 5, 6], np.int64)
     vf_idx = np.array([0, 1, 0, 0, 1, 1], np.int64)
     TT = np.array([[-1, -1, 1], [0, -1, -1]], np.int64)
-    closest_walk_k(X, F, vf_ptr, vf_idx, TT, X[:2] + 0.01, np.array([0, 1], np.int64), 8)
-    compressed_k(np.array([1, 0, 1], np.int64), np.array([2, 0, 2], np.int64), 2)
-    for adaptive in (False, True):
-        targets_k(fa, fa, np.array([0, 1]), np.array([0, 0]), np.array([True, False]), c, e1, e2,
-                  nrm, nrm, nrm, 0.1, adaptive, 4.0, 10.0)
+    both = (False, True)
+
+    def frames():
+        return frames_k(X[F])
+
+    def targets():
+        c, e1, e2, nrm, fa = frames_k(X[F])
+        for adaptive in both:
+            targets_k(fa, fa, np.array([0, 1]), np.array([0, 0]), np.array([True, False]), c, e1,
+                      e2, nrm, nrm, nrm, 0.1, adaptive, 4.0, 10.0)
+    return {
+        "pair_distance_k": lambda: [pair_distance_k(a, a, o) for o in both],
+        "pair_gap_k": lambda: [pair_gap_k(a, a, o) for o in both],
+        "gap_of_code_k": lambda: [gap_of_code_k(a, a, np.zeros(4, np.int64), 0.0, o) for o in both],
+        "nearest_k": lambda: [nearest_k(a, b, s, order, none, o) for o in both],
+        "second_nearest_k": lambda: [second_nearest_k(a, b, s, order, lab, o) for o in both],
+        "smallest_gap_k": lambda: [smallest_gap_k(a, b, s, order, lab, o) for o in both],
+        "fit_step_k": lambda: [fit_step_k(a, lab, b, np.ones(4), o) for o in both],
+        "frames_k": frames,
+        "targets_k": targets,
+        "closest_walk_k": lambda: closest_walk_k(X, F, vf_ptr, vf_idx, TT, X[:2] + 0.01,
+                                                 np.array([0, 1], np.int64), 8),
+        "compressed_k": lambda: compressed_k(np.array([1, 0, 1], np.int64),
+                                             np.array([2, 0, 2], np.int64), 2),
+    }
+
+
+#: the kernels warm_up compiles, with the seconds each took to compile (numba 0.68, one busy
+#: core); the kernels of one line share helpers and compile in the same process
+_COMPILE_GROUPS = ((("nearest_k", "second_nearest_k"), 7.5), (("closest_walk_k",), 5.8),
+                   (("pair_gap_k", "gap_of_code_k", "smallest_gap_k"), 7.0),
+                   (("fit_step_k",), 4.6), (("pair_distance_k",), 4.4), (("compressed_k",), 4.4),
+                   (("targets_k", "frames_k"), 6.7))
+KERNELS = tuple(n for names, _ in _COMPILE_GROUPS for n in names)
+
+
+def on_disk() -> Optional[bool]:
+    """Whether numba's disk cache holds every kernel for this source file: True (warm_up only
+    loads them), False (warm_up compiles: the first run on a machine, or after an upgrade), None
+    (cannot tell: no numba, or a numba whose cache reads differently)."""
+    if not AVAILABLE:
+        return None
+    try:
+        return all(bool(globals()[n]._cache._cache_file._load_index()) for n in KERNELS)
+    except Exception:  # noqa: BLE001 - a private numba API: unknown rather than wrong
+        return None
+
+
+def _compile(names) -> None:
+    calls = _samples()
+    for n in names:
+        calls[n]()
+
+
+def _plan(jobs: int) -> list:
+    """The compile groups dealt into ``jobs`` lists of kernel names, longest first (LPT)."""
+    bins = [[0.0, []] for _ in range(max(1, jobs))]
+    for names, cost in sorted(_COMPILE_GROUPS, key=lambda g: -g[1]):
+        b = min(bins, key=lambda x: x[0])
+        b[0] += cost
+        b[1].extend(names)
+    return [names for _, names in bins if names]
+
+
+class _CompileLock:
+    """A lock file beside numba's cache, so that worker processes started together (a server's
+    solvers, a batch's pool) compile once and the others load: a file created exclusively, taken
+    over when older than ``stale`` seconds (a process killed while compiling)."""
+
+    def __init__(self, stale: float = 900.0):
+        self.path = None
+        self.stale = stale
+        try:
+            self.path = os.path.join(pair_distance_k._cache._cache_path, "equiclass-compile.lock")
+        except Exception:  # noqa: BLE001 - no lock: at worst two processes compile
+            pass
+
+    def __enter__(self):
+        while self.path:
+            try:
+                os.close(os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+                return self
+            except FileExistsError:
+                try:
+                    if time.time() - os.path.getmtime(self.path) > self.stale:
+                        os.unlink(self.path)
+                except OSError:
+                    pass
+                time.sleep(0.2)
+            except OSError:      # a read-only cache folder: numba caches elsewhere or not at all
+                self.path = None
+        return self
+
+    def __exit__(self, *exc):
+        if self.path:
+            try:
+                os.unlink(self.path)
+            except OSError:
+                pass
+
+
+def warm_up(notify: Optional[Callable[[str], None]] = None, jobs: Optional[int] = None) -> None:
+    """Load every kernel from numba's disk cache (compiling them first when it lacks them, see
+    :func:`ensure_compiled`), e.g. in a server worker or a batch worker before its first mesh, or
+    in the CLI before the solve."""
+    global _WARM
+    if not AVAILABLE or _WARM:
+        return
+    ensure_compiled(notify, jobs)
+    _compile(KERNELS)
+    _WARM = True
+
+
+_WARM = False   # every kernel loaded in this process
+
+
+def ensure_compiled(notify: Optional[Callable[[str], None]] = None,
+                    jobs: Optional[int] = None) -> bool:
+    """Compile the kernels into numba's disk cache when it lacks them (the first run on a
+    machine, or after an upgrade); True when it did.
+
+    ``notify(message)`` is told before and after.  The compile is spread over ``jobs`` processes,
+    this one included (default: the cores, at most 4); this one keeps its share loaded.
+    Processes that get here at the same time compile once (a lock file beside the cache): the
+    others wait and then load."""
+    if not AVAILABLE or on_disk() is not False:
+        return False
+    with _CompileLock():
+        if on_disk() is not False:   # compiled meanwhile by the holder of the lock
+            return False
+        t0 = time.perf_counter()
+        if notify:
+            notify("first run on this machine: compiling the engine's kernels (once; later "
+                   "runs load them from the disk cache)")
+        _compile_spread(jobs)
+        if notify:
+            notify(f"kernels compiled in {time.perf_counter() - t0:.1f} s")
+    return True
+
+
+def _compile_spread(jobs: Optional[int]) -> None:
+    """Compile the kernels into the disk cache in ``jobs`` processes at once, this one
+    included.  A helper process that fails only leaves its kernels to this one."""
+    import subprocess
+    import sys
+    n = max(1, min(int(jobs or os.cpu_count() or 1), 4))
+    plan = _plan(n)
+    procs = []
+    if len(plan) > 1 and sys.executable:
+        root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+            [root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
+        code = "import sys\nfrom equiclass.core import kernels\nkernels._compile(sys.argv[1:])"
+        for names in plan[1:]:
+            try:
+                procs.append(subprocess.Popen([sys.executable, "-c", code, *names], env=env,
+                                              stdin=subprocess.DEVNULL,
+                                              stdout=subprocess.DEVNULL,
+                                              stderr=subprocess.DEVNULL))
+            except OSError:
+                break
+    _compile(plan[0])
+    for p in procs:
+        try:
+            p.wait(timeout=900)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()

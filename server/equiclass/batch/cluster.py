@@ -27,7 +27,9 @@ import time
 import uuid
 import warnings
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Callable, Optional
+
+from .jobs import STATUS_FAILED, failure_reason, grace_seconds, run_one
 
 __all__ = ["ClusterError", "Session", "connect", "parse_address", "remote_work", "INSTALL_HINT",
            "check_versions", "client_version"]
@@ -72,7 +74,7 @@ def client_version() -> str:
     try:
         return metadata.version("equiclass")
     except metadata.PackageNotFoundError:
-        from . import __version__
+        from .. import __version__
         return __version__
 
 
@@ -187,12 +189,11 @@ class Session:
 
     def run_batch(self, payload: dict, finish: Callable[[dict], None], *,
                   window: Optional[int] = None) -> None:
-        """Run the batch files ``payload`` (key -> job dict of :mod:`equiclass.io.batch`) on the
+        """Run the batch files ``payload`` (key -> job dict of :mod:`equiclass.batch.jobs`) on the
         cluster and call ``finish(row)`` in this thread as each file ends (the row carries the
         output bytes in ``files``).  At most ``window`` files (default twice the worker threads)
         are on the cluster at once, so neither this process nor the scheduler holds every input
         in memory.  Interrupting (KeyboardInterrupt) cancels the files still running."""
-        from .io.batch import STATUS_FAILED, _grace, _reason
         distributed = _distributed()
         client = self.client
         run_id = uuid.uuid4().hex[:10]
@@ -239,7 +240,7 @@ class Session:
 
         def limit(k: str) -> float:
             job = payload[k]
-            return float(job["options"]["time_limit"]) + _grace(job)
+            return float(job["options"]["time_limit"]) + grace_seconds(job)
 
         no_workers_since = None
         last_check = 0.0
@@ -288,7 +289,7 @@ class Session:
                         fut.release()
                         pending.insert(0, k)
                         continue
-                    row = self._row(fut, k, failed, _reason, distributed)
+                    row = self._row(fut, k, failed, failure_reason, distributed)
                     if attempts.get(k):  # where it ran (a worker that died shows up here)
                         row["workers"] = list(attempts[k])
                     finish(row)
@@ -393,7 +394,11 @@ def remote_work(job: dict) -> dict:
     file: it comes back as a failed row, like in the local batch.  The engine stops itself at
     the time limit; it is cancelled half the grace period later (the client gives up on the
     file at the end of the grace period)."""
-    from .io.batch import STATUS_FAILED, _grace, run_one
+    try:   # the kernels loaded (compiled on a worker's first file) before the file's clock starts
+        from ..core import kernels   # numba: only on the workers
+        kernels.warm_up()
+    except Exception:  # noqa: BLE001 - the engine compiles on first use then
+        pass
     try:
         from distributed import get_worker
         w = get_worker()
@@ -407,7 +412,7 @@ def remote_work(job: dict) -> dict:
                           "install the same version on every worker", "seconds": 0.0}
     limit = float(job["options"]["time_limit"])
     cancel = TaskCancel()
-    soft = threading.Timer(limit + 0.5 * _grace(job), cancel.set)
+    soft = threading.Timer(limit + 0.5 * grace_seconds(job), cancel.set)
     soft.daemon = True
     soft.start()
     try:

@@ -22,7 +22,7 @@ from urllib.parse import quote
 
 import numpy as np
 
-from .meshfile import write_text
+from ..io.meshfile import write_text
 
 __all__ = ["panels_svg", "class_colors", "report_html", "write_report", "previous_pictures"]
 
@@ -33,7 +33,7 @@ _TILT = np.radians(30.0)
 def class_colors(n: int) -> np.ndarray:
     """(n, 3) float RGB in [0, 1]: the class colours of the .3dm output's layers
     (:func:`equiclass.io.rhino.class_colors`), so the picture matches the model."""
-    from .rhino import class_colors as rgba
+    from ..io.rhino import class_colors as rgba   # rhino3dm: loaded when a picture is drawn
     return np.array([c[:3] for c in rgba(n)], float).reshape(-1, 3) / 255.0
 
 

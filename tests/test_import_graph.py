@@ -1,0 +1,107 @@
+"""The package's modules import each other without circles: the static import graph, read from
+the source (every ``import`` and ``from ... import`` statement, function-local ones included, since
+a function-local import that only hides a circle is still a circle), is a DAG.
+
+``ALLOWED`` lists the circles being taken apart; it may only shrink: a circle found must lie
+inside one of them, and an entry goes when its circle is gone."""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import equiclass
+
+PACKAGE = Path(equiclass.__file__).resolve().parent
+
+#: circles that remain for now (each a set of modules); remove an entry once its circle is gone
+ALLOWED = (
+    # fab: dxf, labels, nesting, polygons, svg import each other (to become a tree)
+    frozenset({"equiclass.fab.dxf", "equiclass.fab.labels", "equiclass.fab.nesting",
+               "equiclass.fab.polygons", "equiclass.fab.svg"}),
+)
+
+
+def module_names() -> dict:
+    """module name -> file, for every module of the package."""
+    out = {}
+    for f in sorted(PACKAGE.rglob("*.py")):
+        parts = list(f.relative_to(PACKAGE.parent).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        out[".".join(parts)] = f
+    return out
+
+
+def imports_of(name: str, path: Path, modules: dict) -> set:
+    """The package's modules that ``name`` imports anywhere in its source."""
+    is_pkg = path.name == "__init__.py"
+    here = name.split(".") if is_pkg else name.split(".")[:-1]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name in modules:
+                    found.add(a.name)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = here[:len(here) - (node.level - 1)] if node.level > 1 else here
+                mod = ".".join(base + (node.module.split(".") if node.module else []))
+            else:
+                mod = node.module or ""
+            for a in node.names:   # ``from . import cluster`` imports the module cluster
+                if f"{mod}.{a.name}" in modules:
+                    found.add(f"{mod}.{a.name}")
+                elif mod in modules:
+                    found.add(mod)
+    found.discard(name)
+    return found
+
+
+def import_graph() -> dict:
+    modules = module_names()
+    return {n: imports_of(n, p, modules) for n, p in modules.items()}
+
+
+def circles(graph: dict) -> list:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index, low, stack, on, out = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = set()
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.add(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(frozenset(comp))
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_the_graph_reader_sees_every_kind_of_import():
+    g = import_graph()
+    assert "equiclass.batch.jobs" in g["equiclass.batch.cluster"]         # from .jobs import x
+    assert "equiclass.batch.cluster" in g["equiclass.batch.run"]          # from . import cluster
+    assert "equiclass.core.kernels" in g["equiclass.cli"]                 # inside a function
+    assert "equiclass.core.options" in g["equiclass.batch.jobs"]          # from ..core.options
+    assert circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [frozenset("abc")]
+
+
+def test_the_package_imports_without_circles():
+    found = circles(import_graph())
+    outside = [sorted(c) for c in found if not any(c <= a for a in ALLOWED)]
+    assert outside == [], f"import circles: {outside}"
