@@ -208,6 +208,10 @@ class Session:
                 started[msg["key"]] = time.monotonic()
                 attempts.setdefault(msg["key"], []).append(str(msg.get("worker", "")))
 
+        try:   # the workers there now load the kernels before the first file's clock starts
+            client.run(warm_worker)
+        except Exception:  # noqa: BLE001 - a worker that cannot: its first file loads them
+            pass
         client.subscribe_topic(topic, on_event)
         pending = list(payload)
         running: dict = {}           # future -> key
@@ -388,17 +392,19 @@ class TaskCancel:
         self.event.set()
 
 
+def warm_worker() -> None:
+    """On a worker: load the engine's compiled kernels (compile them when its disk cache lacks
+    them), once per worker process."""
+    from ..core import kernels   # numba: on the workers, not in the client
+    kernels.warm_up()
+
+
 def remote_work(job: dict) -> dict:
     """One batch file on a cluster worker: the input arrives as bytes, the outputs go back as
     bytes (``row["files"]``: extra outputs, then the primary one).  Never raises for a bad
     file: it comes back as a failed row, like in the local batch.  The engine stops itself at
     the time limit; it is cancelled half the grace period later (the client gives up on the
     file at the end of the grace period)."""
-    try:   # the kernels loaded (compiled on a worker's first file) before the file's clock starts
-        from ..core import kernels   # numba: only on the workers
-        kernels.warm_up()
-    except Exception:  # noqa: BLE001 - the engine compiles on first use then
-        pass
     try:
         from distributed import get_worker
         w = get_worker()
