@@ -2,8 +2,8 @@
 the source (every ``import`` and ``from ... import`` statement, function-local ones included, since
 a function-local import that only hides a circle is still a circle), is a DAG.
 
-``ALLOWED`` lists the circles being taken apart; it may only shrink: a circle found must lie
-inside one of them, and an entry goes when its circle is gone."""
+``ALLOWED`` lists circles being taken apart; it may only shrink: a circle found must lie inside
+one of them, and an entry goes when its circle is gone.  It is empty: the graph is a DAG."""
 from __future__ import annotations
 
 import ast
@@ -14,11 +14,9 @@ import equiclass
 PACKAGE = Path(equiclass.__file__).resolve().parent
 
 #: circles that remain for now (each a set of modules); remove an entry once its circle is gone
-ALLOWED = (
-    # fab: dxf, labels, nesting, polygons, svg import each other (to become a tree)
-    frozenset({"equiclass.fab.dxf", "equiclass.fab.labels", "equiclass.fab.nesting",
-               "equiclass.fab.polygons", "equiclass.fab.svg"}),
-)
+#: (the circles of app/executor-dask_executor, cluster-io/batch, core/pipeline-polypipeline and
+#: the five fab modules are gone)
+ALLOWED: tuple = ()
 
 
 def module_names() -> dict:
