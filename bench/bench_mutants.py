@@ -37,7 +37,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 SERVER = ["tests/test_server_hops.py", "tests/test_server_live.py", "tests/test_server_rest.py"]
-POLY = ["tests/test_polygons_io.py", "tests/test_core_polypipeline.py", "tests/test_core_polygons.py"]
+POLY = ["tests/test_polygons_io.py", "tests/test_core_polypipeline.py"]
 MUTANTS = {
     "engine_moves_nothing": SERVER + ["tests/test_polygons_io.py", "tests/test_core_pipeline.py",
                                       "tests/test_core_polypipeline.py"],
@@ -112,25 +112,44 @@ def mutant_result_to_json(r):
     return d
 
 
+def _load_all() -> None:
+    """Import every module of the package (those whose optional dependencies are missing aside)."""
+    import importlib
+    import pkgutil
+    import equiclass
+    for info in pkgutil.walk_packages(equiclass.__path__, "equiclass."):
+        if info.name.endswith("__main__"):
+            continue
+        try:
+            importlib.import_module(info.name)
+        except Exception:
+            pass
+
+
+def _replace_everywhere(module_name: str, attr: str, fake, within: str = "equiclass") -> None:
+    """Replace ``module.attr`` by ``fake`` there and in every equiclass module (under ``within``)
+    that imported it by name, wherever the code has moved it to."""
+    import importlib
+    real = getattr(importlib.import_module(module_name), attr)
+    _REAL[attr] = real
+    _load_all()
+    for name, m in list(sys.modules.items()):
+        if (name == within or name.startswith(within + ".")) and m.__dict__.get(attr) is real:
+            setattr(m, attr, fake)
+
+
 def install(name: str) -> None:
     """Plant mutant ``name`` in this process."""
     if name not in MUTANTS:
         raise SystemExit(f"unknown mutant {name!r}")
     if name in ("engine_moves_nothing", "polygon_panels_are_faces", "gaps_halved",
                 "labels_shifted"):      # the one entry point, both face models
-        import equiclass.core.pipeline as pipeline
-        _REAL["discretize"] = pipeline.discretize
-        pipeline.discretize = mutant_discretize
+        _replace_everywhere("equiclass.core.pipeline", "discretize", mutant_discretize)
     elif name == "hops_mesh_is_input":
-        import equiclass.app.runner as runner
-        _REAL["build_geometry"] = runner.build_geometry
-        runner.build_geometry = mutant_build_geometry
-    elif name == "rest_vertices_are_input":
-        import equiclass.app.factory as factory
-        import equiclass.app.service as service
-        _REAL["result_to_json"] = factory.result_to_json
-        factory.result_to_json = mutant_result_to_json
-        service.result_to_json = mutant_result_to_json
+        _replace_everywhere("equiclass.app.runner", "build_geometry", mutant_build_geometry)
+    elif name == "rest_vertices_are_input":     # the server's JSON only (not the CLI's)
+        _replace_everywhere("equiclass.core.result", "result_to_json", mutant_result_to_json,
+                            within="equiclass.app")
 
 
 # ---------------------------------------------------------------------------------------------

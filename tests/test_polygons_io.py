@@ -100,7 +100,7 @@ def test_rhino_mesh_with_ngons_round_trips():
 @pytest.fixture(scope="module")
 def app():
     from equiclass.app import create_app
-    a = create_app({"EQUICLASS_HOPS_TIME_BUDGET": 30.0})
+    a = create_app({"EQUICLASS_HOPS_TIME_BUDGET": 300.0})
     yield a
     a.extensions["equiclass"].shutdown()
 

@@ -28,7 +28,7 @@ MOVING = {"Tolerance": MOVING_TOLERANCE, "MaxClasses": MOVING_MAX_CLASSES}
 
 @pytest.fixture(scope="module")
 def server():
-    s = LiveServer(create_app({"EQUICLASS_HOPS_TIME_BUDGET": 30.0, "MAX_CONTENT_LENGTH": 8 << 20}))
+    s = LiveServer(create_app({"EQUICLASS_HOPS_TIME_BUDGET": 300.0, "MAX_CONTENT_LENGTH": 8 << 20}))
     old = cu.url
     cu.url = s.url + "/"
     yield s
