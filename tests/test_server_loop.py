@@ -37,8 +37,9 @@ def loop(moving_mesh):
     cold = post(MOVING_TOLERANCE)
     step = post(0.9 * MOVING_TOLERANCE)
     again = post(0.9 * MOVING_TOLERANCE)
-    warm_starts = app.extensions["equiclass"].solver.warm_starts
-    yield {"V": V, "F": F, "cold": cold, "step": step, "again": again, "warm_starts": warm_starts}
+    solver = app.extensions["equiclass"].solver
+    yield {"V": V, "F": F, "cold": cold, "step": step, "again": again,
+           "warm_starts": solver.warm_starts, "decoded_hits": solver.decoded_hits}
     app.extensions["equiclass"].shutdown()
 
 
@@ -68,6 +69,7 @@ def test_a_slider_step_answers_with_every_output(loop):
     V, F = loop["V"], loop["F"]
     resp, timing, cache = loop["step"]
     assert loop["warm_starts"] == 1 and cache == "miss"       # re-solved from the cold answer
+    assert loop["decoded_hits"] == 2        # the step and the repeat: the same mesh, decoded once
     _every_output(resp, V, F, 0.9 * MOVING_TOLERANCE)
     _every_output(loop["cold"][0], V, F, MOVING_TOLERANCE)
     assert resp.values("Labels") != loop["cold"][0].values("Labels") or \

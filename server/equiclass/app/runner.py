@@ -158,6 +158,22 @@ def _mesh_arrays(mesh, solver: Solver, polygons: bool = False):
     return vm
 
 
+@dataclass
+class _Seen:
+    """A Mesh input item decoded and validated by an earlier request (the same bytes)."""
+    vm: Any
+
+
+def _item_key(item: Item, polygons: bool, solver: Solver) -> Optional[tuple]:
+    """What a Mesh item's validated mesh depends on: the sha256 of its data (a string), how it
+    is read (polygons, the quad policy, the face limit); None for data that is not a string."""
+    if not isinstance(item.data, str):
+        return None
+    import hashlib
+    digest = hashlib.sha256(item.data.encode("utf-8", "surrogatepass")).hexdigest()
+    return (digest, item.type, polygons, solver.quads, solver.max_faces)
+
+
 def _scalars(items: list, param: hops.InputParam) -> list:
     what = f"{param.name} input"
     out = []
@@ -545,8 +561,12 @@ def run_discretize(req: SolveRequest, solver: Solver, budget: float,
     if from_polylines:   # every curve of every branch: the faces of one polygon mesh
         decoded.append(_decode_polylines(req.trees["Polylines"], solver, req))
         mesh_items = [hops.Item((0,), 0, None, None)]
+    keys = []
     for j, it in enumerate(mesh_items if not from_polylines else []):
-        decoded.append(_decode_mesh_item(it, solver, j))
+        key = _item_key(it, bool(_pick(values.get("Polygons", []), j, False)), solver)
+        vm = solver.decoded(key) if key is not None else None
+        keys.append(None if vm is not None else key)
+        decoded.append(_Seen(vm) if vm is not None else _decode_mesh_item(it, solver, j))
     timings["decode"] += time.perf_counter() - t
     paths = _out_paths(mesh_items)
     many = len(mesh_items) > 1
@@ -557,7 +577,12 @@ def run_discretize(req: SolveRequest, solver: Solver, budget: float,
         try:
             t = time.perf_counter()
             poly = from_polylines or bool(_pick(values.get("Polygons", []), j, False))
-            vm = _mesh_arrays(mesh, solver, polygons=poly)
+            if isinstance(mesh, _Seen):
+                vm = mesh.vm
+            else:
+                vm = _mesh_arrays(mesh, solver, polygons=poly)
+                if j < len(keys) and keys[j] is not None:
+                    solver.keep_decoded(keys[j], vm)
             timings["decode"] += time.perf_counter() - t
             elapsed = time.perf_counter() - t_start
             reserve = 1.0 + 2e-5 * (len(vm.vertices) + 3 * len(vm.faces))

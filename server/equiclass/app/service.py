@@ -168,6 +168,29 @@ class Solver:
                                      queue_size=config["EQUICLASS_QUEUE_SIZE"])
         self.executor = executor
         self.warm_starts = 0
+        self._decoded: OrderedDict = OrderedDict()
+        self._decoded_lock = threading.Lock()
+        self.decoded_hits = 0
+
+    #: validated meshes kept by the hash of the request's mesh item (a slider step sends the same
+    #: mesh again: its rhino3dm decoding and validation are done once)
+    DECODED_SIZE = 4
+
+    def decoded(self, key) -> Optional[Any]:
+        """The validated mesh of a mesh item seen before (``key``: its hash and how it was read)."""
+        with self._decoded_lock:
+            vm = self._decoded.get(key)
+            if vm is not None:
+                self._decoded.move_to_end(key)
+                self.decoded_hits += 1
+            return vm
+
+    def keep_decoded(self, key, vm) -> None:
+        with self._decoded_lock:
+            self._decoded[key] = vm
+            self._decoded.move_to_end(key)
+            while len(self._decoded) > self.DECODED_SIZE:
+                self._decoded.popitem(last=False)
 
     def validate(self, vertices: Any, faces: Any, polygons: bool = False) -> ValidatedMesh:
         """validate_mesh with this server's face limit and quad policy (MeshError otherwise);
