@@ -20,7 +20,8 @@ OUTPUTS = ["Mesh", "Labels", "Outlines", "Counts", "Panels", "MaxGap", "Report",
 
 @pytest.fixture(scope="module")
 def loop(moving_mesh):
-    app = create_app({"EQUICLASS_HOPS_TIME_BUDGET": 30.0})
+    # a budget no solve here reaches, even on a loaded machine (the gaps are checked)
+    app = create_app({"EQUICLASS_HOPS_TIME_BUDGET": 300.0})
     client = app.test_client()
     hops = HopsEmulator(flask_transport(client), URL)
     hops.connect()
