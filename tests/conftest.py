@@ -40,6 +40,21 @@ LIVE_MODULES = {"test_cluster_batch", "test_cluster_server", "test_install_wheel
                 "test_server_security", "test_plugin_transport", "test_plugin_command",
                 "test_batch_report", "test_server_fuzz", "test_ci_strict"}
 
+# single tests that took the longest in the rest (subprocesses, compiling, brute force)
+SLOW_TESTS = {
+    "test_startup::test_the_searches_compile_one_specialization_of_their_helpers",
+    "test_core_engine::test_every_returned_result_keeps_the_normal_change_limit",
+    "test_core_engine::test_same_answer_in_another_process",
+    "test_core_engine::test_polygons_a_layout_that_cannot_be_planar_within_the_budget_is_diagnosed_with_numbers",
+    "test_core_kernels::test_the_engine_without_compiled_kernels_is_certified_and_close",
+    "test_fab_shelves::test_compiled_and_plain_python_give_the_same_layout",
+    "test_cli::test_python_m_equiclass_subprocess",
+    "test_cli::test_preview_png",
+    "test_hops_grasshopper::test_a_grafted_list_of_meshes_keeps_one_branch_per_mesh",
+    "test_server_hops::test_a_solve_over_budget_returns_the_best_so_far_with_a_warning",
+    "test_server_rest::test_job_queue_is_bounded",
+}
+
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: takes seconds to minutes; the fast subset is "
@@ -50,7 +65,8 @@ def pytest_configure(config):
 def pytest_collection_modifyitems(config, items):
     for item in items:
         mod = item.module.__name__.rsplit(".", 1)[-1] if item.module else ""
-        if mod in SLOW_MODULES:
+        name = getattr(item, "originalname", None) or item.name.split("[")[0]
+        if mod in SLOW_MODULES or f"{mod}::{name}" in SLOW_TESTS:
             item.add_marker(pytest.mark.slow)
         if mod in LIVE_MODULES or "live_server" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.live)
