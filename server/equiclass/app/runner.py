@@ -700,23 +700,29 @@ def fetch_answer(out: Outcome, model_units: Optional[str] = None, layers: tuple 
     geo = _geometry_outputs(out)
     req = SolveRequest(pointer="discretize", trees={}, model_units=model_units)
     sheets = _sheet_outputs(out, req)
+
+    def build():   # what depends on the result and the units alone: once per cached result
+        return _plain({
+            "sheets": [_json.loads(c) for c in sheets["Sheets"]],
+            "sheets_summary": sheets["summary"],
+            "mesh": _json.loads(geo["Mesh"]),
+            "labels": np.asarray(r.labels, np.int64),
+            "outlines": [_json.loads(c) for c in geo["Outlines"]],
+            "outline_points": geo["outline_points"],
+            "counts": [int(c.count) for c in r.classes],
+            "panels": _json.loads(geo["Panels"]),
+            "max_gap": r.stats.get("max_gap"),
+            "classes": [class_to_json(c, polygons=getattr(r, "sides", None) is not None)
+                        for c in r.classes],
+            "stats": r.stats,
+            **({"flipped": r.flipped} if getattr(r, "flipped", None) is not None else {}),
+        })
+    answer = dict(out.entry.extra(f"fetch_answer:{_units_key(req)}", build))
     warnings = list(out.warnings) + [w for w in sheets["warnings"] if w not in out.warnings]
-    return _plain({
-        "sheets": [_json.loads(c) for c in sheets["Sheets"]],
-        "sheets_summary": sheets["summary"],
-        "mesh": _json.loads(geo["Mesh"]),
-        "labels": np.asarray(r.labels, np.int64),
-        "outlines": [_json.loads(c) for c in geo["Outlines"]],
-        "outline_points": geo["outline_points"],
-        "counts": [int(c.count) for c in r.classes],
-        "panels": _json.loads(geo["Panels"]),
-        "max_gap": r.stats.get("max_gap"),
-        "classes": [class_to_json(c, polygons=getattr(r, "sides", None) is not None)
-                    for c in r.classes],
-        "stats": r.stats,
-        **({"flipped": r.flipped} if getattr(r, "flipped", None) is not None else {}),
+    answer.update(_plain({
         "warnings": warnings,
         "report": report_text(out, req, warnings, False, sheets["summary"]),
         "cached": out.cached,
         **({"layers": fetch_layers(out, model_units, layers)} if layers else {}),
-    })
+    }))
+    return answer
