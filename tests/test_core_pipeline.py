@@ -411,13 +411,14 @@ def test_same_input_same_result_bit_identical():
 # caps, progress and cancellation
 
 def test_time_limit_respected_and_reported():
-    # 288 faces, all different, at a tolerance one class per face reaches only after hundreds of
-    # iterations: out of reach in a second (and the brute-force check of the answer stays short)
-    V, F = examples.wavy_sheet(12)
+    # 512 faces, all different, at a tolerance only one class per face reaches, after about 230
+    # iterations (1.3 s on a 2-core machine): out of reach in a quarter of a second, and the
+    # brute-force check of the answer stays short (it took 14 s on 3,200 faces)
+    V, F = examples.wavy_sheet(16, seed=3)
     t0 = time.perf_counter()
-    r = equiclass.discretize(V, F, tolerance=1e-5, time_limit=1.0, max_classes=5000)
+    r = equiclass.discretize(V, F, tolerance=1e-5, time_limit=0.25, max_classes=5000)
     took = time.perf_counter() - t0
-    assert took < 1.0 * 2 + 3.0, took            # roughly: the limit plus certification
+    assert took < 0.25 * 2 + 3.0, took           # roughly: the limit plus certification
     assert r.stats["seconds"] < 3.0
     assert not r.converged and r.stats["converged"] is False
     assert any("time limit" in w for w in r.warnings), r.warnings
