@@ -166,9 +166,10 @@ class _Seen:
 
 def _item_key(item: Item, polygons: bool, solver: Solver) -> Optional[tuple]:
     """What a Mesh item's validated mesh depends on: the sha256 of its data (a string), how it
-    is read (polygons, the quad policy, the face limit); None for data that is not a string."""
-    if not isinstance(item.data, str):
-        return None
+    is read (polygons, the quad policy, the face limit); None for data that is not a string or a
+    type that is not a string (any JSON may arrive there)."""
+    if not isinstance(item.data, str) or not (item.type is None or isinstance(item.type, str)):
+        return None              # other shapes are decoded (and refused) as they come
     import hashlib
     digest = hashlib.sha256(item.data.encode("utf-8", "surrogatepass")).hexdigest()
     return (digest, item.type, polygons, solver.quads, solver.max_faces)
