@@ -56,6 +56,7 @@ def wavy(cells: int, shift: float, seed: int):
 
 def make_inputs(folder: Path, files: int, cells: int) -> None:
     import rhino3dm
+
     from equiclass.io import rhino as R
     from equiclass.io.meshfile import write_mesh
     folder.mkdir(parents=True, exist_ok=True)

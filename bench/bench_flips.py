@@ -34,8 +34,8 @@ from bench_engine import CASES, SLOW, load  # noqa: E402
 
 def run_case(name: str) -> dict:
     import equiclass
-    from equiclass.core.pipeline import certify
     from equiclass.core.congruence import outline_coords
+    from equiclass.core.pipeline import certify
     source, tol, extra = CASES[name]
     mesh = load(source)
     if mesh is None:

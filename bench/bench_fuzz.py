@@ -39,7 +39,9 @@ CONFIG = {"EQUICLASS_MAX_TIME_LIMIT": 1.0, "EQUICLASS_HOPS_TIME_BUDGET": 2.0,
 def serve(config: dict) -> None:
     """The server process: print the port, serve until killed."""
     import logging
+
     import waitress
+
     from equiclass.app import create_app
     from equiclass.cli.serve_cmd import limit_malloc_arenas
     logging.basicConfig(level=logging.ERROR, format="%(name)s %(message)s")

@@ -47,9 +47,8 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(os.path.dirname(HERE), "tests"))
 
-from hops_emulator import HopsEmulator, LiveServer, rhino_mesh  # noqa: E402
-
 from equiclass.app import create_app  # noqa: E402
+from hops_emulator import HopsEmulator, LiveServer, rhino_mesh  # noqa: E402
 
 
 def grid(faces: int, seed: int = 0):
@@ -249,7 +248,6 @@ def throughput(pythons: list, clients_list, seconds: float, workers, rounds: int
     """For each interpreter, [{clients, solves, errors, seconds, rate, p50, p90, solve, server,
     cpu}] -- the servers run side by side and the phases (1 client, 8 clients; this server, the
     other) alternate in ``rounds`` rounds, so that every row sees the same background load."""
-    import threading
     V, F = roof()
     servers = []
     try:

@@ -110,9 +110,9 @@ def diagonal(V) -> float:
 def run(names, budget: float, tolerance: float, max_classes: int) -> list:
     """The rows of this interpreter's equiclass (runs in the child process)."""
     sys.path.insert(0, os.path.join(os.path.dirname(HERE), "tests"))
-    from hops_emulator import HopsEmulator, LiveServer, rhino_mesh
     import equiclass
     from equiclass.app import create_app
+    from hops_emulator import HopsEmulator, LiveServer, rhino_mesh
     app = create_app({"EQUICLASS_HOPS_TIME_BUDGET": budget, "MAX_CONTENT_LENGTH": 512 << 20,
                       "EQUICLASS_MAX_FACES": 1_000_000})
     srv = LiveServer(app)

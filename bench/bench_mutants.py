@@ -116,6 +116,7 @@ def _load_all() -> None:
     """Import every module of the package (those whose optional dependencies are missing aside)."""
     import importlib
     import pkgutil
+
     import equiclass
     for info in pkgutil.walk_packages(equiclass.__path__, "equiclass."):
         if info.name.endswith("__main__"):

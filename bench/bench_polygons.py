@@ -73,8 +73,8 @@ def _split(F):
 def run_case(name: str, tol: float, time_limit: float, triangles: bool, warm: bool) -> dict:
     """One case in this process: the polygon solve, the same mesh split into triangles, and the
     warm tolerance steps (0.8x, 1.2x) beside a cold solve there."""
-    from equiclass import discretize
     import equiclass.core.pipeline  # noqa: F401  (the engine loaded before the clock starts)
+    from equiclass import discretize
     V, F = CASES[name][1]()
     t0 = time.perf_counter()
     r = discretize(V, F, polygons=True, tolerance=tol, time_limit=time_limit)

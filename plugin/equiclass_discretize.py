@@ -34,8 +34,7 @@ import System.Drawing  # Color.FromArgb: not reachable through "import System" a
 from Rhino.DocObjects import ObjectEnumeratorSettings
 from Rhino.Geometry import Mesh, MeshType, Point3d
 from Rhino.Input import GetResult
-from Rhino.Input.Custom import (GetInteger, GetNumber, GetObject, GetString, OptionDouble, OptionInteger,
-                                OptionToggle)
+from Rhino.Input.Custom import GetInteger, GetNumber, GetObject, GetString, OptionDouble, OptionInteger, OptionToggle
 
 try:
     _HERE = os.path.dirname(os.path.abspath(__file__))

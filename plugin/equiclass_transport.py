@@ -92,10 +92,10 @@ def server_root(url=DEFAULT_URL):
         u = "http://" + u
     try:
         p = urllib.parse.urlsplit(u)
-        port = p.port  # a port that is not a number raises here
+        _port = p.port  # a port that is not a number raises here
         host = p.hostname
     except ValueError:
-        p, port, host = None, None, None
+        p, host = None, None
     if (p is None or p.scheme not in ("http", "https") or not host or p.netloc.endswith(":")
             or any(c.isspace() for c in u)):
         raise BadAddress("not a server address: {0!r} (expected e.g. {1})".format(url, DEFAULT_URL))

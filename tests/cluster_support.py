@@ -64,6 +64,7 @@ def _warm_up():
     and solve 4 faces."""
     def warm_up() -> None:
         import numpy as np
+
         import equiclass
         V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.5, 0.5, 0.2]], float)
         F = np.array([[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])

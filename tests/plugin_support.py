@@ -58,9 +58,11 @@ class running_server:
     def __enter__(self):
         import threading
         import time
+
         from waitress.server import create_server
-        from equiclass.app import create_app
+
         import equiclass_transport as transport
+        from equiclass.app import create_app
         self.app = create_app()
         self.srv = create_server(self.app, host="127.0.0.1", port=0, threads=4)
         self.thread = threading.Thread(target=self.srv.run, daemon=True)

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import rhino3dm
 
+from equiclass.batch import BatchError, plan_jobs, run_batch
 from equiclass.cli import EXIT_BAD_INPUT, EXIT_FAILED, main
 from equiclass.io import rhino as R
-from equiclass.batch import BatchError, plan_jobs, run_batch
 from equiclass.io.meshfile import write_mesh
 
 FAST = ["--tolerance", "2", "--max-classes", "4", "--time-limit", "4"]
@@ -212,6 +212,7 @@ _real_discretize = None
 @pytest.mark.skipif(not FORK, reason="needs fork to pass a patched engine to the workers")
 def test_hung_engine_is_stopped_by_the_worker_guard(tmp_path, monkeypatch):
     import time
+
     from equiclass.core import pipeline
     V, T, _ = sheet(2)
     write_mesh(tmp_path / "a.obj", V, T)

@@ -4,19 +4,17 @@ import base64
 import colorsys
 import html
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from browser_support import Browser, find_chromium
-from test_batch import FAST_OPTS, sheet, write_3dm
-
 from equiclass import discretize
-from equiclass.io.meshfile import write_mesh
 from equiclass.batch import run_batch
 from equiclass.batch.report import panels_svg, previous_pictures
+from equiclass.io.meshfile import write_mesh
 from equiclass.io.rhino import class_colors
+from test_batch import FAST_OPTS, sheet, write_3dm
 
 IMG_RE = re.compile(r'<img data-output="([^"]*)"[^>]* src="data:image/svg\+xml;base64,([^"]*)"')
 

@@ -15,10 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from equiclass.cli import EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_OK, main
 # imported at collection, not first inside a test's captured output: Progress binds the
 # sys.stderr of its import as a default argument (see test_progress_bar_writes_to_current_stderr)
-from equiclass.cli import demo_cmd, discretize_cmd  # noqa: F401
+from equiclass.cli import EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_OK, demo_cmd, discretize_cmd, main  # noqa: F401
 from equiclass.core import examples
 from equiclass.io.meshfile import read_mesh, write_mesh
 

@@ -15,13 +15,15 @@ import rhino3dm
 pytest.importorskip("distributed")
 
 from cluster_support import dask_cluster, unused_address  # noqa: E402
-from test_batch import FAST, FAST_OPTS, checksums, read_csv, sheet, write_3dm  # noqa: E402
-
-from equiclass.batch import cluster  # noqa: E402
+from equiclass.batch import (  # noqa: E402
+    BatchError,
+    cluster,  # noqa: E402
+    run_batch,
+)
 from equiclass.cli import EXIT_BAD_INPUT, EXIT_FAILED, main  # noqa: E402
 from equiclass.io import rhino as R  # noqa: E402
-from equiclass.batch import BatchError, run_batch  # noqa: E402
 from equiclass.io.meshfile import write_mesh  # noqa: E402
+from test_batch import FAST, FAST_OPTS, checksums, read_csv, sheet, write_3dm  # noqa: E402
 
 pytestmark = pytest.mark.skipif(os.name != "posix", reason="starts and kills dask processes")
 

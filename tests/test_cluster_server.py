@@ -135,6 +135,7 @@ def test_a_solve_whose_worker_dies_is_answered_by_another(tmp_path):
     """The executor behind ``serve --scheduler``: the worker running a solve is killed; the
     scheduler runs it again on the other worker and the request gets its result."""
     import threading
+
     from equiclass.app.dask_executor import DaskExecutor
     from equiclass.core.options import parse_options
     with dask_cluster(tmp_path, 2) as c:

@@ -4,12 +4,12 @@ Brute force here is every face against every class through the same pair kernels
 themselves are checked against the closed-form matrix D of ``congruence`` and against an SVD Kabsch.
 """
 import numpy as np
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from assign_support import random_classes, random_tris
 from equiclass.core import assign as A
-from equiclass.core.congruence import (best_placement, distance_to_classes, planar_coords)
-
+from equiclass.core.congruence import best_placement, distance_to_classes, planar_coords
 
 _tris = random_tris
 _classes = random_classes

@@ -15,10 +15,22 @@ from hypothesis import strategies as st
 
 from equiclass.core import examples
 from equiclass.core.clustering import kmeans, seed_clusters
-from equiclass.core.congruence import (ALL_CODES, ORIENTED_CODES, PERMS, allowed_codes,
-                                       best_placement, congruence_distance, distance_to_classes,
-                                       face_frames, normal_form, outline_coords, place,
-                                       planar_coords, sorted_edge_lengths, to_3d)
+from equiclass.core.congruence import (
+    ALL_CODES,
+    ORIENTED_CODES,
+    PERMS,
+    allowed_codes,
+    best_placement,
+    congruence_distance,
+    distance_to_classes,
+    face_frames,
+    normal_form,
+    outline_coords,
+    place,
+    planar_coords,
+    sorted_edge_lengths,
+    to_3d,
+)
 from equiclass.core.mesh import bbox_diagonal
 from equiclass.core.pipeline import clustering_only
 

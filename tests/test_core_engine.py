@@ -11,7 +11,6 @@ from hypothesis import strategies as st
 
 import equiclass
 from equiclass.core import examples
-
 from test_core_pipeline import check_result
 
 
@@ -57,6 +56,7 @@ def test_a_tolerance_step_from_a_warm_start_is_certified_and_cheaper(dome_result
 def test_a_result_carries_its_holds_and_a_warm_start_resumes_them(dome_result):
     import pickle
     from types import SimpleNamespace
+
     from equiclass.core.pipeline import _carry_holds
     from equiclass.core.result import result_from_json, result_to_json
     V, F, r = dome_result
@@ -318,6 +318,7 @@ def test_polygons_a_layout_that_cannot_be_planar_within_the_budget_is_diagnosed_
     """The freeform quad grid: 110 quads 0.05-0.089 % of the diagonal from planar, at 0.05 %: the
     run says at once how far from planar they are and that the budget cannot planarize them."""
     import re
+
     from equiclass.core import polygon_examples as E
     V, F = E.quad_grid(30, 30, "freeform")
     r = equiclass.discretize(V, F, polygons=True, tolerance=0.05)

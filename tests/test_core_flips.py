@@ -11,12 +11,10 @@ from hypothesis import strategies as st
 import equiclass
 from equiclass.core import examples
 from equiclass.core import flips as FL
+from equiclass.core.congruence import outline_coords
 from equiclass.core.mesh import face_normals
 from equiclass.core.pipeline import certify
-from equiclass.core.congruence import outline_coords
-
 from test_core_pipeline import distance_to_mesh
-
 
 # ---------------------------------------------------------------------------------------------
 # meshes

@@ -16,7 +16,6 @@ import equiclass
 from equiclass import Cancelled, validate_mesh
 from equiclass.core import examples
 from equiclass.core.mesh import bbox_diagonal, boundary_loops
-
 from test_core_congruence import ref_gap, scalene_margin, signed_area2d
 
 DESIGN_STATS = ("tolerance", "max_gap", "mean_gap", "max_deviation", "mean_deviation",

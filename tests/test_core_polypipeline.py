@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import equiclass
-from answer_checks import fit_gap, kabsch_place, correspondences, planarity, shape_difference
+from answer_checks import correspondences, fit_gap, kabsch_place, planarity, shape_difference
 from equiclass.core import polygon_examples as E
 from equiclass.core.mesh import MeshError, validate_polygons
 from equiclass.core.result import result_from_json, result_to_json
@@ -166,7 +166,8 @@ def test_a_tolerance_below_double_precision_is_an_options_error_for_polygons():
 
 # ---------------------------------------------------------------- minimax face weights
 
-from hypothesis import given, settings, strategies as st  # noqa: E402
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays  # noqa: E402
 
 from equiclass.core import polypipeline as PP  # noqa: E402

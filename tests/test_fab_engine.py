@@ -8,7 +8,6 @@ import equiclass
 from equiclass.core import examples as ex
 from equiclass.core.result import dumps
 from equiclass.fab import nest, panel_labels, write_fabrication
-
 from fab_checks import check_layout
 
 

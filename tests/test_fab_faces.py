@@ -9,7 +9,6 @@ import equiclass.fab as fab
 from equiclass import discretize
 from equiclass.core import polygon_examples as E
 from equiclass.fab import NestingError, fabrication_files, nest
-
 from fab_support import congruent_result
 
 FAB = Path(fab.__file__).resolve().parent

@@ -8,7 +8,6 @@ import pytest
 
 from equiclass.fab import cut_list, cutlist_csv, cutlist_json, panel_labels
 from equiclass.fab.cutlist import corner_angles
-
 from fab_support import congruent_result
 
 SIDES = [(1000.0, 1100.0, 1200.0), (800.0, 800.0, 800.0), (600.0, 800.0, 1000.0), (500.0, 700.0, 900.0)]

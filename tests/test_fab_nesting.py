@@ -4,9 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from equiclass.fab import NestingError, nest, nesting_polylines, nesting_labels, parse_sheet
+from equiclass.fab import NestingError, nest, nesting_labels, nesting_polylines, parse_sheet
 from equiclass.fab.nesting import StripPattern, best_strip, strip_yield
-
 from fab_checks import check_layout, is_guillotine
 from fab_support import congruent_result, normal_form
 

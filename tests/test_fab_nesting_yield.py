@@ -6,7 +6,6 @@ quantities and how many of them are mirrored, sheet, kerf, margin, spacing, one-
 import pytest
 
 from equiclass.fab import nest
-
 from fab_checks import check_layout
 from fab_support import congruent_result
 

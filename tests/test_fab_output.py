@@ -10,7 +10,6 @@ import pytest
 from equiclass.cli import EXIT_BAD_INPUT, EXIT_OK, main
 from equiclass.core.result import dumps
 from equiclass.fab import NestingError, nest, write_fabrication
-
 from fab_support import congruent_result
 
 SIDES = [(1000.0, 1100.0, 1200.0), (800.0, 800.0, 800.0), (600.0, 800.0, 1000.0)]
@@ -218,6 +217,7 @@ def test_connected_grid_mesh(tmp_path):
     """A real connected mesh (shared vertices): a flat grid of 1.2 x 0.9 cells whose diagonals
     alternate, so half the triangles are mirror images of the other half."""
     import itertools
+
     from equiclass.core.examples import grid_faces
     from equiclass.core.result import CanonicalClass, Result
     from equiclass.fab import panel_labels

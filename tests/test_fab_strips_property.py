@@ -6,7 +6,6 @@ from hypothesis import strategies as st
 from shapely.geometry import Polygon, box
 
 from equiclass.fab.nesting import StripPattern, best_strip, nest, signed_area
-
 from fab_checks import check_layout, interiors_disjoint, is_guillotine, sides
 from fab_support import congruent_result
 

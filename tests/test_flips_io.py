@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import json
 
+import compute_rhino3d.Util as cu
 import numpy as np
 import pytest
 import rhino3dm
 
-import compute_rhino3d.Util as cu
 import equiclass
 from equiclass.app import create_app
 from equiclass.cli import EXIT_OK, main
@@ -21,7 +21,6 @@ from equiclass.io import rhino as R
 from equiclass.io.meshfile import read_mesh, write_mesh
 from equiclass.io.model3dm import write_result_3dm
 from hops_emulator import HopsEmulator, LiveServer, flask_transport, rhino_mesh
-
 from test_core_flips import designer_lattice
 from test_core_pipeline import distance_to_mesh
 

@@ -516,6 +516,7 @@ def test_a_solve_with_the_definitions_own_values(path, client, descriptions):
     unwired inputs.  The server must accept it and answer every output of the file, by name."""
     served = descriptions[endpoint_of(path)]
     import json
+
     import rhino3dm
     mesh = rhino3dm.Mesh()
     n = 3

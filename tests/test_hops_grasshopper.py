@@ -13,9 +13,19 @@ import rhino3dm
 
 from equiclass.app import create_app
 from equiclass.app.hops import encode_item
-from hops_emulator import (CULTURES, HopsEmulator, HopsFailure, _iterations, dotnet_parse,
-                           flask_transport, goo_from_resthopper, grid_mesh, regex_unescape,
-                           resthopper_object, rhino_mesh)
+from hops_emulator import (
+    CULTURES,
+    HopsEmulator,
+    HopsFailure,
+    _iterations,
+    dotnet_parse,
+    flask_transport,
+    goo_from_resthopper,
+    grid_mesh,
+    regex_unescape,
+    resthopper_object,
+    rhino_mesh,
+)
 
 URL = "http://127.0.0.1:8750/discretize"
 FAST = {"Tolerance": 1.0, "MaxClasses": 4}

@@ -6,7 +6,8 @@ import json
 import numpy as np
 import pytest
 import rhino3dm
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from equiclass.io import archive as A
 from equiclass.io import rhino as R

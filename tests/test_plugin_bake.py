@@ -14,11 +14,11 @@ import subprocess
 import uuid
 
 import pytest
-from hypothesis import given, settings, strategies as st
-
-from plugin_support import PLUGIN, python39
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import equiclass_transport as transport  # noqa: E402  (plugin_support put the plugin on sys.path)
+from plugin_support import PLUGIN, python39
 
 A, B, C = (str(uuid.UUID(int=i)) for i in (1, 2, 3))
 

@@ -239,8 +239,9 @@ def test_the_model_splits_quads_as_opennurbs_does():
     """rhino3dm 8 is opennurbs: each quad is split along its shorter diagonal (0-2 on a tie), as
     ConvertQuadsToTriangles does in Rhino; the model must do the same, and keep 4 indices per quad
     until then (a quad coming back from the server stays a quad)."""
-    import rhino3dm
     import random
+
+    import rhino3dm
     rnd = random.Random(5)
     for _ in range(40):
         pts = [(0.0, 0.0, 0.0), (rnd.uniform(0.5, 3), rnd.uniform(-0.5, 0.5), rnd.uniform(-1, 1)),

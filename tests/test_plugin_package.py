@@ -10,11 +10,10 @@ import struct
 import sys
 import zipfile
 import zlib
-from pathlib import Path
 
 import pytest
 
-from plugin_support import PLUGIN, ROOT
+from plugin_support import PLUGIN
 
 
 def load_builder():

@@ -21,12 +21,9 @@ from pathlib import Path
 import pytest
 import rhino3dm
 
-from plugin_support import PLUGIN, ROOT, python39
-
 import equiclass_transport as transport  # noqa: E402  (plugin_support put the plugin on sys.path)
-
 from equiclass.app import create_app  # noqa: E402
-
+from plugin_support import PLUGIN, python39
 
 # ------------------------------------------------------------------------------------------------
 # servers on free loopback ports
@@ -246,6 +243,7 @@ def test_the_bake_reads_like_the_3dm_files_equiclass_writes(server):
     """The same result through the .3dm writer (REST route; the server's cache makes it the very same
     result): same layers, names, user strings and labels as the command bakes."""
     import urllib.request
+
     from equiclass.core.result import result_from_json
     from equiclass.io.model3dm import add_result_to_model
     mesh = grid_mesh(5, skew=0.2)

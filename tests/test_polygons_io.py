@@ -14,7 +14,7 @@ from equiclass import discretize
 from equiclass.cli import EXIT_NOT_CONVERGED, EXIT_OK, main
 from equiclass.core import polygon_examples as E
 from equiclass.io import rhino as R
-from equiclass.io.meshfile import read_mesh, write_mesh
+from equiclass.io.meshfile import read_mesh
 
 FAST = {"tolerance": 0.1, "max_classes": 8, "time_limit": 30}
 
@@ -211,7 +211,8 @@ def test_fabrication_files_for_polygons(tmp_path):
 
 # ---------------------------------------------------------------- faces as closed polylines
 
-from hypothesis import given, settings, strategies as st  # noqa: E402
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st
 
 from equiclass.core.mesh import MeshError  # noqa: E402
 from equiclass.io.polylines import polylines_to_polygons, weld_loops  # noqa: E402

@@ -129,6 +129,7 @@ def test_an_internal_error_is_a_json_500_and_the_server_keeps_serving(monkeypatc
 
 def test_result_cache_is_bounded_by_entries_and_faces():
     from types import SimpleNamespace
+
     from equiclass.app.cache import ResultCache
 
     def res(m, converged=True):

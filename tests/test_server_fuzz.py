@@ -8,11 +8,11 @@ from __future__ import annotations
 import random
 
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from equiclass.app import create_app
-from fuzz_bodies import (KINDS, SPECIAL, apply, check_answer, random_plan, raw_mutation, serialize,
-                         targets)
+from fuzz_bodies import KINDS, SPECIAL, apply, check_answer, random_plan, raw_mutation, serialize, targets
 from hops_emulator import LiveServer, http_transport
 
 TARGETS = targets()

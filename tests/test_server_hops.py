@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import rhino3dm
 
+from answer_checks import check_rhino_answer, diagonal, mesh_arrays
+from conftest import MOVING_MAX_CLASSES, MOVING_TOLERANCE
 from equiclass.app import create_app
 from equiclass.app.hops import component_description
 from equiclass.core.options import SPEC_BY_NAME
-from answer_checks import check_rhino_answer, diagonal, mesh_arrays
-from conftest import MOVING_MAX_CLASSES, MOVING_TOLERANCE
 from hops_emulator import HopsEmulator, HopsFailure, flask_transport, grid_mesh, rhino_mesh
 
 URL = "http://127.0.0.1:8750/discretize"

@@ -12,11 +12,11 @@ import time
 import urllib.request
 from concurrent.futures import ThreadPoolExecutor
 
+import compute_rhino3d.Grasshopper as gh
+import compute_rhino3d.Util as cu
 import pytest
 import rhino3dm
 
-import compute_rhino3d.Grasshopper as gh
-import compute_rhino3d.Util as cu
 from answer_checks import check_rhino_answer, diagonal
 from conftest import MOVING_MAX_CLASSES, MOVING_TOLERANCE, read_line_until
 from equiclass.app import create_app

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import rhino3dm
 
-from equiclass.app import create_app
 from answer_checks import check_rhino_answer, diagonal
 from conftest import MOVING_MAX_CLASSES, MOVING_TOLERANCE
+from equiclass.app import create_app
 from hops_emulator import HopsEmulator, flask_transport, rhino_mesh
 
 URL = "http://127.0.0.1:8750/discretize"

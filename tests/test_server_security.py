@@ -11,11 +11,11 @@ import subprocess
 import sys
 import time
 
+import compute_rhino3d.Grasshopper as gh
+import compute_rhino3d.Util as cu
 import pytest
 import rhino3dm
 
-import compute_rhino3d.Grasshopper as gh
-import compute_rhino3d.Util as cu
 from equiclass.app import create_app
 from hops_emulator import HopsEmulator, LiveServer, grid_mesh, http_transport, rhino_mesh
 

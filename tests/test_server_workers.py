@@ -16,8 +16,13 @@ import pytest
 
 from equiclass.app import create_app
 from equiclass.app.backends import make_executor
-from equiclass.app.executor import (Busy, InlineExecutor, ProcessExecutor, WorkerLost,
-                                    engine_accepts_initial, engine_cancelled)
+from equiclass.app.executor import (
+    Busy,
+    InlineExecutor,
+    ProcessExecutor,
+    engine_accepts_initial,
+    engine_cancelled,
+)
 from equiclass.core.options import parse_options
 from hops_emulator import HopsEmulator, LiveServer, grid_mesh, http_transport, rhino_mesh
 

@@ -1,3 +1,5 @@
-from equiclass.cli import main
 import sys
+
+from equiclass.cli import main
+
 sys.exit(main())

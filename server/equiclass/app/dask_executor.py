@@ -25,8 +25,7 @@ import uuid
 from typing import Any, Callable, Optional
 
 from ..batch import cluster
-from .executor import (Busy, SolveExecutor, SolveHandle, WorkerLost, _safe_progress,
-                       engine_cancelled, run_solve)
+from .executor import Busy, SolveExecutor, SolveHandle, WorkerLost, _safe_progress, engine_cancelled, run_solve
 
 __all__ = ["DaskExecutor", "dask_solve"]
 

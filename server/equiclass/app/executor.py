@@ -229,8 +229,10 @@ def _worker_main(conn, cancel_flag) -> None:
                   | ("error", pickled exception or None, type name, message, traceback text)
     ``cancel_flag`` (a multiprocessing Event) is set by the server to stop the current solve."""
     try:
-        from ..core import pipeline  # noqa: F401  (import the engine once, before the first solve)
-        from ..core import kernels
+        from ..core import (
+            kernels,
+            pipeline,  # noqa: F401  (import the engine once, before the first solve)
+        )
         kernels.warm_up()  # compiled kernels loaded (or compiled) before "ready", not in a solve
         conn.send(("ready", os.getpid()))
         while True:

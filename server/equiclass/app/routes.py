@@ -24,8 +24,7 @@ from flask import Blueprint, Response, current_app, request
 
 from . import hops, runner
 from .hops import HopsError
-from .responses import BAD_INPUT, _body, _exception_response, _mesh_from_rest, _result_json, \
-    json_response, rest_error
+from .responses import BAD_INPUT, _body, _exception_response, _mesh_from_rest, _result_json, json_response, rest_error
 from .service import FINISHED, JobsFull
 
 log = logging.getLogger("equiclass.server")

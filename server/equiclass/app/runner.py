@@ -647,6 +647,7 @@ def fetch_layers(out: Outcome, units: Optional[str], layers: tuple) -> dict:
     ``"geometry_user"`` (user strings on the geometry).  ``units``: the document's unit system name
     (``RhinoDoc.ModelUnitSystem``), which sizes the default sheet."""
     import rhino3dm
+
     from ..io.model3dm import add_result_to_model
 
     def build():
@@ -696,7 +697,8 @@ def fetch_answer(out: Outcome, model_units: Optional[str] = None, layers: tuple 
     borders and nested outlines, in ``model_units``; built once per cached result), with
     ``sheets_summary`` the nesting summary (None when nothing was nested)."""
     import json as _json
-    from ..core.result import class_to_json, _plain
+
+    from ..core.result import _plain, class_to_json
     r = out.result
     geo = _geometry_outputs(out)
     req = SolveRequest(pointer="discretize", trees={}, model_units=model_units)

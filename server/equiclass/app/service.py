@@ -15,8 +15,8 @@ from typing import Any, Callable, Optional
 from ..core.mesh import MeshError, ValidatedMesh, validate_mesh
 from ..core.options import Options, OptionsError, parse_options
 from ..core.result import result_to_json
-from .cache import Entry, ResultCache, mesh_key, result_key
 from .backends import make_executor
+from .cache import Entry, ResultCache, mesh_key, result_key
 from .executor import Busy, SolveExecutor, WorkerLost, engine_accepts_initial, engine_cancelled
 
 __all__ = ["Busy", "Cancelled", "JobManager", "Outcome", "Solver", "WorkerLost"]

@@ -7,8 +7,19 @@
   report   ``report.html`` and the picture of a result's panels (:func:`panels_svg`)
   run      :func:`run_batch`: plan, run (locally or on a cluster), summaries and report
 """
-from .jobs import (INPUT_SUFFIXES, STATUS_FAILED, STATUS_NOT_CONVERGED, STATUS_OK, STATUS_SKIPPED,
-                   SUMMARY_FIELDS, BatchError, Job, collect_inputs, plan_jobs, run_one)
+from .jobs import (
+                   INPUT_SUFFIXES,
+                   STATUS_FAILED,
+                   STATUS_NOT_CONVERGED,
+                   STATUS_OK,
+                   STATUS_SKIPPED,
+                   SUMMARY_FIELDS,
+                   BatchError,
+                   Job,
+                   collect_inputs,
+                   plan_jobs,
+                   run_one,
+)
 from .run import format_table, run_batch
 
 __all__ = ["run_batch", "plan_jobs", "collect_inputs", "run_one", "format_table", "BatchError",

@@ -395,7 +395,7 @@ class TaskCancel:
 def warm_worker() -> None:
     """On a worker: load the engine's compiled kernels (compile them when its disk cache lacks
     them), once per worker process."""
-    from ..core import kernels   # numba: on the workers, not in the client
+    from ..core import kernels  # numba: on the workers, not in the client
     kernels.warm_up()
 
 

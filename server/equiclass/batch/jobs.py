@@ -225,7 +225,7 @@ def run_one(job: dict, cancel: Any) -> dict:
 
 def failure_reason(e: BaseException) -> str:
     """The sentence a failed file's row gives for the error ``e``."""
-    from ..core.mesh import MeshError   # scipy: loaded with the engine
+    from ..core.mesh import MeshError  # scipy: loaded with the engine
     name = type(e).__name__
     msg = str(e) or name
     if isinstance(e, (MeshError, OptionsError, ValueError, OSError)):

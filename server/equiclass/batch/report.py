@@ -33,7 +33,7 @@ _TILT = np.radians(30.0)
 def class_colors(n: int) -> np.ndarray:
     """(n, 3) float RGB in [0, 1]: the class colours of the .3dm output's layers
     (:func:`equiclass.io.rhino.class_colors`), so the picture matches the model."""
-    from ..io.rhino import class_colors as rgba   # rhino3dm: loaded when a picture is drawn
+    from ..io.rhino import class_colors as rgba  # rhino3dm: loaded when a picture is drawn
     return np.array([c[:3] for c in rgba(n)], float).reshape(-1, 3) / 255.0
 
 

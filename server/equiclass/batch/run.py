@@ -29,8 +29,16 @@ from typing import Any, Callable, Optional, Sequence
 from ..core.options import Options, parse_options
 from ..io.meshfile import atomic_write, write_text
 from . import cluster
-from .jobs import (STATUS_FAILED, STATUS_NOT_CONVERGED, STATUS_OK, STATUS_SKIPPED, SUMMARY_FIELDS,
-                   BatchError, Job, plan_jobs)
+from .jobs import (
+    STATUS_FAILED,
+    STATUS_NOT_CONVERGED,
+    STATUS_OK,
+    STATUS_SKIPPED,
+    SUMMARY_FIELDS,
+    BatchError,
+    Job,
+    plan_jobs,
+)
 from .local import run_local
 from .report import previous_pictures, write_report
 

@@ -77,7 +77,7 @@ class KernelNote:
 def warm_kernels(quiet: bool = False) -> None:
     """Load the engine's compiled kernels, or compile them saying so (the first run on a
     machine takes tens of seconds: the user sees why)."""
-    from ..core import kernels   # numba: imported when a command solves, not for --help
+    from ..core import kernels  # numba: imported when a command solves, not for --help
     kernels.warm_up(None if quiet else KernelNote())
 
 

@@ -96,8 +96,8 @@ def _restore(previous) -> None:
 
 
 def run(args) -> int:
-    from ..core.options import OptionsError
     from ..batch import STATUS_FAILED, STATUS_NOT_CONVERGED, BatchError, format_table, run_batch
+    from ..core.options import OptionsError
     if args.workers is not None and args.workers < 1:
         print("equiclass batch: --workers must be >= 1", file=sys.stderr)
         return EXIT_BAD_INPUT

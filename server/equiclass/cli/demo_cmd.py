@@ -64,8 +64,8 @@ def run(args) -> int:
         print(f"warning: cut list not written: {e}", file=sys.stderr)
     picture = None
     try:   # the batch report's picture: no extra needed
-        from ..io.meshfile import write_text
         from ..batch.report import panels_svg
+        from ..io.meshfile import write_text
         picture = write_text(out / "membrane.svg", panels_svg([("membrane", r)], size=720),
                              inputs=[src])
         written.append(picture)

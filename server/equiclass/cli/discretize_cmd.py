@@ -157,7 +157,7 @@ def write_json_atomic(path: Path, data, inputs=()) -> None:
 
 
 def run(args) -> int:
-    from .. import MeshError, OptionsError, discretize, parse_options
+    from .. import MeshError, OptionsError, parse_options
     from ..core.result import result_to_json
     inp = Path(args.input)
     if not args.output and not args.json_out:

@@ -151,8 +151,8 @@ def banner(host: str, port: int, threads: int, budget: float, solvers: str = "",
 
 
 def run(args: argparse.Namespace) -> int:
-    from . import EXIT_BAD_INPUT, EXIT_OK
     from ..app.config import MiB
+    from . import EXIT_BAD_INPUT, EXIT_OK
     if not (0 <= args.port < 65536):
         print(f"error: --port must be 0..65535 (0: any free port), got {args.port}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -179,6 +179,7 @@ def run(args: argparse.Namespace) -> int:
         hosts = ["*"]  # reached by many names; the API key guards it
     try:
         import waitress
+
         from ..app.factory import create_app
         max_bytes = int(args.max_request_mb * MiB)
         app = create_app({"EQUICLASS_HOPS_TIME_BUDGET": args.hops_budget,

@@ -23,13 +23,11 @@ from typing import Callable, Optional
 import numpy as np
 
 from . import kernels as K
-from .assign import ClassIndex, pair_gap
-from .clustering import (assign, distance_to_classes_for_labels, fit_canonical, kmeans,
-                         seed_clusters, used_classes)
+from .assign import pair_gap
+from .clustering import assign, distance_to_classes_for_labels, fit_canonical, kmeans, seed_clusters, used_classes
 from .congruence import distance_to_classes, face_frames, normal_form, outline_coords, place
 from .options import Options
 from .solve import GlobalSolver, SolveTerms, SurfaceProjector, placed_targets
-
 
 #: past this many vertices grown closeness weights are rounded to powers of two, so the system
 #: is refactored only when a weight doubles (the factorization dominates an iteration there);
@@ -460,6 +458,7 @@ def classes_without_moving_lower_bound(a: np.ndarray, eps: float, cap: int) -> i
     class (each side of a member is within 2 eps of its class's, ``assign``'s gap bound), so a
     greedy set of pairwise-separated faces needs one class each.  Stops counting at ``cap``."""
     from scipy.spatial import cKDTree
+
     from .assign import side_lengths
     s = side_lengths(a)
     if not len(s):

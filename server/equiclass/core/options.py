@@ -206,7 +206,6 @@ MAX_COORDINATE = 1e150
 def _coerce_fixed(value: Any) -> tuple[Any, Optional[str]]:
     """Fixed vertices: a list of vertex indices, or of 3D points (snapped later), not mixed."""
     try:
-        import numpy as np
         if hasattr(value, "tolist"):
             value = value.tolist()
         items = list(value)

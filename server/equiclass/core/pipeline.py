@@ -27,8 +27,8 @@ from .mesh import bbox_diagonal, face_areas, face_normals, validate_mesh
 from .options import Options, parse_options, same_request
 from .polypipeline import discretize_polygons
 from .result import CanonicalClass, Result, measured_stats, unmet_limits
-from .setup import (carry_holds as _carry_holds, cold_iterations, looser_than_failed,  # noqa: F401
-                    model_lengths, pinned_and_boundary, previous_vertices)
+from .setup import carry_holds as _carry_holds  # noqa: F401
+from .setup import cold_iterations, looser_than_failed, model_lengths, pinned_and_boundary, previous_vertices
 from .solve import GlobalSolver, SurfaceProjector
 
 #: vertex closeness at the start, relative to ``closeness``: loose, raised per vertex as it nears its
@@ -57,7 +57,7 @@ def certify(X: np.ndarray, F: np.ndarray, b: np.ndarray, custom: np.ndarray, ori
 
 
 def _setup(V0, F, opts: Options, progress, cancel, t0, warnings, surface=None) -> Engine:
-    n, m = len(V0), len(F)
+    n = len(V0)
     used = np.zeros(n, bool)
     used[F.reshape(-1)] = True
     diag = bbox_diagonal(V0[used])

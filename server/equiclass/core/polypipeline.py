@@ -36,11 +36,16 @@ from .backend import polygons as P
 from .iterate import raise_if_cancelled
 from .mesh import bbox_diagonal, fan_triangles, polygon_half_edges, validate_mesh
 from .options import Options, parse_options, same_request
-from .setup import (carry_holds, cold_iterations, looser_than_failed, model_lengths,
-                    pinned_and_boundary, previous_vertices)
 from .result import CanonicalClass, Result, measured_stats, unmet_limits
+from .setup import (
+    carry_holds,
+    cold_iterations,
+    looser_than_failed,
+    model_lengths,
+    pinned_and_boundary,
+    previous_vertices,
+)
 from .solve import GlobalSolver, SolveTerms, SurfaceProjector, adaptive_pull, rotate_toward
-
 
 # ---------------------------------------------------------------- faces grouped by sides
 

@@ -66,8 +66,7 @@ import numpy as np
 from .assign import ClassIndex
 from .clustering import kmeans
 from .congruence import face_frames
-from .iterate import (Engine, State, classes_without_moving_lower_bound,
-                      clustering_only, iterate, measure)
+from .iterate import Engine, State, classes_without_moving_lower_bound, clustering_only, iterate, measure
 
 #: outer iterations a class removal may take before it counts as failed
 MERGE_TRIAL_ITERATIONS = 12

@@ -33,8 +33,7 @@ import scipy.sparse.linalg as spla
 
 from . import kernels as K
 from .congruence import place, to_3d
-from .mesh import (boundary_loops, face_normals, faces_across_edges, polygon_half_edges,
-                   vertex_faces)
+from .mesh import boundary_loops, face_normals, faces_across_edges, polygon_half_edges, vertex_faces
 
 try:  # LDL^T with numeric updates (qdldl wheels for Windows, macOS and Linux)
     import qdldl as _qdldl

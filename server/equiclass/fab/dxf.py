@@ -35,7 +35,7 @@ def units_code(units: str) -> int:
 
 def sheet_dxf(layout: Layout, index: int):
     """The ezdxf document of sheet ``index``."""
-    import ezdxf                                  # heavy: loaded when a sheet is drawn, not with fab
+    import ezdxf  # heavy: loaded when a sheet is drawn, not with fab
     from ezdxf.enums import TextEntityAlignment
 
     doc = ezdxf.new("R2010", setup=False)

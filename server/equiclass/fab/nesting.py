@@ -29,8 +29,20 @@ import rectpack
 
 from . import shelves
 from .labels import LabelTable, PanelLabel, incenters, text_layout
-from .layout import (DEFAULT_SHEET, SIDE_NAMES, Layout, NestingError, PartList, PlacedPart, PlacedStrip,
-                     SheetLayout, _check_length, is_polygonal, parse_sheet, signed_area)
+from .layout import (
+    DEFAULT_SHEET,
+    SIDE_NAMES,
+    Layout,
+    NestingError,
+    PartList,
+    PlacedPart,
+    PlacedStrip,
+    SheetLayout,
+    _check_length,
+    is_polygonal,
+    parse_sheet,
+    signed_area,
+)
 from .polygons import nest_polygons
 
 __all__ = ["nest", "nest_strips", "StripPattern", "best_strip", "strip_yield", "base_frame",

@@ -158,7 +158,7 @@ def _result_layer_indices(f: "rhino3dm.File3dm") -> set:
     parents = {pid for pid, names in kids.items() if {"panels", "outlines"} <= names}
     out = set()
     for i, lay in enumerate(layers):
-        j, lay_j = i, lay
+        lay_j = lay
         while lay_j is not None:
             if str(lay_j.ParentLayerId) in parents and lay_j.Name in _RESULT_LAYERS:
                 out.add(i)
