@@ -17,8 +17,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import equiclass_transport as transport  # noqa: E402  (plugin_support put the plugin on sys.path)
 from plugin_support import PLUGIN, python39
+
+# isort: split
+import equiclass_transport as transport  # noqa: E402  (plugin_support put the plugin on sys.path)
 
 A, B, C = (str(uuid.UUID(int=i)) for i in (1, 2, 3))
 

@@ -21,9 +21,11 @@ from pathlib import Path
 import pytest
 import rhino3dm
 
+from plugin_support import PLUGIN, python39
+
+# isort: split
 import equiclass_transport as transport  # noqa: E402  (plugin_support put the plugin on sys.path)
 from equiclass.app import create_app  # noqa: E402
-from plugin_support import PLUGIN, python39
 
 # ------------------------------------------------------------------------------------------------
 # servers on free loopback ports
