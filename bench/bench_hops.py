@@ -88,12 +88,28 @@ def meshes(files, faces_list) -> list:
 
 
 def server_timing(header: str) -> dict:
+    """The Server-Timing header as {name: seconds}."""
     out = {}
-    for part in header.split(","):
+    for part in (header or "").split(","):
         name, _, dur = part.strip().partition(";dur=")
         if dur:
             out[name] = float(dur) / 1000.0
     return out
+
+
+def timing_transport(captured: dict, timeout: float):
+    """An HTTP transport for HopsEmulator like ``http_transport`` that also keeps each answer's
+    Server-Timing header in ``captured["timing"]``."""
+    def send(method, u, body, headers):
+        req = urllib.request.Request(u, data=body, headers=headers, method=method)
+        try:
+            with urllib.request.urlopen(req, timeout=timeout) as r:
+                captured["timing"] = r.headers.get("Server-Timing", "")
+                return r.status, r.headers.get("Content-Type", ""), r.read()
+        except urllib.error.HTTPError as e:
+            captured["timing"] = e.headers.get("Server-Timing", "")
+            return e.code, e.headers.get("Content-Type", ""), e.read()
+    return send
 
 
 def run(mesh_list, budget: float, tolerance: float, max_classes: int) -> list:
@@ -104,18 +120,7 @@ def run(mesh_list, budget: float, tolerance: float, max_classes: int) -> list:
     try:
         url = srv.url + "/discretize"
         captured = {}
-
-        def send(method, u, body, headers):
-            # like http_transport, but keeps the Server-Timing header
-            req = urllib.request.Request(u, data=body, headers=headers, method=method)
-            try:
-                with urllib.request.urlopen(req, timeout=budget + 120) as r:
-                    captured["timing"] = r.headers.get("Server-Timing", "")
-                    return r.status, r.headers.get("Content-Type", ""), r.read()
-            except urllib.error.HTTPError as e:
-                captured["timing"] = e.headers.get("Server-Timing", "")
-                return e.code, e.headers.get("Content-Type", ""), e.read()
-
+        send = timing_transport(captured, budget + 120)
         h = HopsEmulator(send, url)
         h.connect()
         for name, V, F in mesh_list:

@@ -36,8 +36,6 @@ import os
 import subprocess
 import sys
 import time
-import urllib.error
-import urllib.request
 
 import numpy as np
 
@@ -93,15 +91,6 @@ def load(name: str):
     return V, F
 
 
-def server_timing(header: str) -> dict:
-    out = {}
-    for part in (header or "").split(","):
-        name, _, dur = part.strip().partition(";dur=")
-        if dur:
-            out[name] = float(dur) / 1000.0
-    return out
-
-
 def diagonal(V) -> float:
     V = np.asarray(V, float)
     return float(np.linalg.norm(V.max(0) - V.min(0)))
@@ -111,6 +100,7 @@ def run(names, budget: float, tolerance: float, max_classes: int) -> list:
     """The rows of this interpreter's equiclass (runs in the child process)."""
     sys.path.insert(0, os.path.join(os.path.dirname(HERE), "tests"))
     import equiclass
+    from bench_hops import server_timing, timing_transport
     from equiclass.app import create_app
     from hops_emulator import HopsEmulator, LiveServer, rhino_mesh
     app = create_app({"EQUICLASS_HOPS_TIME_BUDGET": budget, "MAX_CONTENT_LENGTH": 512 << 20,
@@ -119,17 +109,7 @@ def run(names, budget: float, tolerance: float, max_classes: int) -> list:
     rows = []
     try:
         captured = {}
-
-        def send(method, u, body, headers):
-            req = urllib.request.Request(u, data=body, headers=headers, method=method)
-            try:
-                with urllib.request.urlopen(req, timeout=budget + 300) as r:
-                    captured["timing"] = r.headers.get("Server-Timing", "")
-                    return r.status, r.headers.get("Content-Type", ""), r.read()
-            except urllib.error.HTTPError as e:
-                captured["timing"] = e.headers.get("Server-Timing", "")
-                return e.code, e.headers.get("Content-Type", ""), e.read()
-
+        send = timing_transport(captured, budget + 300)
         h = HopsEmulator(send, srv.url + "/discretize")
         h.connect()
         # load the compiled kernels in the server's solver and here before timing anything

@@ -501,6 +501,15 @@ def _match(s: str, p: int, value: str) -> int:
     return p
 
 
+def _sign(s: str, p: int, pos: str, neg: str) -> tuple:
+    """A leading positive or negative sign at ``p``: (the position after it, negative?)."""
+    q = _match(s, p, pos)
+    if q >= 0:
+        return q, False
+    q = _match_negative(s, p, neg)
+    return (q, True) if q >= 0 else (p, False)
+
+
 def _match_negative(s: str, p: int, neg: str) -> int:
     """MatchNegativeSignChars: the culture's sign, or '-' where it is a one-char minus
     (NumberFormatInfo.AllowHyphenDuringParsing, e.g. sv-SE's U+2212)."""
@@ -526,13 +535,7 @@ def dotnet_parse(text: str, culture: str, styles=FLOAT_STYLE) -> float:
         p += 1
     negative = False
     if "sign" in styles:
-        q = _match(s, p, pos)
-        if q >= 0:
-            p = q
-        else:
-            q = _match_negative(s, p, neg)
-            if q >= 0:
-                p, negative = q, True
+        p, negative = _sign(s, p, pos, neg)
     digits, scale, seen_digit, seen_point = "", 0, False, False
     while p < n:
         ch = s[p]
@@ -554,14 +557,7 @@ def dotnet_parse(text: str, culture: str, styles=FLOAT_STYLE) -> float:
         raise HopsFailure(f"{'double' if 'point' in styles else 'int'}.Parse({text!r}) throws "
                           f"in {culture}")
     if "exponent" in styles and p < n and s[p] in "eE":
-        q, eneg = p + 1, False
-        r = _match(s, q, pos)
-        if r >= 0:
-            q = r
-        else:
-            r = _match_negative(s, q, neg)
-            if r >= 0:
-                q, eneg = r, True
+        q, eneg = _sign(s, p + 1, pos, neg)
         if q < n and "0" <= s[q] <= "9":
             e0 = q
             while q < n and "0" <= s[q] <= "9":

@@ -9,13 +9,13 @@ import os
 import re
 import subprocess
 import sys
-import time
 
 import compute_rhino3d.Grasshopper as gh
 import compute_rhino3d.Util as cu
 import pytest
 import rhino3dm
 
+from conftest import read_line_until, stop_process
 from equiclass.app import create_app
 from hops_emulator import HopsEmulator, LiveServer, grid_mesh, http_transport, rhino_mesh
 
@@ -192,31 +192,6 @@ def test_serve_refuses_an_unreadable_or_empty_key_file(tmp_path):
     assert r.returncode == 2 and "is empty" in r.stderr
 
 
-def _read_until(proc, done, timeout: float = 60.0) -> str:
-    """The subprocess's output until ``done(text so far)`` holds; fails at the deadline or when
-    the output ends first (a reader thread, so that no read blocks past the deadline)."""
-    import queue
-    import threading
-    q: queue.Queue = queue.Queue()
-
-    def pump():
-        for line in proc.stdout:
-            q.put(line)
-        q.put(None)   # end of file
-    threading.Thread(target=pump, daemon=True).start()
-    text, deadline = "", time.monotonic() + timeout
-    while not done(text):
-        left = deadline - time.monotonic()
-        assert left > 0, f"no expected output within {timeout:g} s:\n{text}"
-        try:
-            line = q.get(timeout=left)
-        except queue.Empty:
-            continue
-        assert line is not None, f"the output ended (exit code {proc.poll()}):\n{text}"
-        text += line
-    return text
-
-
 @pytest.mark.parametrize("how", ["file", "env"])
 def test_serve_with_a_key_requires_it(tmp_path, how):
     args, env = ["--port", "0", "--threads", "2", "--workers", "1"], {}
@@ -230,8 +205,9 @@ def test_serve_with_a_key_requires_it(tmp_path, how):
     proc = subprocess.Popen([sys.executable, "-m", "equiclass", "serve", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=e)
     try:
-        lines = _read_until(proc, lambda text: re.search(
-            r"(http://127\.0\.0\.1:\d+)/discretize", text) and "API key is required" in text)
+        lines = read_line_until(proc, lambda text: re.search(
+            r"(http://127\.0\.0\.1:\d+)/discretize", text) and "API key is required" in text,
+            timeout=60)
         url = re.search(r"(http://127\.0\.0\.1:\d+)/discretize", lines).group(1)
         send = http_transport()
         st, ctype, body = send("GET", url + "/discretize", None, {})   # as Hops: no key
@@ -243,13 +219,7 @@ def test_serve_with_a_key_requires_it(tmp_path, how):
         st, _, body = send("POST", url + "/solve", solve, {"RhinoComputeKey": KEY})
         assert st == 400 and "no mesh" in json.loads(body)["errors"][0]   # past the key check
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=10)
-        proc.stdout.close()
+        stop_process(proc)
 
 
 def test_serve_on_localhost_prints_the_127_0_0_1_urls():
@@ -261,7 +231,7 @@ def test_serve_on_localhost_prints_the_127_0_0_1_urls():
                              "--port", "0", "--threads", "2", "--scheduler", "inline"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=e)
     try:
-        text = _read_until(proc, lambda t: "compute_rhino3d" in t)
+        text = read_line_until(proc, lambda t: "compute_rhino3d" in t, timeout=60)
         urls = re.findall(r"http://[^\s\"]+", text)
         assert urls and all(u.startswith("http://127.0.0.1:") for u in urls), text
         assert "localhost" not in text
@@ -269,10 +239,4 @@ def test_serve_on_localhost_prints_the_127_0_0_1_urls():
         st, _, body = http_transport()("GET", url, None, {})
         assert st == 200 and json.loads(body)["Inputs"]
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=10)
-        proc.stdout.close()
+        stop_process(proc)

@@ -8,17 +8,17 @@
   run      :func:`run_batch`: plan, run (locally or on a cluster), summaries and report
 """
 from .jobs import (
-                   INPUT_SUFFIXES,
-                   STATUS_FAILED,
-                   STATUS_NOT_CONVERGED,
-                   STATUS_OK,
-                   STATUS_SKIPPED,
-                   SUMMARY_FIELDS,
-                   BatchError,
-                   Job,
-                   collect_inputs,
-                   plan_jobs,
-                   run_one,
+    INPUT_SUFFIXES,
+    STATUS_FAILED,
+    STATUS_NOT_CONVERGED,
+    STATUS_OK,
+    STATUS_SKIPPED,
+    SUMMARY_FIELDS,
+    BatchError,
+    Job,
+    collect_inputs,
+    plan_jobs,
+    run_one,
 )
 from .run import format_table, run_batch
 

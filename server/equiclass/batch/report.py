@@ -231,7 +231,8 @@ td.pic .none{color:#999;font-size:12px}
 """
 
 
-def _num(x: Any, digits: int = 4) -> str:
+def fmt_num(x: Any, digits: int = 4) -> str:
+    """A summary cell: floats to ``digits`` significant digits, empty for none."""
     if x is None or x == "":
         return ""
     if isinstance(x, float):
@@ -244,7 +245,7 @@ def _deg(x: Any) -> str:
 
 
 def _with_pct(value: Any, pct: Any) -> str:
-    s = _num(value)
+    s = fmt_num(value)
     if s and isinstance(pct, (int, float)):
         s += f" ({pct:.3g} %)"
     return s
@@ -300,12 +301,12 @@ def report_html(rows: Sequence[Mapping], pictures: Mapping[str, str], *, title: 
             f'<td class="{html.escape(status.replace(" ", "-"))}">{html.escape(status)}'
             + (f'<span class="reason">{html.escape(str(reason))}</span>' if reason else "")
             + "</td>",
-            f'<td class="num">{_num(r.get("classes"))}</td>',
-            f'<td class="num">{_num(r.get("custom"))}</td>',
+            f'<td class="num">{fmt_num(r.get("classes"))}</td>',
+            f'<td class="num">{fmt_num(r.get("custom"))}</td>',
             f'<td class="num">{_with_pct(r.get("max_gap"), r.get("max_gap_percent"))}</td>',
             f'<td class="num">{_with_pct(r.get("deviation"), r.get("deviation_percent"))}</td>',
             f'<td class="num">{_deg(r.get("normal_change"))}</td>',
-            f'<td class="num">{_num(r.get("seconds"), 3)}</td>',
+            f'<td class="num">{fmt_num(r.get("seconds"), 3)}</td>',
             "<td>" + "<br>".join(links) + "</td>",
         ]
         out.append("<tr>" + "".join(cells) + "</tr>")

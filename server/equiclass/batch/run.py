@@ -40,7 +40,7 @@ from .jobs import (
     plan_jobs,
 )
 from .local import run_local
-from .report import previous_pictures, write_report
+from .report import fmt_num, previous_pictures, write_report
 
 __all__ = ["run_batch", "format_table", "write_bytes"]
 
@@ -63,20 +63,13 @@ def _clean_temp(outdir: Path) -> None:
                 pass
 
 
-def _fmt_num(x: Any, digits: int = 4) -> str:
-    if x is None or x == "":
-        return ""
-    if isinstance(x, float):
-        return f"{x:.{digits}g}"
-    return str(x)
-
 
 def format_table(rows: Sequence[dict]) -> str:
     """The summary as a text table (file, meshes, faces, classes, max gap, deviation, seconds,
     status), with the reasons of failed files listed below it."""
     head = ["file", "meshes", "faces", "classes", "max gap", "deviation", "seconds", "status"]
     keys = ["file", "meshes", "faces", "classes", "max_gap", "deviation", "seconds", "status"]
-    body = [[_fmt_num(r.get(k), 3 if k == "seconds" else 4) for k in keys] for r in rows]
+    body = [[fmt_num(r.get(k), 3 if k == "seconds" else 4) for k in keys] for r in rows]
     widths = [max(len(h), *(len(b[i]) for b in body)) if body else len(h) for i, h in enumerate(head)]
     right = {1, 2, 3, 4, 5, 6}
 

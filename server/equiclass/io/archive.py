@@ -230,7 +230,9 @@ def _polyline_archive(P: np.ndarray) -> bytes:
     return _object(_POLYLINE_UUID, [data])
 
 
-def _check_polyline(points, closed: bool) -> np.ndarray:
+def checked_polyline(points, closed: bool) -> np.ndarray:
+    """(k, 3) or (k, 2) finite points as (k, 3) doubles, closed (the first point appended) when
+    ``closed`` unless it is already last; a clear ValueError otherwise."""
     P = np.asarray(points, dtype=np.float64)
     if P.ndim != 2 or P.shape[1] not in (2, 3):
         raise ValueError(f"points must have shape (k, 3) or (k, 2), got {P.shape}")
@@ -250,7 +252,7 @@ def _check_polyline(points, closed: bool) -> np.ndarray:
 def polyline_json(points, closed: bool = True) -> str:
     """JSON text of the ``Encode()`` dict of ``rhino3dm.PolylineCurve(points)`` ((k, 3) or (k, 2)
     points; with ``closed`` the first point is appended unless it is already last)."""
-    return _as_json(_polyline_archive(_check_polyline(points, closed)))
+    return _as_json(_polyline_archive(checked_polyline(points, closed)))
 
 
 def polylines_json(polylines: Sequence, closed: bool = True) -> list:

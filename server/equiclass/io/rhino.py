@@ -20,6 +20,7 @@ import numpy as np
 import rhino3dm
 
 from ..core.mesh import MeshError, validate_mesh
+from .archive import checked_polyline
 
 __all__ = ["mesh_to_arrays", "mesh_to_validated", "arrays_to_mesh", "colored_mesh", "class_colors",
            "polyline_curve", "encode", "encode_json", "decode", "decode_mesh", "mesh_face_tuples",
@@ -289,19 +290,7 @@ def polyline_curve(points: Any, closed: bool = True) -> "rhino3dm.PolylineCurve"
 
     With ``closed`` the first point is appended at the end unless it is already there.
     """
-    P = np.asarray(points, dtype=np.float64)
-    if P.ndim != 2 or P.shape[1] not in (2, 3):
-        raise ValueError(f"points must have shape (k, 3) or (k, 2), got {P.shape}")
-    if not np.all(np.isfinite(P)):
-        raise ValueError("points must be finite")
-    if P.shape[1] == 2:
-        P = np.column_stack([P, np.zeros(len(P))])
-    if closed and len(P) and not np.array_equal(P[0], P[-1]):
-        P = np.vstack([P, P[:1]])
-    need = 4 if closed else 2
-    if len(P) < need:
-        raise ValueError(f"a {'closed' if closed else 'open'} polyline needs at least "
-                         f"{need - 1 if closed else need} distinct points")
+    P = checked_polyline(points, closed)
     return rhino3dm.PolylineCurve([rhino3dm.Point3d(x, y, z) for x, y, z in P.tolist()])
 
 
