@@ -243,7 +243,7 @@ def build_geometry(r) -> dict:
     from ..io import archive
     from ..io import rhino as rh
     from ..io.outlines import layout_outlines
-    if getattr(r, "sides", None) is not None:
+    if r.is_polygonal:
         return _polygon_geometry(r)
     V = np.asarray(r.vertices, float)
     F = np.asarray(r.faces, np.int64).reshape(-1, 3)
@@ -715,7 +715,7 @@ def fetch_answer(out: Outcome, model_units: Optional[str] = None, layers: tuple 
             "counts": [int(c.count) for c in r.classes],
             "panels": _json.loads(geo["Panels"]),
             "max_gap": r.stats.get("max_gap"),
-            "classes": [class_to_json(c, polygons=getattr(r, "sides", None) is not None)
+            "classes": [class_to_json(c, polygons=r.is_polygonal)
                         for c in r.classes],
             "stats": r.stats,
             **({"flipped": r.flipped} if getattr(r, "flipped", None) is not None else {}),

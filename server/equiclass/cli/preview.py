@@ -22,7 +22,7 @@ def draw_preview(result, path: Path, title: str = "") -> Path:
     colors = cmap((lab % 20) / 20.0 if k <= 20 else lab / k)
     fig = plt.figure(figsize=(12, 5.5))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
-    polys = [V[f[:n]] for f, n in zip(F, result.sides)] if getattr(result, "sides", None) is not None \
+    polys = [V[f[:n]] for f, n in zip(F, result.sides)] if result.is_polygonal \
         else V[F]   # polygon panels: faces of variable length
     ax.add_collection3d(Poly3DCollection(polys, facecolors=colors, edgecolors=(0, 0, 0, 0.25),
                                          linewidths=0.2))

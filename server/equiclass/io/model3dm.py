@@ -335,7 +335,7 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
         nest_options(opts, units)          # bad options fail before the model is touched
     V = np.asarray(result.vertices, float)
     Fc = np.asarray(result.faces, np.int64)
-    is_poly = getattr(result, "sides", None) is not None     # planar polygon panels
+    is_poly = result.is_polygonal     # planar polygon panels
     face_class = np.asarray(result.labels, np.int64).reshape(-1)
     if len(face_class) != len(Fc):
         raise Model3dmError(f"{name}: the result has {len(face_class)} labels for {len(Fc)} faces")

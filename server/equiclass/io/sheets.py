@@ -112,7 +112,7 @@ def nest_for_model(result, nesting: Optional[Mapping[str, Any]] = None, units: A
     opts = nest_options(nesting, units)
     if nesting and "max_panels" in nesting:
         max_panels = nesting["max_panels"]
-    m = len(result.faces) if getattr(result, "sides", None) is not None \
+    m = len(result.faces) if result.is_polygonal \
         else len(np.asarray(result.faces).reshape(-1, 3))
     if m == 0 or not len(result.classes):
         return None, []
@@ -120,7 +120,7 @@ def nest_for_model(result, nesting: Optional[Mapping[str, Any]] = None, units: A
         return None, [f"no sheet layout: {m} panels are more than the {int(max_panels)} nested here; "
                       "use 'equiclass nest' on the saved result"]
     try:
-        if getattr(result, "sides", None) is not None:   # planar polygon panels
+        if result.is_polygonal:   # planar polygon panels
             from ..fab.polygons import nest_polygons
             layout = nest_polygons(result, **opts)
         else:
