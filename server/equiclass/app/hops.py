@@ -305,8 +305,10 @@ def format_path(path: Sequence[int]) -> str:
 # request decoding
 
 
-#: JSON strings (with their escapes), removed before the nesting depth is measured
-_JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"?', re.S)
+#: JSON strings (with their escapes), removed before the nesting depth is measured; the loop is
+#: unrolled (runs of plain characters, then one escape) so that a megabyte-long mesh string is one
+#: match, not one alternation per character (0.3 s for a 50k-face mesh)
+_JSON_STRING = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"?', re.S)
 
 
 def json_depth(raw: bytes) -> int:
