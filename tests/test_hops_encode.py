@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -38,3 +39,62 @@ def test_json_depth_reads_a_long_string_in_one_piece():
     raw = json.dumps({"values": [{"InnerTree": {"{0}": [{"data": data}]}}]}).encode()
     assert hops.json_depth(raw) == 6
     assert hops.json_depth(b'[[["unterminated [[[') == 3
+
+
+_items = st.lists(st.fixed_dictionaries({"type": _text, "data": _text}), max_size=5)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(_text, _items, st.booleans()), max_size=4), _json)
+def test_an_answer_with_raw_items_is_the_answer_with_the_items(outputs, extra):
+    # the same envelope, once with plain item lists and once with some of them made once as text
+    plain = {"values": [{"ParamName": n, "InnerTree": {"{0}": items}} for n, items, _ in outputs],
+             "extra": extra, "warnings": ['"raw-0:0"', "raw-"]}
+    raw = {"values": [{"ParamName": n, "InnerTree": {"{0}": hops.raw_items(items) if r else items}}
+                      for n, items, r in outputs],
+           "extra": extra, "warnings": ['"raw-0:0"', "raw-"]}
+    text = hops.dumps(raw)
+    assert json.loads(text) == json.loads(json.dumps(plain))
+    assert text == json.dumps(plain, separators=(",", ":"))
+
+
+def test_raw_items_count_and_read_back():
+    items = [hops.encode_item("Integer", 3), hops.encode_item("Number", 0.5)]
+    r = hops.raw_items(items)
+    assert len(r) == 2 and r.items() == items
+    assert hops.int_items([0, -7, 2**31 - 1]).items() == [hops.encode_item("Integer", v)
+                                                          for v in (0, -7, 2**31 - 1)]
+    tree = hops.output_tree("Labels", {(0, 1): r})
+    assert tree["InnerTree"]["{0;1}"] is r
+    assert json.loads(hops.dumps([r, r, {"a": r}])) == [items, items, {"a": items}]
+    with pytest.raises(TypeError):
+        hops.dumps({"x": object()})
+    assert hops.dumps({"x": object()}, default=lambda o: "obj") == '{"x":"obj"}'
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.integers(4, 8), st.integers(0, 5)), min_size=1, max_size=5),
+       st.integers(0, 2**31))
+def test_curve_items_made_from_arrays_are_the_items_of_each_curve(sizes, seed):
+    # what the Sheets output sends: the items json.dumps writes for each curve's Encode() text,
+    # and Grasshopper reads each back as the polyline it was made from
+    import numpy as np
+    import rhino3dm
+
+    from equiclass.io import archive
+    rng = np.random.default_rng(seed)
+    runs = []
+    for k, count in sizes:
+        R = rng.normal(scale=50.0, size=(count, k, 3))
+        R[:, -1] = R[:, 0]
+        runs.append(R)
+    raw = hops.archive_items("Curve", archive.polyline_runs_b64(runs), *archive.json_parts())
+    polys = [p for R in runs for p in R]
+    want = [hops.encode_item("Curve", archive.polyline_json(p)) for p in polys]
+    assert len(raw) == len(polys)
+    assert raw.text == json.dumps(want, separators=(",", ":"))
+    for item, p in zip(raw.items(), polys):
+        c = rhino3dm.CommonObject.Decode(json.loads(item["data"]))
+        assert item["type"] == "Rhino.Geometry.PolylineCurve" and c.IsClosed
+        got = np.array([[c.Point(i).X, c.Point(i).Y, c.Point(i).Z] for i in range(c.PointCount)])
+        assert np.array_equal(got, p)

@@ -107,3 +107,49 @@ def test_polylines_refuse_what_polyline_curve_refuses():
         A.polylines_json([np.zeros((4, 3)), np.full((4, 3), np.inf)])
     with pytest.raises(ValueError, match="at least"):
         A.polyline_json(np.zeros((2, 3)))
+
+
+@settings(max_examples=30, deadline=None)
+@given(sizes=st.lists(st.tuples(st.integers(4, 9), st.integers(0, 6)), min_size=1, max_size=6),
+       seed=st.integers(0, 2**31))
+def test_runs_of_polylines_are_each_polylines_archive(sizes, seed):
+    # runs of closed polylines of several sizes, in order (a sheet's border, then its parts, ...)
+    rng = np.random.default_rng(seed)
+    runs = []
+    for k, count in sizes:
+        R_ = rng.normal(scale=1e3, size=(count, k, 3))
+        R_[:, -1] = R_[:, 0]
+        runs.append(R_)
+    rows = A.polyline_runs_b64(runs)
+    assert [len(r) for r in rows] == [len(r) for r in runs]
+    lead, end = A.json_parts()
+    for R_, B in zip(runs, rows):
+        for p, b in zip(R_, B):
+            assert lead + b.tobytes().decode("ascii") + end == \
+                json.dumps(R.polyline_curve(p, closed=True).Encode())
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(1, 40), m=st.integers(0, 60), seed=st.integers(0, 2**31),
+       quads=st.booleans(), separate=st.booleans())
+def test_vertex_normals_sum_the_faces_around_each_vertex(n, m, seed, quads, separate):
+    V, F = random_mesh(n, m, seed, quads)
+    if separate:                       # every vertex in one face only (the Panels mesh)
+        V = np.asarray(V, float)[F.reshape(-1)] if len(F) else V[:0]
+        F = np.arange(F.size).reshape(F.shape) if len(F) else F
+    if quads and len(F):
+        F[::2, 3] = F[::2, 2]          # triangles written as (a, b, c, c)
+    V = np.asarray(V, float)
+    ref = np.zeros_like(V)
+    for f in np.asarray(F).tolist():
+        if len(f) == 4 and f[2] != f[3]:
+            fn = np.cross(V[f[2]] - V[f[0]], V[f[3]] - V[f[1]])
+        else:
+            fn = np.cross(V[f[1]] - V[f[0]], V[f[2]] - V[f[0]])
+        for c in f[:3] + ([f[3]] if len(f) == 4 and f[3] != f[2] else []):
+            ref[c] += fn
+    length = np.linalg.norm(ref, axis=1)
+    ok = length > 1e-9 * max(1.0, float(np.abs(V).max(initial=0.0))) ** 2
+    N = A.vertex_normals(V, F)
+    assert np.allclose(np.linalg.norm(N, axis=1), 1.0)
+    assert np.allclose(N[ok], ref[ok] / length[ok, None], atol=1e-6)

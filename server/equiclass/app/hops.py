@@ -583,6 +583,100 @@ def encode_item(param_type: str, value: Any, type_name: Optional[str] = None) ->
     raise ValueError(f"no encoding for ParamType {param_type!r}")
 
 
+class Raw:
+    """Output items as JSON text made once (a result's large outputs: 50k curves, a mesh of 150k
+    vertices), written into an answer as they are by :func:`dumps`; ``count`` is the number of
+    items.  Build with :func:`raw_items` or :func:`archive_items`."""
+    __slots__ = ("text", "count")
+
+    def __init__(self, text: str, count: int):
+        self.text = text
+        self.count = int(count)
+
+    def __len__(self) -> int:
+        return self.count
+
+    def items(self) -> list:
+        """The item dicts (what ``json.loads`` of the answer gives)."""
+        return json.loads(self.text)
+
+    def __repr__(self) -> str:
+        return f"Raw({self.count} items, {len(self.text)} characters)"
+
+
+def raw_items(items: Sequence[dict]) -> Raw:
+    """:class:`Raw` of item dicts (:func:`encode_item`)."""
+    return Raw(json.dumps(list(items), separators=(",", ":"), allow_nan=False), len(items))
+
+
+def int_items(values: Iterable[int]) -> Raw:
+    """:class:`Raw` of ``Integer`` items (what :func:`encode_item` writes, without a dict each)."""
+    t = TYPE_NAMES["Integer"]
+    vals = [int(v) for v in values]
+    body = ",".join(f'{{"type":"{t}","data":"{v}"}}' for v in vals)
+    return Raw("[" + body + "]", len(vals))
+
+
+def archive_items(param_type: str, rows: Sequence, lead: str, end: str,
+                  type_name: Optional[str] = None) -> Raw:
+    """:class:`Raw` of geometry items whose data are ``lead + base64 + end`` (the JSON text of an
+    ``Encode()`` dict; ``equiclass.io.archive.json_parts``), the base64 given as runs of ASCII
+    rows: each run an (n, W) uint8 array (one row per item, the runs in item order).  The text is
+    what ``json.dumps`` writes for the :func:`encode_item` dicts, made with array operations."""
+    import numpy as np
+    t = type_name or TYPE_NAMES.get(param_type, "System.String")
+    mark = "\x00"
+    text = json.dumps({"type": t, "data": lead + mark + end}, separators=(",", ":"))
+    halves = text.split(json.dumps(mark)[1:-1])
+    if len(halves) != 2:
+        raise ValueError("lead and end must not hold a NUL character")
+    pre_b = np.frombuffer(halves[0].encode("ascii"), np.uint8)
+    post_b = np.frombuffer((halves[1] + ",").encode("ascii"), np.uint8)
+    pieces, count = [], 0
+    for B in rows:
+        B = np.asarray(B, np.uint8)
+        if B.ndim != 2:
+            raise ValueError(f"base64 rows must have shape (n, W), got {B.shape}")
+        if not len(B):
+            continue
+        M = np.empty((len(B), len(pre_b) + B.shape[1] + len(post_b)), np.uint8)
+        M[:, :len(pre_b)] = pre_b
+        M[:, len(pre_b):len(pre_b) + B.shape[1]] = B
+        M[:, len(pre_b) + B.shape[1]:] = post_b
+        pieces.append(M.tobytes())
+        count += len(B)
+    body = b"".join(pieces)[:-1].decode("ascii")       # the last item's comma dropped
+    return Raw("[" + body + "]", count)
+
+
+def dumps(body: Any, default=None) -> str:
+    """``json.dumps(body)`` (compact, no NaN) with every :class:`Raw` written as its text."""
+    raws: list = []
+    token = None
+
+    def hook(o):
+        nonlocal token
+        if isinstance(o, Raw):
+            if token is None:
+                import uuid
+                token = "raw-" + uuid.uuid4().hex
+            raws.append(o.text)
+            return f"{token}:{len(raws) - 1}"
+        if default is not None:
+            return default(o)
+        raise TypeError(f"Object of type {type(o).__name__} is not JSON serializable")
+    text = json.dumps(body, allow_nan=False, separators=(",", ":"), default=hook)
+    if not raws:
+        return text
+    parts = text.split(f'"{token}:')
+    out = [parts[0]]
+    for p in parts[1:]:
+        i, _, rest = p.partition('"')
+        out.append(raws[int(i)])
+        out.append(rest)
+    return "".join(out)
+
+
 def number_text(value: Any) -> str:
     """A double as digits and an exponent, with no decimal point: ``9.68728696613681`` ->
     ``"968728696613681E-14"``, ``0.05`` -> ``"5E-2"``, ``3.0`` -> ``"3"``.  Hops reads a Number
@@ -617,9 +711,11 @@ def hops_text(s: str) -> str:
 
 
 def output_tree(name: str, branches: dict) -> dict:
-    """``{"ParamName": name, "InnerTree": {"{0}": [...], ...}}``; ``branches`` maps path -> items."""
+    """``{"ParamName": name, "InnerTree": {"{0}": [...], ...}}``; ``branches`` maps path -> items
+    (a list, or :class:`Raw` items kept as they are)."""
     return {"ParamName": name,
-            "InnerTree": {format_path(p) if not isinstance(p, str) else p: list(items)
+            "InnerTree": {format_path(p) if not isinstance(p, str) else p:
+                          items if isinstance(items, Raw) else list(items)
                           for p, items in branches.items()}}
 
 

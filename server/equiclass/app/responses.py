@@ -3,7 +3,6 @@ mapping of bad-input exceptions to statuses, and the request body and REST mesh 
 answer is JSON, errors included (Hops cannot read an HTML error page)."""
 from __future__ import annotations
 
-import json
 from typing import Any, Mapping, Optional
 
 from flask import Response, current_app, request
@@ -17,10 +16,10 @@ from .service import Busy, Solver, WorkerLost, mesh_arrays_from_json
 
 
 def json_response(body: Any, status: int = 200, headers: Optional[Mapping[str, str]] = None) -> Response:
-    try:
-        text = json.dumps(body, allow_nan=False, separators=(",", ":"))
+    try:   # output items made once (hops.Raw) are written as their text
+        text = hops.dumps(body)
     except (TypeError, ValueError):
-        text = json.dumps(_plain(body), allow_nan=False, separators=(",", ":"), default=str)
+        text = hops.dumps(_plain(body), default=str)
     resp = Response(text, status=status, mimetype="application/json")
     for k, v in (headers or {}).items():
         resp.headers[k] = v

@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import math
 import re
+import threading
 import time
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
@@ -233,6 +235,15 @@ class MeshAnswer:
     warnings: list = field(default_factory=list)
 
 
+def _outline_polylines(r) -> list:
+    """The class outlines laid flat beside the result's vertices (the Outlines output), as (k, 3)
+    arrays."""
+    from ..io.outlines import layout_outlines
+    V = np.asarray(r.vertices, float)
+    bbox = (V.min(0), V.max(0)) if len(V) else None
+    return [np.asarray(o, float) for o in layout_outlines(r.classes, bbox=bbox)]
+
+
 def build_geometry(r) -> dict:
     """The encoded geometry outputs of a Result (module level: it runs in a solver process):
     {"Mesh", "Panels": rhino3dm JSON strings, "Outlines": [str], "outline_points": [[x, y, z]]}.
@@ -242,7 +253,6 @@ def build_geometry(r) -> dict:
     compressed at zlib's slowest level by ``Encode``."""
     from ..io import archive
     from ..io import rhino as rh
-    from ..io.outlines import layout_outlines
     if r.is_polygonal:
         return _polygon_geometry(r)
     V = np.asarray(r.vertices, float)
@@ -252,13 +262,12 @@ def build_geometry(r) -> dict:
     Fp = np.arange(3 * m, dtype=np.int64).reshape(m, 3)
     labels = np.asarray(r.labels, np.int64).reshape(-1)
     palette = np.asarray(rh.class_colors(len(r.classes)), np.uint8).reshape(-1, 4)[:, :3]
-    bbox = (V.min(0), V.max(0)) if len(V) else None
     t0 = time.perf_counter()
     mesh = archive.mesh_json(V, F, archive.vertex_normals(V, F))
     t1 = time.perf_counter()
     panels = archive.mesh_json(P, Fp, archive.vertex_normals(P, Fp), palette[np.repeat(labels, 3)])
     t2 = time.perf_counter()
-    flat = [np.asarray(o, float) for o in layout_outlines(r.classes, bbox=bbox)]
+    flat = _outline_polylines(r)
     outlines = archive.polylines_json(flat)
     t3 = time.perf_counter()
     return {"Mesh": mesh, "Panels": panels, "Outlines": outlines,
@@ -272,24 +281,23 @@ def _polygon_geometry(r) -> dict:
     polylines."""
     from ..io import archive
     from ..io import rhino as rh
-    from ..io.outlines import layout_outlines
     mesh = rh.polygons_to_mesh(r.vertices, r.polygons())
     panels = rh.colored_polygons(r.panel_polygons(), np.asarray(r.labels, np.int64),
                                  rh.class_colors(len(r.classes)))
-    V = np.asarray(r.vertices, float)
-    bbox = (V.min(0), V.max(0)) if len(V) else None
-    flat = [np.asarray(o, float) for o in layout_outlines(r.classes, bbox=bbox)]
+    flat = _outline_polylines(r)
     return {"Mesh": rh.encode_json(mesh), "Panels": rh.encode_json(panels),
             "Outlines": archive.polylines_json(flat),
             "outline_points": [o.tolist() for o in flat]}
 
 
-def build_sheets(r, units: str, outlines: list, max_panels: int = HOPS_MAX_NESTED_PANELS) -> dict:
+def build_sheets(r, units: str, max_panels: int = HOPS_MAX_NESTED_PANELS) -> dict:
     """The Sheets output of a Result in ``units``, nesting at most ``max_panels`` panels (module
-    level: it runs in a solver process):
-    {"Sheets": [encoded curves], "summary": nesting summary or None, "warnings": [str]}."""
-    from ..io.archive import polylines_json
-    from ..io.sheets import default_sheet, mm_per_unit, nest_for_model, placed_sheets, sheet_gap
+    level: it runs in a solver process): {"runs": the sheets' borders and parts as runs of closed
+    polylines of one size ((n, k, 3) arrays in output order, :func:`io.sheets.placed_sheet_runs`),
+    "summary": nesting summary or None, "warnings": [str], "seconds"}.  Arrays, not encoded curves:
+    50k parts are a few arrays to send back from the solver process, encoded at once
+    (:func:`sheet_items`)."""
+    from ..io.sheets import default_sheet, mm_per_unit, nest_for_model, placed_sheet_runs, sheet_gap
     warnings = []
     if mm_per_unit(units) is None:
         warnings.append(f"the document units {units!r} are not known here: the Sheets output "
@@ -298,13 +306,33 @@ def build_sheets(r, units: str, outlines: list, max_panels: int = HOPS_MAX_NESTE
     layout, more = nest_for_model(r, None, units, max_panels=max_panels)
     warnings += more
     if layout is None or not layout.n_sheets:
-        return {"Sheets": [], "summary": None, "warnings": warnings}
+        return {"runs": [], "summary": None, "warnings": warnings,
+                "seconds": time.perf_counter() - t0}
     V = np.asarray(r.vertices, float)
-    right = [float(V[:, 0].max())] + [max(p[0] for p in o) for o in outlines]
-    polys, _ = placed_sheets(layout, max(right) + sheet_gap(layout), float(V[:, 1].min()),
-                             labels=False)
-    return {"Sheets": polylines_json(polys), "summary": layout.summary(), "warnings": warnings,
+    right = [float(V[:, 0].max())] + [float(o[:, 0].max()) for o in _outline_polylines(r)]
+    runs = placed_sheet_runs(layout, max(right) + sheet_gap(layout), float(V[:, 1].min()))
+    return {"runs": runs, "summary": layout.summary(), "warnings": warnings,
             "seconds": time.perf_counter() - t0}
+
+
+def sheet_items(sheets: dict) -> hops.Raw:
+    """The Sheets output's items (one PolylineCurve each: per sheet its border, then its parts)
+    from :func:`build_sheets`' runs, as JSON text made with array operations."""
+    from ..io import archive
+    return hops.archive_items("Curve", archive.polyline_runs_b64(sheets["runs"]),
+                              *archive.json_parts())
+
+
+def sheet_encodings(sheets: dict) -> list:
+    """The Sheets output's curves as ``Encode()`` dicts (ComputeFetch's ``sheets``)."""
+    from ..io import archive
+    head = dict(archive._header())
+    out = []
+    for B in archive.polyline_runs_b64(sheets["runs"]):
+        text = B.tobytes().decode("ascii")
+        w = B.shape[1]
+        out.extend(dict(head, data=text[i * w:(i + 1) * w]) for i in range(len(B)))
+    return out
 
 
 def _where_solves_run(out: Outcome, fn, *args):
@@ -319,14 +347,36 @@ def _geometry_outputs(out: Outcome) -> dict:
                            lambda: _where_solves_run(out, build_geometry, out.result))
 
 
-def _sheet_outputs(out: Outcome, req: Optional[SolveRequest]) -> dict:
-    """The Sheets output of a result in the document's units, built once per result and units
-    (cached with the result: a re-solve that hits the cache gets them at once)."""
+def _extra_later(out: Outcome, name: str, fn, *args) -> Future:
+    """A Future of ``fn(*args)`` on the solver's executor, kept with the cached result under
+    ``name``: started now in a thread of its own unless it has been started before, so that the
+    caller can build other outputs meanwhile.  A failure is not kept (the next request tries
+    again)."""
+    entry = out.entry
+    with entry.lock:
+        fut = entry.extras.get(name)
+        if fut is not None:
+            return fut
+        fut = entry.extras[name] = Future()
+
+    def run():
+        try:
+            fut.set_result(_where_solves_run(out, fn, *args))
+        except BaseException as e:   # handed to whoever waits for it
+            with entry.lock:
+                entry.extras.pop(name, None)
+            fut.set_exception(e)
+    threading.Thread(target=run, name=f"equiclass-{name}", daemon=True).start()
+    return fut
+
+
+def _sheet_outputs(out: Outcome, req: Optional[SolveRequest]) -> Future:
+    """A Future of the Sheets output of a result in the document's units (:func:`build_sheets`),
+    built once per result and units (cached with the result: a re-solve that hits the cache gets
+    them at once), in the background while the other outputs are built."""
     units = req.model_units if req is not None and req.model_units else "Millimeters"
-    outlines = _geometry_outputs(out)["outline_points"]   # not inside build: the entry's lock is held
-    return out.entry.extra(f"hops_sheets:{str(units).strip().lower()}",
-                           lambda: _where_solves_run(out, build_sheets, out.result, units, outlines,
-                                                     HOPS_MAX_NESTED_PANELS))
+    return _extra_later(out, f"hops_sheets:{str(units).strip().lower()}", build_sheets,
+                        out.result, units, HOPS_MAX_NESTED_PANELS)
 
 
 def _sheets_line(summary: Optional[dict], req: Optional[SolveRequest]) -> Optional[str]:
@@ -430,8 +480,9 @@ RESULT_OUTPUTS = ("Mesh", "Labels", "Outlines", "Counts", "Panels", "MaxGap")
 
 
 def _result_items(out: Outcome, seconds: dict) -> dict:
-    """The items of :data:`RESULT_OUTPUTS`, built once per cached result; ``seconds`` gets what
-    each output cost when it is built now (nothing when it came from the cache)."""
+    """The items of :data:`RESULT_OUTPUTS` (:class:`hops.Raw`: their JSON text, made once), built
+    once per cached result; ``seconds`` gets what each output cost when it is built now (nothing
+    when it came from the cache)."""
     new_geometry = "hops_geometry" not in out.entry.extras
     geo = _geometry_outputs(out)      # not inside build: the entry's lock is held there
 
@@ -439,22 +490,20 @@ def _result_items(out: Outcome, seconds: dict) -> dict:
         r = out.result
         spent = dict(geo.get("seconds", {})) if new_geometry else {}
         t = time.perf_counter()
-        labels = [hops.encode_item("Integer", x) for x in np.asarray(r.labels).tolist()]
+        labels = hops.int_items(np.asarray(r.labels).reshape(-1).tolist())
         spent["Labels"] = time.perf_counter() - t
         t = time.perf_counter()
-        counts = [hops.encode_item("Integer", int(c.count)) for c in r.classes]
+        counts = hops.int_items(int(c.count) for c in r.classes)
         max_gap = r.stats.get("max_gap")
-        gap = ([hops.encode_item("Number", max_gap)]
-               if max_gap is not None and math.isfinite(float(max_gap)) else [])
+        gap = hops.raw_items([hops.encode_item("Number", max_gap)]
+                             if max_gap is not None and math.isfinite(float(max_gap)) else [])
         spent["Counts"] = spent["MaxGap"] = 0.5 * (time.perf_counter() - t)
-        t = time.perf_counter()
-        items = {"Mesh": [hops.encode_item("Mesh", geo["Mesh"])], "Labels": labels,
-                 "Outlines": [hops.encode_item("Curve", c) for c in geo["Outlines"]],
-                 "Counts": counts, "Panels": [hops.encode_item("Mesh", geo["Panels"])],
-                 "MaxGap": gap}
-        wrap = (time.perf_counter() - t) / 3.0
-        for k in ("Mesh", "Outlines", "Panels"):
-            spent[k] = spent.get(k, 0.0) + wrap
+        items = {"Labels": labels, "Counts": counts, "MaxGap": gap}
+        for name, kind in (("Mesh", "Mesh"), ("Panels", "Mesh"), ("Outlines", "Curve")):
+            t = time.perf_counter()
+            data = geo[name] if isinstance(geo[name], list) else [geo[name]]
+            items[name] = hops.raw_items([hops.encode_item(kind, c) for c in data])
+            spent[name] = spent.get(name, 0.0) + time.perf_counter() - t
         return items, spent
     fresh = []
     items, spent = out.entry.extra("hops_items", lambda: fresh.append(1) or build())
@@ -487,19 +536,20 @@ def answer_for(out: Outcome, req: Optional[SolveRequest], budget: Optional[float
         warnings.append(f"the tolerance ({_fmt_len(tol, req)}) is below the document's absolute "
                         f"tolerance ({_fmt_len(req.absolute_tolerance, req)}); Rhino cannot tell "
                         "such gaps apart")
+    pending = _sheet_outputs(out, req)   # nested meanwhile, in another solver process
     items = dict(_result_items(out, seconds))
+    built = pending.result()
     t = time.perf_counter()
     fresh = []
-    built = _sheet_outputs(out, req)  # not inside the build below: the entry's lock is held there
     sheets = out.entry.extra(f"hops_sheet_items:{_units_key(req)}",
-                             lambda: fresh.append(1) or _sheet_items(built))
+                             lambda: fresh.append(1) or _sheet_answer(built))
     if fresh:
-        seconds["Sheets"] = time.perf_counter() - t
+        seconds["Sheets"] = built.get("seconds", 0.0) + time.perf_counter() - t
     warnings += [w for w in sheets["warnings"] if w not in warnings]
     items["Sheets"] = sheets["items"]
     t = time.perf_counter()
-    items["Report"] = [hops.encode_item("Text", report_text(out, req, warnings, hit,
-                                                            sheets["summary"]))]
+    items["Report"] = hops.raw_items([hops.encode_item(
+        "Text", report_text(out, req, warnings, hit, sheets["summary"]))])
     seconds["Report"] = time.perf_counter() - t
     return MeshAnswer(items=items, warnings=warnings)
 
@@ -509,9 +559,9 @@ def _units_key(req: Optional[SolveRequest]) -> str:
     return str(units).strip().lower()
 
 
-def _sheet_items(sheets: dict) -> dict:
-    return {"items": [hops.encode_item("Curve", c) for c in sheets["Sheets"]],
-            "summary": sheets["summary"], "warnings": sheets["warnings"]}
+def _sheet_answer(sheets: dict) -> dict:
+    return {"items": sheet_items(sheets), "summary": sheets["summary"],
+            "warnings": sheets["warnings"]}
 
 
 # --------------------------------------------------------------------------------------------
@@ -702,11 +752,11 @@ def fetch_answer(out: Outcome, model_units: Optional[str] = None, layers: tuple 
     r = out.result
     geo = _geometry_outputs(out)
     req = SolveRequest(pointer="discretize", trees={}, model_units=model_units)
-    sheets = _sheet_outputs(out, req)
+    sheets = _sheet_outputs(out, req).result()
 
     def build():   # what depends on the result and the units alone: once per cached result
         return _plain({
-            "sheets": [_json.loads(c) for c in sheets["Sheets"]],
+            "sheets": sheet_encodings(sheets),
             "sheets_summary": sheets["summary"],
             "mesh": _json.loads(geo["Mesh"]),
             "labels": np.asarray(r.labels, np.int64),

@@ -8,7 +8,7 @@ three vertices is corner A, so the piece marked "A" goes in the right way round.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import List, Tuple
+from typing import List, Optional, Tuple
 
 import numpy as np
 
@@ -152,14 +152,26 @@ def corner_orders(pts: np.ndarray, edges: np.ndarray, mirrored: np.ndarray) -> n
     return P[order]
 
 
-@dataclass
 class LabelTable:
     """The labels of a result's faces as arrays, in face order (what nesting needs, without the
-    corners): class, mirrored, instance within the class (1-based) and text."""
-    classes: np.ndarray          # (m,) int64
-    mirrored: np.ndarray         # (m,) bool
-    instance: np.ndarray         # (m,) int64
-    text: List[str]
+    corners): class, mirrored, instance within the class (1-based) and text.  The texts are
+    written when first asked for (the Sheets output of 50k parts never needs them)."""
+
+    def __init__(self, classes: np.ndarray, mirrored: np.ndarray, instance: np.ndarray,
+                 text: Optional[List[str]] = None, widths: Tuple[int, int] = (2, 3)):
+        self.classes = classes           # (m,) int64
+        self.mirrored = mirrored         # (m,) bool
+        self.instance = instance         # (m,) int64
+        self._text = text
+        self._widths = widths
+
+    @property
+    def text(self) -> List[str]:
+        if self._text is None:
+            wc, wi = self._widths
+            fmt = f"C{{:0{wc}d}}-{{:0{wi}d}}".format
+            self._text = [fmt(a, b) for a, b in zip(self.classes.tolist(), self.instance.tolist())]
+        return self._text
 
     @classmethod
     def of(cls, result) -> "LabelTable":
@@ -179,9 +191,7 @@ class LabelTable:
             starts = np.r_[0, np.flatnonzero(np.diff(c[order])) + 1]
             run = np.arange(m) - np.repeat(starts, np.diff(np.r_[starts, m]))
             inst[order] = run + 1
-        wc, wi = label_widths(result)
-        fmt = f"C{{:0{wc}d}}-{{:0{wi}d}}".format
-        return cls(c, mirrored, inst, [fmt(a, b) for a, b in zip(c.tolist(), inst.tolist())])
+        return cls(c, mirrored, inst, widths=label_widths(result))
 
     @classmethod
     def from_labels(cls, labels) -> "LabelTable":

@@ -194,12 +194,20 @@ class Layout:
 
 
 class PartList(collections.abc.Sequence):
-    """The parts of a triangle layout (:class:`PlacedPart`), made on demand from its arrays."""
+    """The parts of a triangle layout (:class:`PlacedPart`), made on demand from its arrays.
+    ``text``: the label of each face, a list, or a table whose ``text`` gives it when first needed
+    (:class:`equiclass.fab.labels.LabelTable`)."""
 
     def __init__(self, face, class_id, mirrored, sheet, strip, outlines, text):
         self._a = (face, class_id, mirrored, sheet, strip)
         self._outlines = outlines
-        self._text = text
+        self._text_of = text
+
+    @property
+    def _text(self) -> List[str]:
+        if not isinstance(self._text_of, (list, tuple)):
+            self._text_of = self._text_of.text
+        return self._text_of
 
     def __len__(self) -> int:
         return len(self._a[0])

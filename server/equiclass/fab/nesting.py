@@ -46,7 +46,7 @@ from .layout import (
 from .polygons import nest_polygons
 
 __all__ = ["nest", "nest_strips", "StripPattern", "best_strip", "strip_yield", "base_frame",
-           "nesting_polylines", "nesting_labels", "sheet_offsets", "iter_parts", "DEFAULT_SHEET",
+           "nesting_polylines", "nesting_polyline_runs", "nesting_labels", "sheet_offsets", "iter_parts", "DEFAULT_SHEET",
            "SIDE_NAMES", "Layout", "NestingError", "PartList", "PlacedPart", "PlacedStrip", "SheetLayout",
            "parse_sheet", "signed_area"]
 
@@ -658,7 +658,7 @@ def _build_layout(groups, T, table, S, grid, sheet, kerf, margin, spacing, units
     sheet_p = b[si]
     cls = table.classes[face]
     mir = table.mirrored[face]
-    parts = PartList(face, cls, mir, sheet_p, si, outlines, table.text)
+    parts = PartList(face, cls, mir, sheet_p, si, outlines, table)
 
     cls_s = np.array([g.class_id for g in groups], np.int64)[grp]
     mir_s = np.array([g.mirrored for g in groups], bool)[grp]
@@ -730,14 +730,34 @@ def nesting_polylines(layout: Layout, gap: Optional[float] = None, parts: bool =
     ``parts``) its parts (rows A, B, C, A).  Sheets are placed side by side along x, ``gap`` apart
     (default: a tenth of the sheet width).  Each polyline is a (k, 3) array whose last point equals its
     first: 5 points for a sheet border, 4 for a part."""
+    return [p for run in nesting_polyline_runs(layout, gap, parts) for p in run]
+
+
+def nesting_polyline_runs(layout: Layout, gap: Optional[float] = None,
+                          parts: bool = True) -> List[np.ndarray]:
+    """:func:`nesting_polylines` as runs of polylines of one size, in the same order: (n_i, k_i, 3)
+    arrays (for a triangle layout, per sheet its border as a (1, 5, 3) array, then its parts as one
+    (n, 4, 3) array), so that 50k parts are a few arrays, not 50k."""
     out: List[np.ndarray] = []
     offsets = sheet_offsets(layout, gap)
     closed = _closed_parts(layout, offsets) if parts else None
     for s, off in zip(layout.sheets, offsets):
         border = np.array([[0, 0], [s.width, 0], [s.width, s.height], [0, s.height], [0, 0]], float)
-        out.append(_lift(border, off))
-        if closed is not None:
-            out.extend(closed[i] for i in s.parts)
+        out.append(_lift(border, off)[None])
+        if closed is None or not len(s.parts):
+            continue
+        if isinstance(closed, np.ndarray):
+            idx = s.parts
+            out.append(closed[idx.start:idx.stop] if isinstance(idx, range) and idx.step == 1
+                       else closed[list(idx)])
+            continue
+        run: list = []
+        for i in s.parts:                      # polygons: consecutive parts of one size together
+            if run and closed[i].shape != run[-1].shape:
+                out.append(np.stack(run))
+                run = []
+            run.append(closed[i])
+        out.append(np.stack(run))
     return out
 
 

@@ -29,7 +29,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-__all__ = ["mesh_json", "mesh_dict", "polyline_json", "polylines_json", "vertex_normals"]
+__all__ = ["mesh_json", "mesh_dict", "polyline_json", "polylines_json", "polyline_archives_b64",
+           "polyline_runs_b64", "json_parts", "vertex_normals"]
 
 _CLASS = 0x00027FFA
 _CLASS_UUID = 0x0002FFFB
@@ -211,11 +212,19 @@ def vertex_normals(vertices, faces) -> np.ndarray:
             fn[tri] = np.cross(V[F[tri, 1]] - V[F[tri, 0]], V[F[tri, 2]] - V[F[tri, 0]])
         else:
             fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-        for k in range(F.shape[1]):
-            np.add.at(N, F[:, k], fn)
-        if F.shape[1] == 4:        # the repeated corner of a triangle counted once
-            tri = F[:, 2] == F[:, 3]
-            np.subtract.at(N, F[tri, 3], fn[tri])
+        # corner by corner over every face (the order np.add.at summed in), the repeated corner
+        # of a triangle (a, b, c, c) counted once
+        idx, w = F.T.reshape(-1), np.tile(fn, (F.shape[1], 1))
+        if F.shape[1] == 4:
+            keep = np.ones(F.shape[::-1], bool)
+            keep[3] = F[:, 2] != F[:, 3]
+            idx, w = idx[keep.reshape(-1)], w[keep.reshape(-1)]
+        counts = np.bincount(idx, minlength=len(V))
+        if counts.max(initial=0) <= 1:
+            N[idx] = w             # every vertex in one face (the Panels mesh): nothing to sum
+        else:
+            for c in range(3):
+                N[:, c] = np.bincount(idx, weights=w[:, c], minlength=len(V))
     length = np.linalg.norm(N, axis=1)
     ok = length > 0
     N[ok] /= length[ok, None]
@@ -255,47 +264,87 @@ def polyline_json(points, closed: bool = True) -> str:
     return _as_json(_polyline_archive(checked_polyline(points, closed)))
 
 
+def json_parts() -> tuple:
+    """(lead, end): the JSON text of an ``Encode()`` dict is ``lead + base64 + end``."""
+    h = _header()
+    return (f'{{"version": {h["version"]}, "archive3dm": {h["archive3dm"]}, "opennurbs": '
+            f'{h["opennurbs"]}, "data": "', '"}')
+
+
+def polyline_archives_b64(P) -> np.ndarray:
+    """The base64 text of the ``PolylineCurve`` archive of each of ``P``'s (n, k, 3) polylines
+    (as given: not closed, not checked), as an (n, W) uint8 array of ASCII characters: row i is
+    ``Encode()["data"]`` of polyline i.  Every archive has one layout, so the chunk headers are
+    written once, the rows' CRCs computed one by one and all rows base64-encoded in one pass."""
+    P = np.ascontiguousarray(P, "<f8")
+    if P.ndim != 3 or P.shape[2] != 3:
+        raise ValueError(f"polylines must have shape (n, k, 3), got {P.shape}")
+    n, k = P.shape[0], P.shape[1]
+    head = b"\x10" + struct.pack("<i", k)
+    tail = struct.pack("<i", k) + np.arange(k, dtype="<f8").tobytes() + struct.pack("<i", 3)
+    first = _object(_POLYLINE_UUID, [head + bytes(24 * k) + tail])
+    size = len(head) + 24 * k + len(tail)
+    at = len(first) - size - 4 - 12                    # where the data chunk's bytes start
+    L = len(first)
+    L3 = -(-L // 3) * 3                                # rows padded to whole base64 groups
+    if n == 0:
+        return np.zeros((0, L3 // 3 * 4), np.uint8)
+    A = np.zeros((n, L3), np.uint8)
+    A[:, :L] = np.frombuffer(first, np.uint8)
+    A[:, at + len(head):at + len(head) + 24 * k] = P.reshape(n, -1).view(np.uint8)
+    data = A[:, at:at + size]
+    crc = np.fromiter((zlib.crc32(row) for row in data), np.uint32, n)
+    A[:, at + size:at + size + 4] = crc.astype("<u4").view(np.uint8).reshape(n, 4)
+    B = np.frombuffer(base64.b64encode(A.tobytes()), np.uint8).reshape(n, L3 // 3 * 4).copy()
+    pad = L3 - L                                       # base64 of the zero padding -> "="
+    if pad:
+        B[:, -pad:] = ord("=")
+    return B
+
+
+def polyline_runs_b64(runs: Sequence) -> list:
+    """:func:`polyline_archives_b64` of runs of polylines: ``runs`` is a list of (n_i, k_i, 3)
+    arrays in order; the result is the list of their (n_i, W_i) base64 rows.  Runs of one size are
+    encoded together (a sheet's border, then its parts, for every sheet: two encodings)."""
+    by_k: dict = {}
+    for j, R in enumerate(runs):
+        by_k.setdefault(np.shape(R)[1:], []).append(j)
+    out: list = [None] * len(runs)
+    for idx in by_k.values():
+        B = polyline_archives_b64(np.concatenate([np.asarray(runs[j], np.float64) for j in idx]))
+        at = 0
+        for j in idx:
+            out[j] = B[at:at + len(runs[j])]
+            at += len(runs[j])
+    return out
+
+
 def polylines_json(polylines: Sequence, closed: bool = True) -> list:
     """:func:`polyline_json` of each polyline; closed (k, 3) polylines of one size (their last
-    point equal to their first) are checked and packed together."""
+    point equal to their first) are checked and packed together (:func:`polyline_archives_b64`)."""
     out: list = [None] * len(polylines)
-    by_size: dict = {}
-    for i, p in enumerate(polylines):
-        by_size.setdefault(np.shape(p), []).append(i)
+    if isinstance(polylines, np.ndarray) and polylines.ndim == 3:
+        by_size = {polylines.shape[1:]: list(range(len(polylines)))}
+    else:
+        by_size = {}
+        for i, p in enumerate(polylines):
+            by_size.setdefault(np.shape(p), []).append(i)
+    lead, end = json_parts()
     for shape, idx in by_size.items():
         P = None
         if len(shape) == 2 and shape[1] == 3 and shape[0] >= 4 and len(idx) > 1:
-            P = np.asarray([polylines[i] for i in idx], np.float64)
+            P = (np.asarray(polylines, np.float64) if len(idx) == len(polylines)
+                 and isinstance(polylines, np.ndarray)
+                 else np.asarray([polylines[i] for i in idx], np.float64))
             if not (np.all(np.isfinite(P)) and np.array_equal(P[:, 0], P[:, -1])):
                 P = None        # the one-by-one path says what is wrong, or closes them
         if P is None:
             for i in idx:
                 out[i] = polyline_json(polylines[i], closed)
             continue
-        k = P.shape[1]
-        head = b"\x10" + struct.pack("<i", k)
-        tail = struct.pack("<i", k) + np.arange(k, dtype="<f8").tobytes() + struct.pack("<i", 3)
-        pts = np.ascontiguousarray(P, "<f8").reshape(len(idx), -1)
-        # every archive of the group has one layout: only the points and the data chunk's CRC
-        # differ, so the chunk headers are written once and the archives base64-encoded together
-        first = _object(_POLYLINE_UUID, [head + pts[0].tobytes() + tail])
-        size = len(head) + pts.shape[1] * 8 + len(tail)
-        pre = first[:len(first) - size - 4 - 12]          # up to the data chunk's bytes
-        end = first[len(first) - 12:]                      # the class end chunk
-        blobs = []
-        for row in pts:
-            data = head + row.tobytes() + tail
-            blobs.append(pre + data + struct.pack("<I", zlib.crc32(data)) + end)
-        h = _header()
-        lead = (f'{{"version": {h["version"]}, "archive3dm": {h["archive3dm"]}, "opennurbs": '
-                f'{h["opennurbs"]}, "data": "')
-        n = len(first)
-        if n % 3 == 0:
-            text = base64.b64encode(b"".join(blobs)).decode("ascii")
-            w = n // 3 * 4
-            for j, i in enumerate(idx):
-                out[i] = lead + text[j * w:(j + 1) * w] + '"}'
-        else:
-            for j, i in enumerate(idx):
-                out[i] = lead + base64.b64encode(blobs[j]).decode("ascii") + '"}'
+        B = polyline_archives_b64(P)
+        text = B.tobytes().decode("ascii")
+        w = B.shape[1]
+        for j, i in enumerate(idx):
+            out[i] = lead + text[j * w:(j + 1) * w] + end
     return out

@@ -16,7 +16,7 @@ from typing import Any, List, Mapping, Optional, Tuple
 import numpy as np
 
 __all__ = ["MM_PER_UNIT", "mm_per_unit", "dxf_units", "default_sheet", "nest_options",
-           "nest_for_model", "placed_sheets", "sheet_gap", "NESTING_KEYS", "DEFAULT_MAX_PANELS"]
+           "nest_for_model", "placed_sheets", "placed_sheet_runs", "sheet_gap", "NESTING_KEYS", "DEFAULT_MAX_PANELS"]
 
 #: millimetres per model unit, keyed by Rhino's unit names and the usual abbreviations (lower case)
 MM_PER_UNIT = {
@@ -136,17 +136,16 @@ def sheet_gap(layout) -> float:
     return 0.1 * float(layout.sheet[0])
 
 
-def _shifted(polys: list, shift: np.ndarray) -> list:
-    """Each (k, 3) array moved by ``shift``; arrays of one shape moved together (50k parts)."""
-    out: list = [None] * len(polys)
-    by_shape: dict = {}
-    for i, p in enumerate(polys):
-        by_shape.setdefault(np.shape(p), []).append(i)
-    for idx in by_shape.values():
-        moved = np.asarray([polys[i] for i in idx], float) + shift
-        for j, i in enumerate(idx):
-            out[i] = moved[j]
-    return out
+def placed_sheet_runs(layout, x0: float, y0: float = 0.0, gap: Optional[float] = None,
+                      parts: bool = True) -> List[np.ndarray]:
+    """The polylines of :func:`placed_sheets` as runs of one size ((n_i, k_i, 3) arrays in order:
+    :func:`equiclass.fab.nesting_polyline_runs`), moved as :func:`placed_sheets` moves them."""
+    from ..fab import nesting_polyline_runs
+    g = sheet_gap(layout) if gap is None else float(gap)
+    if not (math.isfinite(x0) and math.isfinite(y0)):
+        raise ValueError("the sheets' position must be finite")
+    shift = np.array([float(x0), float(y0), 0.0])
+    return [run + shift for run in nesting_polyline_runs(layout, gap=g, parts=parts)]
 
 
 def placed_sheets(layout, x0: float, y0: float = 0.0, gap: Optional[float] = None,
@@ -156,14 +155,12 @@ def placed_sheets(layout, x0: float, y0: float = 0.0, gap: Optional[float] = Non
     :func:`equiclass.fab.nesting_polylines`) and their labels ((text, (3,) point) pairs, as
     :func:`equiclass.fab.nesting_labels`; none without ``labels``), moved so that the first
     sheet's lower-left corner is at (x0, y0, 0).  Sheet names sit just below their sheets."""
-    from ..fab import nesting_labels, nesting_polylines
+    from ..fab import nesting_labels
     g = sheet_gap(layout) if gap is None else float(gap)
-    if not (math.isfinite(x0) and math.isfinite(y0)):
-        raise ValueError("the sheets' position must be finite")
-    shift = np.array([float(x0), float(y0), 0.0])
-    polys = _shifted(nesting_polylines(layout, gap=g, parts=parts), shift)
+    polys = [p for run in placed_sheet_runs(layout, x0, y0, g, parts) for p in run]
     if not labels:
         return polys, []
+    shift = np.array([float(x0), float(y0), 0.0])
     labels = [(t, np.asarray(p, float) + shift) for t, p in nesting_labels(layout, gap=g)]
     if not parts:
         names = {s.name for s in layout.sheets}
