@@ -23,6 +23,7 @@ Wire facts this module is built on:
 """
 from __future__ import annotations
 
+import codecs
 import json
 import math
 import re
@@ -632,21 +633,27 @@ def archive_items(param_type: str, rows: Sequence, lead: str, end: str,
         raise ValueError("lead and end must not hold a NUL character")
     pre_b = np.frombuffer(halves[0].encode("ascii"), np.uint8)
     post_b = np.frombuffer((halves[1] + ",").encode("ascii"), np.uint8)
-    pieces, count = [], 0
-    for B in rows:
-        B = np.asarray(B, np.uint8)
-        if B.ndim != 2:
-            raise ValueError(f"base64 rows must have shape (n, W), got {B.shape}")
+    rows = [np.asarray(B, np.uint8) for B in rows]
+    if any(B.ndim != 2 for B in rows):
+        raise ValueError("base64 rows must have shape (n, W)")
+    widths = [len(pre_b) + B.shape[1] + len(post_b) for B in rows]
+    count = sum(len(B) for B in rows)
+    if not count:
+        return Raw("[]", 0)
+    # one buffer: "[" then every item and its comma, the last comma made "]"
+    buf = np.empty(1 + sum(len(B) * w for B, w in zip(rows, widths)), np.uint8)
+    buf[0] = ord("[")
+    at = 1
+    for B, w in zip(rows, widths):
         if not len(B):
             continue
-        M = np.empty((len(B), len(pre_b) + B.shape[1] + len(post_b)), np.uint8)
+        M = buf[at:at + len(B) * w].reshape(len(B), w)
         M[:, :len(pre_b)] = pre_b
         M[:, len(pre_b):len(pre_b) + B.shape[1]] = B
         M[:, len(pre_b) + B.shape[1]:] = post_b
-        pieces.append(M.tobytes())
-        count += len(B)
-    body = b"".join(pieces)[:-1].decode("ascii")       # the last item's comma dropped
-    return Raw("[" + body + "]", count)
+        at += len(B) * w
+    buf[-1] = ord("]")
+    return Raw(codecs.ascii_decode(memoryview(buf))[0], count)
 
 
 def dumps(body: Any, default=None) -> str:

@@ -335,6 +335,22 @@ def sheet_encodings(sheets: dict) -> list:
     return out
 
 
+#: what the outputs never read of a Result (left out of what is sent to a solver process)
+_NOT_SENT = ("gaps", "deviation", "original_vertices", "holds")
+
+
+def _sent(r, panels: bool = True):
+    """A shallow copy of Result ``r`` without what the outputs never read (and without its
+    panels unless ``panels``): what is pickled to a solver process for building outputs, a third
+    of the result at 50k faces."""
+    import copy
+    s = copy.copy(r)
+    for name in _NOT_SENT + (() if panels else ("panels",)):
+        if hasattr(s, name):
+            setattr(s, name, None)
+    return s
+
+
 def _where_solves_run(out: Outcome, fn, *args):
     """fn(*args) on the solver's executor (a worker process), or here without one."""
     ex = getattr(out, "executor", None)
@@ -344,7 +360,7 @@ def _where_solves_run(out: Outcome, fn, *args):
 def _geometry_outputs(out: Outcome) -> dict:
     """Encoded geometry of a result, built once per cached result."""
     return out.entry.extra("hops_geometry",
-                           lambda: _where_solves_run(out, build_geometry, out.result))
+                           lambda: _where_solves_run(out, build_geometry, _sent(out.result)))
 
 
 def _extra_later(out: Outcome, name: str, fn, *args) -> Future:
@@ -376,7 +392,8 @@ def _sheet_outputs(out: Outcome, req: Optional[SolveRequest]) -> Future:
     them at once), in the background while the other outputs are built."""
     units = req.model_units if req is not None and req.model_units else "Millimeters"
     return _extra_later(out, f"hops_sheets:{str(units).strip().lower()}", build_sheets,
-                        out.result, units, HOPS_MAX_NESTED_PANELS)
+                        _sent(out.result, panels=out.result.is_polygonal), units,
+                        HOPS_MAX_NESTED_PANELS)
 
 
 def _sheets_line(summary: Optional[dict], req: Optional[SolveRequest]) -> Optional[str]:

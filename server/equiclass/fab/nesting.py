@@ -637,18 +637,22 @@ def _build_layout(groups, T, table, S, grid, sheet, kerf, margin, spacing, units
     length = lengths_a[grp, side, start, cnt - 1]
     depth = height_a[grp, side]
     n_sheets = int(b.max()) + 1
-    # the parts: each strip's copies (patterns cached per kind of strip), moved onto the sheet
-    local_of = {}
-    chunks, members = [], []
-    for g, s, t, n, f in zip(grp.tolist(), side.tolist(), start.tolist(), cnt.tolist(), first.tolist()):
-        key = (g, s, n, t)
-        if key not in local_of:                          # (n,3,2) in [0,length] x [0,depth]
-            local_of[key] = T.pattern(g, s).parts(n, t)
-        chunks.append(local_of[key])
-        members.append(groups[g].members[f:f + n])
-    local = np.concatenate(chunks)
-    face = np.concatenate(members)
+    # the parts: each strip's copies (StripPattern.parts for every strip at once: copy j of a
+    # strip starting with element t is element e = t + j of its pattern), moved onto the sheet
     si = np.repeat(np.arange(n_strips), cnt)
+    pstart = np.r_[0, np.cumsum(cnt)]
+    j = np.arange(len(si)) - pstart[:-1][si]
+    gs, ss = grp[si], side[si]
+    e = start[si] + j
+    odd = e % 2 == 1
+    local = np.where(odd[:, None, None], T.P["down"][gs, ss], T.P["up"][gs, ss])
+    off = (e // 2) * T.P["period"][gs, ss] + np.where(odd, T.P["d1"][gs, ss], 0.0)
+    local[:, :, 0] += off[:, None]
+    local[:, :, 0] -= np.minimum.reduceat(local[:, :, 0].min(axis=1), pstart[:-1])[si, None]
+    # which face each copy is: the strip's group's members from the strip's first one on
+    mstart = np.r_[0, np.cumsum([len(g_.members) for g_ in groups])]
+    every = np.concatenate([g_.members for g_ in groups]) if groups else np.zeros(0, np.int64)
+    face = every[mstart[:-1][gs] + first[si] + j]
     Xp, Yp, Dp, Rp = X[si, None], Y[si, None], depth[si, None], rot[si, None]
     outlines = np.empty_like(local)
     outlines[:, :, 0] = np.where(Rp, Xp + Dp - local[:, :, 1], Xp + local[:, :, 0])
@@ -664,7 +668,6 @@ def _build_layout(groups, T, table, S, grid, sheet, kerf, margin, spacing, units
     mir_s = np.array([g.mirrored for g in groups], bool)[grp]
     width = np.where(rot, depth, length)
     height = np.where(rot, length, depth)
-    pstart = np.r_[0, np.cumsum(cnt)]
     strips = [PlacedStrip(index=k, sheet=bb, class_id=c, mirrored=m, side=s, start=t, count=n, length=ln,
                           depth=dp, x=x, y=y, width=w, height=h, rotated=r, parts=range(p0, p0 + n))
               for k, (bb, c, m, s, t, n, ln, dp, x, y, w, h, r, p0) in enumerate(zip(

@@ -212,19 +212,22 @@ def vertex_normals(vertices, faces) -> np.ndarray:
             fn[tri] = np.cross(V[F[tri, 1]] - V[F[tri, 0]], V[F[tri, 2]] - V[F[tri, 0]])
         else:
             fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-        # corner by corner over every face (the order np.add.at summed in), the repeated corner
-        # of a triangle (a, b, c, c) counted once
-        idx, w = F.T.reshape(-1), np.tile(fn, (F.shape[1], 1))
-        if F.shape[1] == 4:
-            keep = np.ones(F.shape[::-1], bool)
-            keep[3] = F[:, 2] != F[:, 3]
-            idx, w = idx[keep.reshape(-1)], w[keep.reshape(-1)]
-        counts = np.bincount(idx, minlength=len(V))
-        if counts.max(initial=0) <= 1:
-            N[idx] = w             # every vertex in one face (the Panels mesh): nothing to sum
+        if F.shape[1] == 3 and F.size == len(V) and np.array_equal(F.reshape(-1),
+                                                                   np.arange(len(V))):
+            N = np.repeat(fn, 3, axis=0)   # every vertex in one face, in order (the Panels mesh)
         else:
-            for c in range(3):
-                N[:, c] = np.bincount(idx, weights=w[:, c], minlength=len(V))
+            # corner by corner over every face (the order np.add.at summed in), the repeated
+            # corner of a triangle (a, b, c, c) counted once
+            idx, w = F.T.reshape(-1), np.tile(fn, (F.shape[1], 1))
+            if F.shape[1] == 4:
+                keep = np.ones(F.shape[::-1], bool)
+                keep[3] = F[:, 2] != F[:, 3]
+                idx, w = idx[keep.reshape(-1)], w[keep.reshape(-1)]
+            if np.bincount(idx, minlength=len(V)).max(initial=0) <= 1:
+                N[idx] = w                     # no vertex in two faces: nothing to sum
+            else:
+                for c in range(3):
+                    N[:, c] = np.bincount(idx, weights=w[:, c], minlength=len(V))
     length = np.linalg.norm(N, axis=1)
     ok = length > 0
     N[ok] /= length[ok, None]
@@ -271,35 +274,62 @@ def json_parts() -> tuple:
             f'{h["opennurbs"]}, "data": "', '"}')
 
 
-def polyline_archives_b64(P) -> np.ndarray:
-    """The base64 text of the ``PolylineCurve`` archive of each of ``P``'s (n, k, 3) polylines
-    (as given: not closed, not checked), as an (n, W) uint8 array of ASCII characters: row i is
-    ``Encode()["data"]`` of polyline i.  Every archive has one layout, so the chunk headers are
-    written once, the rows' CRCs computed one by one and all rows base64-encoded in one pass."""
-    P = np.ascontiguousarray(P, "<f8")
-    if P.ndim != 3 or P.shape[2] != 3:
-        raise ValueError(f"polylines must have shape (n, k, 3), got {P.shape}")
-    n, k = P.shape[0], P.shape[1]
+@lru_cache(maxsize=16)
+def _polyline_layout(k: int) -> tuple:
+    """The archive of a polyline of ``k`` points, laid out once: (template bytes with zero points,
+    where the data chunk starts, its size, its base64 with every group that holds a point or the
+    CRC to be written per polyline)."""
     head = b"\x10" + struct.pack("<i", k)
     tail = struct.pack("<i", k) + np.arange(k, dtype="<f8").tobytes() + struct.pack("<i", 3)
     first = _object(_POLYLINE_UUID, [head + bytes(24 * k) + tail])
     size = len(head) + 24 * k + len(tail)
     at = len(first) - size - 4 - 12                    # where the data chunk's bytes start
-    L = len(first)
-    L3 = -(-L // 3) * 3                                # rows padded to whole base64 groups
+    return first, at, len(head), size, np.frombuffer(base64.b64encode(first), np.uint8)
+
+
+def _b64_block(template: bytes, lo: int, hi: int, n: int, fill) -> tuple:
+    """Base64 of bytes lo..hi of n copies of ``template`` changed by ``fill(block, lo)``, widened
+    to whole 3-byte groups: (first character, (n, chars) uint8)."""
+    g0, g1 = lo // 3 * 3, -(-hi // 3) * 3
+    block = np.empty((n, g1 - g0), np.uint8)
+    block[:] = np.frombuffer(template[g0:g1], np.uint8)
+    fill(block, g0)
+    chars = np.frombuffer(base64.b64encode(block.tobytes()), np.uint8).reshape(n, -1)
+    return g0 // 3 * 4, chars
+
+
+def polyline_archives_b64(P) -> np.ndarray:
+    """The base64 text of the ``PolylineCurve`` archive of each of ``P``'s (n, k, 3) polylines
+    (as given: not closed, not checked), as an (n, W) uint8 array of ASCII characters: row i is
+    ``Encode()["data"]`` of polyline i.  Every archive has one layout: the base64 of its constant
+    bytes is written once, and only the characters that hold the points and the data chunk's CRC
+    (computed row by row) are encoded per polyline."""
+    P = np.ascontiguousarray(P, "<f8")
+    if P.ndim != 3 or P.shape[2] != 3:
+        raise ValueError(f"polylines must have shape (n, k, 3), got {P.shape}")
+    n, k = P.shape[0], P.shape[1]
+    first, at, nhead, size, chars = _polyline_layout(k)
+    out = np.empty((n, len(chars)), np.uint8)
     if n == 0:
-        return np.zeros((0, L3 // 3 * 4), np.uint8)
-    A = np.zeros((n, L3), np.uint8)
-    A[:, :L] = np.frombuffer(first, np.uint8)
-    A[:, at + len(head):at + len(head) + 24 * k] = P.reshape(n, -1).view(np.uint8)
-    data = A[:, at:at + size]
-    crc = np.fromiter((zlib.crc32(row) for row in data), np.uint32, n)
-    A[:, at + size:at + size + 4] = crc.astype("<u4").view(np.uint8).reshape(n, 4)
-    B = np.frombuffer(base64.b64encode(A.tobytes()), np.uint8).reshape(n, L3 // 3 * 4).copy()
-    pad = L3 - L                                       # base64 of the zero padding -> "="
-    if pad:
-        B[:, -pad:] = ord("=")
-    return B
+        return out
+    p0, p1 = at + nhead, at + nhead + 24 * k           # the points' bytes
+    pts = P.reshape(n, -1).view(np.uint8)
+    data = np.empty((n, size), np.uint8)               # the data chunk, for its CRC
+    data[:] = np.frombuffer(first[at:at + size], np.uint8)
+    data[:, nhead:nhead + 24 * k] = pts
+    crc = np.fromiter(map(zlib.crc32, data), np.uint32, n).astype("<u4").view(np.uint8)
+    crc = crc.reshape(n, 4)
+
+    def put_points(block, g0):
+        block[:, p0 - g0:p1 - g0] = pts
+
+    def put_crc(block, g0):
+        block[:, at + size - g0:at + size + 4 - g0] = crc
+    out[:] = chars
+    for c0, part in (_b64_block(first, p0, p1, n, put_points),
+                     _b64_block(first, at + size, at + size + 4, n, put_crc)):
+        out[:, c0:c0 + part.shape[1]] = part
+    return out
 
 
 def polyline_runs_b64(runs: Sequence) -> list:
