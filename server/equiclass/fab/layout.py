@@ -220,6 +220,10 @@ class PartList(collections.abc.Sequence):
         return PlacedPart(face=f, class_id=int(cls[i]), label=self._text[f], mirrored=bool(mir[i]),
                           sheet=int(sheet[i]), strip=int(strip[i]), outline=self._outlines[i])
 
+    def columns(self) -> dict:
+        """Every part's face, class, mirror flag, sheet and strip as arrays, in part order."""
+        return dict(zip(("face", "class_id", "mirrored", "sheet", "strip"), self._a))
+
     def labels(self) -> List[str]:
         """Every part's label, in part order."""
         return [self._text[f] for f in self._a[0].tolist()]

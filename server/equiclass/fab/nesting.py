@@ -283,8 +283,13 @@ class _StripTable:
         self.klen_a = ok.sum(axis=3)                            # widths never shrink with n
         self.depth_a = np.ceil((P["height"] + grid.gap) / grid.q - 1e-6).astype(np.int64)
         self.lengths_a, self.widths_a = ln, w
-        self.lengths, self.widths = ln.tolist(), w.tolist()
         self.klen, self.depth = self.klen_a.tolist(), self.depth_a.tolist()
+        # as lists for the planner, each (group, side) cut after the strips that fit the sheet with
+        # either start (at least one): the planner reads no further, and the whole (m, 3, 2, K)
+        # tables are hundreds of thousands of numbers
+        keep = np.maximum(self.klen_a.max(axis=2), 1) if len(groups) else np.zeros((0, 3), np.int64)
+        self.lengths = [[ln[g, s, :, :keep[g, s]].tolist() for s in range(3)] for g in range(len(groups))]
+        self.widths = [[w[g, s, :, :keep[g, s]].tolist() for s in range(3)] for g in range(len(groups))]
         self.height = P["height"].tolist()
         self.counts = counts.tolist()
         self._pats = {}

@@ -63,7 +63,7 @@ from . import rhino as R
 from .meshfile import atomic_write, same_file
 from .outlines import label_point, layout_outlines
 from .polylines import polylines_to_polygons
-from .sheets import nest_for_model, nest_options, placed_sheets, sheet_gap
+from .sheets import nest_for_model, nest_options, placed_sheet_runs, sheet_gap
 
 __all__ = ["process_3dm", "write_result_3dm", "add_result_to_model", "read_3dm",
            "mesh_objects", "polyline_sets", "Model3dmError", "ProcessedMesh"]
@@ -255,21 +255,6 @@ def _attrs(layer_index: int, name: str, color=None, user: Optional[Mapping[str, 
     return a
 
 
-class _Stamp:
-    """One ObjectAttributes reused for many objects of a layer (the table copies it on every
-    add): only the name and the user strings, the same keys each time, change between objects."""
-
-    def __init__(self, layer_index: int):
-        self.a = _attrs(layer_index, "")
-
-    def __call__(self, name: str, user: Mapping[str, str]) -> "rhino3dm.ObjectAttributes":
-        a = self.a
-        a.Name = name
-        for k, v in user.items():
-            a.SetUserString(k, v)
-        return a
-
-
 def _mesh(V: np.ndarray, F: np.ndarray) -> "rhino3dm.Mesh":
     """A rhino3dm.Mesh of double-precision vertices, faces and vertex normals, decoded from the
     archive written from the arrays (one call, not one per vertex and face)."""
@@ -417,15 +402,16 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
         from ..fab import panel_labels
         from ..fab.polygons import polygon_labels
         labels_i, _ = _ensure_layer(f, "labels", parent_id, LABELS_COLOR)
-        stamp, add, dot_at, point = _Stamp(labels_i), f.Objects.Add, rhino3dm.TextDot, rhino3dm.Point3d
-        ids = added["labels"]
-        for lab in (polygon_labels(result) if is_poly else panel_labels(result)):
-            x, y, z = lab.position.tolist()
-            user = {"label": lab.text, "face": str(int(lab.face)), "class": class_name(lab.class_id),
-                    "instance": str(int(lab.instance)), "mirrored": str(int(bool(lab.mirrored))),
-                    "corner_a": str(int(lab.corner_a))}
-            ids.append(str(add(dot_at(lab.text, point(x, y, z)), stamp(lab.text, user))))
-
+        labs = polygon_labels(result) if is_poly else panel_labels(result)
+        # every string made before the objects: the loop below is the rhino3dm calls alone
+        texts = [lab.text for lab in labs]
+        columns = (("label", texts), ("face", [str(int(lab.face)) for lab in labs]),
+                   ("class", [class_name(lab.class_id) for lab in labs]),
+                   ("instance", [str(int(lab.instance)) for lab in labs]),
+                   ("mirrored", ["1" if lab.mirrored else "0" for lab in labs]),
+                   ("corner_a", [str(int(lab.corner_a)) for lab in labs]))
+        where = np.array([lab.position for lab in labs], float).reshape(-1, 3).tolist()
+        added["labels"] = _add_dots(f, labels_i, texts, texts, where, columns)
     # the sheet layouts, right of the model, of beside_x and of the outlines
     right = [x for x in (added["outlines_xmax"], beside_x,
                          float(V[:, 0].max()) if len(V) else None) if x is not None]
@@ -436,39 +422,93 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
     return added
 
 
+def _add_dots(f, layer_index: int, texts: Sequence[str], names: Sequence[str], points: Sequence,
+              columns: Sequence = ()) -> list:
+    """Text dots on a layer, ``columns`` the user strings as (key, [value per dot]); their ids."""
+    a = _attrs(layer_index, "")
+    add, dot_at, point, set_user = f.Objects.Add, rhino3dm.TextDot, rhino3dm.Point3d, a.SetUserString
+    keys = [k for k, _ in columns]
+    ids = []
+    for j, (text, name, (x, y, z)) in enumerate(zip(texts, names, points)):
+        a.Name = name
+        for k, values in zip(keys, (v for _, v in columns)):
+            set_user(k, values[j])
+        ids.append(add(dot_at(text, point(x, y, z)), a))
+    return [str(i) for i in ids]
+
+
+def _curves(runs: Sequence) -> list:
+    """rhino3dm PolylineCurves of runs of polylines ((n, k, 3) arrays), each decoded from its
+    archive (:func:`equiclass.io.archive.polyline_runs_b64`: half the calls of Point3d lists)."""
+    from .archive import _header, polyline_runs_b64
+    head = dict(_header())
+    decode = rhino3dm.CommonObject.Decode
+    out = []
+    for B in polyline_runs_b64(runs):
+        text = B.tobytes().decode("ascii")
+        w = B.shape[1]
+        out.extend(decode(dict(head, data=text[i * w:(i + 1) * w])) for i in range(len(B)))
+    return out
+
+
 def _add_nesting(f, layout, parent_id: str, added: dict, x0: float, y0: float) -> None:
     """Sheet borders (user strings on the attributes and the curve), parts (on the attributes:
     label, face, class, mirrored, sheet) and the text dots of part labels and sheet names."""
+    from ..fab import nesting_labels
+    from ..fab.layout import PartList
     nesting_i, _ = _ensure_layer(f, "nesting", parent_id, NESTING_COLOR)
-    polys, dots = placed_sheets(layout, x0, y0)
+    gap = sheet_gap(layout)
+    runs = placed_sheet_runs(layout, x0, y0, gap)
+    curves = _curves(runs)
     ids = added["nesting"]
-    add_curve, point, curve_of = f.Objects.AddCurve, rhino3dm.Point3d, rhino3dm.PolylineCurve
-    stamp = _Stamp(nesting_i)
+    add_curve = f.Objects.AddCurve
+    parts = layout.parts
+    n = len(parts)
+    if isinstance(parts, PartList):           # the columns from the layout's arrays
+        col = parts.columns()
+        face, cls, mir = col["face"].tolist(), col["class_id"].tolist(), col["mirrored"].tolist()
+        text = parts.labels()
+    else:
+        face = [int(p.face) for p in parts]
+        cls = [int(p.class_id) for p in parts]
+        mir = [bool(p.mirrored) for p in parts]
+        text = [p.label for p in parts]
+    face = [str(int(v)) for v in face]
+    cls = [class_name(c) for c in cls]
+    mir = ["1" if m else "0" for m in mir]
+    sheet_of = [""] * n
+    for s in layout.sheets:
+        for i in s.parts:
+            sheet_of[i] = s.name
+    a = _attrs(nesting_i, "")
+    set_user = a.SetUserString
     k = 0
     for s in layout.sheets:
         user = {"sheet": s.name, "width": repr(_fmt(s.width)), "height": repr(_fmt(s.height)),
                 "parts": str(len(s.parts)), "yield": repr(_fmt(s.yield_)), "units": layout.units}
-        curve = R.polyline_curve(polys[k], closed=True)
+        curve = curves[k]
         for kk, v in user.items():
             curve.SetUserString(kk, v)
-        ids.append(str(f.Objects.AddCurve(curve, _attrs(nesting_i, s.name, user=user))))
+        ids.append(str(add_curve(curve, _attrs(nesting_i, s.name, user=user))))
         k += 1
+        out = []
         for i in s.parts:
-            part = layout.parts[i]
-            user = {"label": part.label, "face": str(int(part.face)),
-                    "class": class_name(part.class_id), "mirrored": str(int(bool(part.mirrored))),
-                    "sheet": s.name}
-            curve = curve_of([point(x, y, z) for x, y, z in polys[k].tolist()])
-            ids.append(str(add_curve(curve, stamp(part.label, user))))
+            a.Name = text[i]
+            set_user("label", text[i])
+            set_user("face", face[i])
+            set_user("class", cls[i])
+            set_user("mirrored", mir[i])
+            set_user("sheet", sheet_of[i])
+            out.append(add_curve(curves[k], a))
             k += 1
+        ids.extend(str(i) for i in out)
     # a dot's text is its label: named "<text> label", no user string needed
-    add, dot_at = f.Objects.Add, rhino3dm.TextDot
-    plain = _attrs(nesting_i, "")
-    for text, p in dots:
-        x, y, z = p.tolist()
-        plain.Name = f"{text} label"
-        ids.append(str(add(dot_at(text, point(x, y, z)), plain)))
-    xs = [float(p[:, 0].max()) for p in polys]
+    dots = nesting_labels(layout, gap=gap)
+    shift = np.array([float(x0), float(y0), 0.0])
+    where = (np.array([p for _, p in dots], float).reshape(-1, 3) + shift).tolist()
+    texts = [t for t, _ in dots]
+    ids.extend(_add_dots(f, nesting_i, texts, [t + " label" for t in texts], where))
+    xs = [float(r[:, :, 0].max()) for r in runs if len(r)]
     added["xmax"] = max([added["xmax"]] + xs if added["xmax"] is not None else xs)
 
 
