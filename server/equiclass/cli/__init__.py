@@ -81,6 +81,23 @@ def warm_kernels(quiet: bool = False) -> None:
     kernels.warm_up(None if quiet else KernelNote())
 
 
+def prefetch(*work) -> None:
+    """Run ``work`` (callables, or module names to import) in a background thread while the mesh is
+    read and solved: the libraries the writers need (rhino3dm for a .3dm file, ezdxf for the DXF
+    sheets, half a second of import) load on the second core, as the engine's kernels do not hold
+    the interpreter.  Failures are left for the writer to meet and report."""
+    import importlib
+    import threading
+
+    def run():
+        for w in work:
+            try:
+                importlib.import_module(w) if isinstance(w, str) else w()
+            except Exception:  # noqa: BLE001 - the writer itself says what is wrong
+                pass
+    threading.Thread(target=run, name="equiclass-prefetch", daemon=True).start()
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 from typing import Optional
 
-from . import EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_OK, warm_kernels
+from . import EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_OK, prefetch, warm_kernels
 
 MESH_INPUTS = (".obj", ".ply", ".off", ".stl")
 
@@ -182,6 +182,7 @@ def run(args) -> int:
         return EXIT_BAD_INPUT
     quads = "refuse" if args.refuse_quads else "split"
     progress = Progress(not args.quiet)
+    _prefetch_writers(args)
     warm_kernels(args.quiet)
     suffix = inp.suffix.lower()
     try:
@@ -225,6 +226,23 @@ def run(args) -> int:
                 print(f"warning: {n}: {w}", file=sys.stderr)
         print(summary_table(rows))
     return EXIT_OK if all(r.converged for _, r in rows) else EXIT_NOT_CONVERGED
+
+
+def _prefetch_writers(args) -> None:
+    """What the writers will load, loaded meanwhile (:func:`equiclass.cli.prefetch`)."""
+    work = []
+    if args.output and Path(args.output).suffix.lower() == ".3dm":
+        work.append("rhino3dm")
+    if args.cutlist:
+        from .nest_cmd import fabrication_options
+        units = fabrication_options(args)["units"]
+
+        def dxf():
+            from ..fab import dxf
+            dxf.prepare(units)
+        work.append(dxf)
+    if work:
+        prefetch(*work)
 
 
 def _check_outputs(args, inp: Path) -> Optional[str]:

@@ -13,9 +13,7 @@ import io
 import re
 from functools import lru_cache
 
-import numpy as np
-
-from .labels import MARK_DEPTH, text_layout
+from .labels import text_layout, text_spots
 from .layout import Layout
 
 # $INSUNITS codes (AutoCAD)
@@ -61,31 +59,6 @@ def sheet_dxf(layout: Layout, index: int):
     return doc
 
 
-def _text_spots(parts) -> list:
-    """(height, centre x, y, mark height, mark x, y) of every part's label and mark, as
-    :func:`equiclass.fab.labels.text_layout` places them, for all triangles at once."""
-    if not parts or any(len(p.outline) != 3 for p in parts):
-        out = []
-        for p in parts:
-            t = text_layout(p.outline, p.label)
-            out.append((float(t["height"]), *map(float, t["center"][:2]),
-                        float(t["mark_height"]), *map(float, t["mark"][:2])))
-        return out
-    o = np.asarray([p.outline for p in parts], float)                       # (n, 3, 2)
-    w = np.linalg.norm(o[:, [1, 2, 0]] - o[:, [2, 0, 1]], axis=2)            # side opposite a corner
-    ws = w.sum(1)
-    inc = np.where(ws[:, None] > 0, (w[:, :, None] * o).sum(1) / np.where(ws > 0, ws, 1.0)[:, None],
-                   o.mean(1))
-    area = 0.5 * np.abs((o[:, 1, 0] - o[:, 0, 0]) * (o[:, 2, 1] - o[:, 0, 1])
-                        - (o[:, 2, 0] - o[:, 0, 0]) * (o[:, 1, 1] - o[:, 0, 1]))
-    r = np.where(ws > 0, 2 * area / np.where(ws > 0, ws, 1.0), 0.0)
-    n = np.array([max(len(p.label), 1) for p in parts], float)
-    height = np.minimum(0.4 * r, r / (0.62 * n))
-    mark = o[:, 0] + MARK_DEPTH * (inc - o[:, 0])
-    return list(zip(height.tolist(), inc[:, 0].tolist(), inc[:, 1].tolist(), (0.25 * r).tolist(),
-                    mark[:, 0].tolist(), mark[:, 1].tolist()))
-
-
 @lru_cache(maxsize=8)
 def _empty_document(units: str) -> tuple:
     """(text before the entities, text after them, first free handle, model space owner handle)
@@ -105,6 +78,13 @@ def _empty_document(units: str) -> tuple:
     i = text.index(mark) + len(mark)
     seed = re.search(r"  9\n\$HANDSEED\n  5\n([0-9A-Fa-f]+)\n", text)
     return text[:i], text[i:], int(seed.group(1), 16), owner, seed.span(1)
+
+
+def prepare(units: str) -> None:
+    """Load ezdxf and make the empty sheet document in ``units`` now (what the first
+    :func:`sheet_dxf_text` would do: half a second, ezdxf's import): the CLI does it in the
+    background while the mesh is solved."""
+    _empty_document(units)
 
 
 def _lwpolyline(handle: int, owner: str, layer: str, pts) -> str:
@@ -128,7 +108,7 @@ def sheet_dxf_text(layout: Layout, index: int) -> str:
     out = [_lwpolyline(handle, owner, "SHEET", [(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)])]
     handle += 1
     parts = [layout.parts[i] for i in s.parts]
-    spots = _text_spots(parts)
+    spots = text_spots(parts)
     for p, (height, cx, cy, mark_height, mx, my) in zip(parts, spots):
         out.append(_lwpolyline(handle, owner, "CUT", [tuple(map(float, v)) for v in p.outline]))
         handle += 1

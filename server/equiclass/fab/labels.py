@@ -109,6 +109,31 @@ def text_layout(outline2d: np.ndarray, text: str) -> dict:
             "mark_height": 0.25 * r}
 
 
+def text_spots(parts) -> list:
+    """(height, centre x, y, mark height, mark x, y) of every part's label and mark, as
+    :func:`equiclass.fab.labels.text_layout` places them, for all triangles at once."""
+    if not parts or any(len(p.outline) != 3 for p in parts):
+        out = []
+        for p in parts:
+            t = text_layout(p.outline, p.label)
+            out.append((float(t["height"]), *map(float, t["center"][:2]),
+                        float(t["mark_height"]), *map(float, t["mark"][:2])))
+        return out
+    o = np.asarray([p.outline for p in parts], float)                       # (n, 3, 2)
+    w = np.linalg.norm(o[:, [1, 2, 0]] - o[:, [2, 0, 1]], axis=2)            # side opposite a corner
+    ws = w.sum(1)
+    inc = np.where(ws[:, None] > 0, (w[:, :, None] * o).sum(1) / np.where(ws > 0, ws, 1.0)[:, None],
+                   o.mean(1))
+    area = 0.5 * np.abs((o[:, 1, 0] - o[:, 0, 0]) * (o[:, 2, 1] - o[:, 0, 1])
+                        - (o[:, 2, 0] - o[:, 0, 0]) * (o[:, 1, 1] - o[:, 0, 1]))
+    r = np.where(ws > 0, 2 * area / np.where(ws > 0, ws, 1.0), 0.0)
+    n = np.array([max(len(p.label), 1) for p in parts], float)
+    height = np.minimum(0.4 * r, r / (0.62 * n))
+    mark = o[:, 0] + MARK_DEPTH * (inc - o[:, 0])
+    return list(zip(height.tolist(), inc[:, 0].tolist(), inc[:, 1].tolist(), (0.25 * r).tolist(),
+                    mark[:, 0].tolist(), mark[:, 1].tolist()))
+
+
 def label_spot(o: np.ndarray, text: str):
     """Centre, text height, mark point and mark height inside a part outline (n, 2): the label at the
     vertex mean, sized by the shortest distance from there to an edge."""

@@ -178,19 +178,35 @@ class Layout:
 
     def to_json(self) -> dict:
         d = self.summary()
+        labels = self.parts.labels() if isinstance(self.parts, PartList) else [p.label for p in self.parts]
         d["layout"] = [{
             "sheet": s.name, "index": s.index, "width": s.width, "height": s.height,
             "strips": [{"index": st.index, "class": st.class_id, "mirrored": st.mirrored,
                         "side": SIDE_NAMES[st.side], "first": "standing" if st.start == 0 else "hanging",
                         "count": st.count, "length": st.length, "depth": st.depth,
                         "rect": [st.x, st.y, st.width, st.height], "rotated": st.rotated,
-                        "parts": [self.parts[i].label for i in st.parts]}
+                        "parts": [labels[i] for i in st.parts]}
                        for st in (self.strips[k] for k in s.strips)],
-            "parts": [{"label": p.label, "face": p.face, "class": p.class_id, "mirrored": p.mirrored,
-                       "strip": p.strip, "outline": p.outline.tolist()}
-                      for p in (self.parts[k] for k in s.parts)],
         } for s in self.sheets]
-        return _plain(d)
+        d = _plain(d)
+        rows = self._part_rows(labels)
+        for sheet, s in zip(d["layout"], self.sheets):
+            sheet["parts"] = [rows[k] for k in s.parts]
+        return d
+
+    def _part_rows(self, labels: List[str]) -> list:
+        """The ``parts`` entries of :meth:`to_json`, plain already (from the arrays of a triangle
+        layout: 50k PlacedPart objects and their walk through ``_plain`` cost most of it)."""
+        parts, O = self.parts, self.outlines
+        if isinstance(parts, PartList) and O is not None and len(O) == len(parts) \
+                and np.all(np.isfinite(O)):
+            col = parts.columns()
+            return [{"label": lab, "face": f, "class": c, "mirrored": bool(m), "strip": st, "outline": o}
+                    for lab, f, c, m, st, o in zip(labels, col["face"].tolist(), col["class_id"].tolist(),
+                                                   col["mirrored"].tolist(), col["strip"].tolist(),
+                                                   np.asarray(O, float).tolist())]
+        return [_plain({"label": p.label, "face": p.face, "class": p.class_id, "mirrored": p.mirrored,
+                        "strip": p.strip, "outline": p.outline.tolist()}) for p in parts]
 
 
 class PartList(collections.abc.Sequence):

@@ -18,6 +18,35 @@ from .nesting import nest
 from .svg import sheet_svg
 
 
+def json_text(obj, depth: int = 3) -> str:
+    """JSON text indented one space a level, as ``json.dumps(obj, indent=1)``, down to ``depth``
+    levels; what lies deeper is written on one line (``{"label": "C00-001", "face": 12, ...}``) by
+    json's C encoder, which an indented dump does not use: nesting.json of 2861 parts took 0.6 s
+    indented all the way down."""
+    compact = json.JSONEncoder(separators=(", ", ": ")).encode
+
+    def write(o, level: int, out: list) -> None:
+        if level >= depth or not isinstance(o, (dict, list)) or not o:
+            out.append(compact(o))
+            return
+        pad = "\n" + " " * (level + 1)
+        if isinstance(o, dict):
+            out.append("{")
+            for i, (k, v) in enumerate(o.items()):
+                out.append(("," if i else "") + pad + compact(str(k)) + ": ")
+                write(v, level + 1, out)
+            out.append("\n" + " " * level + "}")
+        else:
+            out.append("[")
+            for i, v in enumerate(o):
+                out.append(("," if i else "") + pad)
+                write(v, level + 1, out)
+            out.append("\n" + " " * level + "]")
+    out: list = []
+    write(obj, 0, out)
+    return "".join(out) + "\n"
+
+
 def _atomic_write(path: Path, text: str) -> None:
     """Into a folder made on demand, by the io layer's one atomic text writer."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -37,13 +66,13 @@ def fabrication_files(result, sheet=DEFAULT_SHEET, kerf: float = 0.0, margin: fl
                       one_sided=one_sided, labels=labels, method=method)
     files: Dict[str, str] = {
         "cutlist.csv": cutlist_csv(cl["classes"], units),
-        "cutlist.json": json.dumps(cl, indent=1) + "\n",
+        "cutlist.json": json_text(cl),
     }
     for s in layout.sheets:
         files[f"sheets/{s.name}.dxf"] = sheet_dxf_text(layout, s.index)
         files[f"sheets/{s.name}.svg"] = sheet_svg(layout, s.index)
     nesting = layout.to_json()
-    files["nesting.json"] = json.dumps(nesting, indent=1) + "\n"
+    files["nesting.json"] = json_text(nesting, depth=4)
     report = {k: v for k, v in nesting.items() if k != "layout"}
     report["files"] = sorted(files)
     report["warnings"] = list(cl["warnings"])

@@ -4,7 +4,7 @@ from __future__ import annotations
 import colorsys
 from xml.sax.saxutils import escape
 
-from .labels import text_layout
+from .labels import text_spots
 from .layout import Layout
 
 
@@ -33,21 +33,17 @@ def sheet_svg(layout: Layout, index: int, max_px: int = 1000) -> str:
         out.append(f'<rect x="{layout.margin:.6g}" y="{layout.margin:.6g}" width="{W - 2 * layout.margin:.6g}" '
                    f'height="{H - 2 * layout.margin:.6g}" fill="none" stroke="#aaa" '
                    f'stroke-dasharray="{8 * line:.4g}" stroke-width="{line:.4g}"/>')
-    for i in s.parts:
-        p = layout.parts[i]
-        pts = " ".join(pt(x, y) for x, y in p.outline)
+    parts = [layout.parts[i] for i in s.parts]
+    for p in parts:
+        pts = " ".join(pt(x, y) for x, y in p.outline.tolist())
         out.append(f'<polygon points="{pts}" fill="{class_colour(p.class_id, p.mirrored)}" stroke="#c00" '
                    f'stroke-width="{line:.4g}"><title>{escape(p.label)} (face {p.face}'
                    f'{", mirrored" if p.mirrored else ""})</title></polygon>')
-    for i in s.parts:
-        p = layout.parts[i]
-        t = text_layout(p.outline, p.label)
-        cx, cy = t["center"]
-        mx, my = t["mark"]
-        out.append(f'<text x="{cx:.4f}" y="{H - cy:.4f}" font-size="{t["height"]:.4g}" '
+    for p, (height, cx, cy, mark_height, mx, my) in zip(parts, text_spots(parts)):
+        out.append(f'<text x="{cx:.4f}" y="{H - cy:.4f}" font-size="{height:.4g}" '
                    f'font-family="sans-serif" text-anchor="middle" dominant-baseline="middle">'
                    f'{escape(p.label)}</text>')
-        out.append(f'<text x="{mx:.4f}" y="{H - my:.4f}" font-size="{t["mark_height"]:.4g}" '
+        out.append(f'<text x="{mx:.4f}" y="{H - my:.4f}" font-size="{mark_height:.4g}" '
                    f'font-family="sans-serif" font-weight="bold" fill="#00c" text-anchor="middle" '
                    f'dominant-baseline="middle">A</text>')
     out.append("</svg>")

@@ -424,30 +424,31 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
 
 def _add_dots(f, layer_index: int, texts: Sequence[str], names: Sequence[str], points: Sequence,
               columns: Sequence = ()) -> list:
-    """Text dots on a layer, ``columns`` the user strings as (key, [value per dot]); their ids."""
+    """Text dots on a layer, ``columns`` the user strings as (key, [value per dot]); their ids.
+    (``AddTextDot``: a third less than making each TextDot and adding it.)"""
     a = _attrs(layer_index, "")
-    add, dot_at, point, set_user = f.Objects.Add, rhino3dm.TextDot, rhino3dm.Point3d, a.SetUserString
+    add, point, set_user = f.Objects.AddTextDot, rhino3dm.Point3d, a.SetUserString
     keys = [k for k, _ in columns]
+    values = [v for _, v in columns]
     ids = []
     for j, (text, name, (x, y, z)) in enumerate(zip(texts, names, points)):
         a.Name = name
-        for k, values in zip(keys, (v for _, v in columns)):
-            set_user(k, values[j])
-        ids.append(add(dot_at(text, point(x, y, z)), a))
+        for k, v in zip(keys, values):
+            set_user(k, v[j])
+        ids.append(add(text, point(x, y, z), a))
     return [str(i) for i in ids]
 
 
-def _curves(runs: Sequence) -> list:
-    """rhino3dm PolylineCurves of runs of polylines ((n, k, 3) arrays), each decoded from its
-    archive (:func:`equiclass.io.archive.polyline_runs_b64`: half the calls of Point3d lists)."""
-    from .archive import _header, polyline_runs_b64
-    head = dict(_header())
-    decode = rhino3dm.CommonObject.Decode
+def _point_lists(run: np.ndarray) -> list:
+    """A rhino3dm.Point3dList of each polyline of an (n, k, 3) run (``AddPolyline`` of a point list
+    makes the PolylineCurve with the fewest calls: a third less than a curve of Point3d)."""
     out = []
-    for B in polyline_runs_b64(runs):
-        text = B.tobytes().decode("ascii")
-        w = B.shape[1]
-        out.extend(decode(dict(head, data=text[i * w:(i + 1) * w])) for i in range(len(B)))
+    for p in np.asarray(run, float).tolist():
+        lst = rhino3dm.Point3dList(len(p))
+        add = lst.Add
+        for x, y, z in p:
+            add(x, y, z)
+        out.append(lst)
     return out
 
 
@@ -459,11 +460,9 @@ def _add_nesting(f, layout, parent_id: str, added: dict, x0: float, y0: float) -
     nesting_i, _ = _ensure_layer(f, "nesting", parent_id, NESTING_COLOR)
     gap = sheet_gap(layout)
     runs = placed_sheet_runs(layout, x0, y0, gap)
-    curves = _curves(runs)
     ids = added["nesting"]
-    add_curve = f.Objects.AddCurve
+    add_curve, add_polyline = f.Objects.AddCurve, f.Objects.AddPolyline
     parts = layout.parts
-    n = len(parts)
     if isinstance(parts, PartList):           # the columns from the layout's arrays
         col = parts.columns()
         face, cls, mir = col["face"].tolist(), col["class_id"].tolist(), col["mirrored"].tolist()
@@ -476,31 +475,30 @@ def _add_nesting(f, layout, parent_id: str, added: dict, x0: float, y0: float) -
     face = [str(int(v)) for v in face]
     cls = [class_name(c) for c in cls]
     mir = ["1" if m else "0" for m in mir]
-    sheet_of = [""] * n
-    for s in layout.sheets:
-        for i in s.parts:
-            sheet_of[i] = s.name
     a = _attrs(nesting_i, "")
     set_user = a.SetUserString
-    k = 0
+    r = 0                                     # the runs: per sheet its border, then its parts
     for s in layout.sheets:
         user = {"sheet": s.name, "width": repr(_fmt(s.width)), "height": repr(_fmt(s.height)),
                 "parts": str(len(s.parts)), "yield": repr(_fmt(s.yield_)), "units": layout.units}
-        curve = curves[k]
+        curve = R.polyline_curve(runs[r][0], closed=True)
+        r += 1
         for kk, v in user.items():
             curve.SetUserString(kk, v)
         ids.append(str(add_curve(curve, _attrs(nesting_i, s.name, user=user))))
-        k += 1
+        lists: list = []
+        while len(lists) < len(s.parts):
+            lists += _point_lists(runs[r])
+            r += 1
         out = []
-        for i in s.parts:
+        for i, pts in zip(s.parts, lists):
             a.Name = text[i]
             set_user("label", text[i])
             set_user("face", face[i])
             set_user("class", cls[i])
             set_user("mirrored", mir[i])
-            set_user("sheet", sheet_of[i])
-            out.append(add_curve(curves[k], a))
-            k += 1
+            set_user("sheet", s.name)
+            out.append(add_polyline(pts, a))
         ids.extend(str(i) for i in out)
     # a dot's text is its label: named "<text> label", no user string needed
     dots = nesting_labels(layout, gap=gap)
@@ -523,9 +521,21 @@ def _archive_version(f, requested: Optional[int]) -> int:
 
 
 def _write_model(f, path: Any, version: int, inputs: Sequence = ()) -> Path:
+    """The model written to ``path`` atomically.  The archive is made in memory (``Encode``) and
+    written at once: ``File3dm.Write`` writes a file chunk by chunk, seeking back for each chunk's
+    length (420k system calls for BubbleShell's 8700 objects: half of its time); the objects are
+    the same, and no temporary file's path is recorded in the model."""
+    import base64
+
     def write(tmp: str) -> None:
-        if not f.Write(tmp, version):
+        opts = rhino3dm.File3dmWriteOptions()
+        opts.Version = int(version)
+        opts.SaveUserData = True
+        data = base64.b64decode(f.Encode(opts) or "")
+        if not data:
             raise Model3dmError(f"{Path(path).name}: rhino3dm could not write the file")
+        with open(tmp, "wb") as fh:
+            fh.write(data)
     try:
         return atomic_write(path, write, inputs=inputs)
     except (OSError, ValueError) as e:
