@@ -74,11 +74,30 @@ class KernelNote:
         self.stream.flush()
 
 
-def warm_kernels(quiet: bool = False) -> None:
-    """Load the engine's compiled kernels, or compile them saying so (the first run on a
-    machine takes tens of seconds: the user sees why)."""
+def warm_kernels(quiet: bool = False, nesting: bool = False) -> None:
+    """Load the engine's compiled kernels (and with ``nesting`` the nesting's packer), or compile
+    them saying so (the first run on a machine takes tens of seconds: the user sees why).  Any
+    other compile of the run (one this warm-up does not cover) is said in one line, or nothing
+    is said with ``quiet``."""
     from ..core import kernels  # numba: imported when a command solves, not for --help
+    kernels.compile_notice = (lambda message: None) if quiet else _compile_line
     kernels.warm_up(None if quiet else KernelNote())
+    if nesting:
+        warm_nesting(quiet)
+
+
+def warm_nesting(quiet: bool = False) -> None:
+    """Load the nesting's compiled packer, or compile it saying so (``equiclass nest``, a batch's
+    parent before its workers start, and :func:`warm_kernels` for a run that nests)."""
+    from ..core import kernels
+    from ..fab import shelves
+    kernels.compile_notice = (lambda message: None) if quiet else _compile_line
+    shelves.warm_up(None if quiet else KernelNote())
+
+
+def _compile_line(message: str) -> None:
+    sys.stderr.write(f"equiclass: {message}\n")
+    sys.stderr.flush()
 
 
 def prefetch(*work) -> None:

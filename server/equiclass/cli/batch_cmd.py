@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_NOT_CONVERGED, EXIT_OK, KernelNote
+from . import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_NOT_CONVERGED, EXIT_OK, KernelNote, warm_nesting
 
 HELP = "discretize many .3dm / .obj / .ply / .off / .stl files in parallel"
 
@@ -110,6 +110,7 @@ def run(args) -> int:
         if args.scheduler is None:   # local workers: compiled once here, loaded once by each
             from ..core import kernels
             kernels.ensure_compiled(None if args.quiet else KernelNote())
+            warm_nesting(args.quiet)     # the .3dm files' sheets: the packer compiled here too
         rows = run_batch(args.inputs, args.outdir, _options(args), workers=args.workers,
                          force=args.force, fmt=args.fmt, write_json=args.json, layer=args.layer,
                          name=args.name, quads="refuse" if args.refuse_quads else "split",

@@ -39,7 +39,7 @@ def run(args) -> int:
     V, F, _ = read_mesh(src)
     print(f"equiclass demo: {src} ({len(F)} triangles, all different), tolerance "
           f"{args.tolerance}% of the diagonal")
-    warm_kernels()
+    warm_kernels(nesting=True)     # it writes a .3dm file and a cut list
     prog = Progress(True)
     r = discretize(V, F, tolerance=args.tolerance, progress=prog)
     prog.done()

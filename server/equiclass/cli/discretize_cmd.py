@@ -183,7 +183,9 @@ def run(args) -> int:
     quads = "refuse" if args.refuse_quads else "split"
     progress = Progress(not args.quiet)
     _prefetch_writers(args)
-    warm_kernels(args.quiet)
+    nests = bool(args.cutlist) or (args.output and Path(args.output).suffix.lower() == ".3dm") \
+        or inp.suffix.lower() == ".3dm"
+    warm_kernels(args.quiet, nesting=bool(nests))
     suffix = inp.suffix.lower()
     try:
         if suffix == ".3dm":

@@ -745,10 +745,15 @@ def on_disk() -> Optional[bool]:
     """Whether numba's disk cache holds every kernel for this source file: True (warm_up only
     loads them), False (warm_up compiles: the first run on a machine, or after an upgrade), None
     (cannot tell: no numba, or a numba whose cache reads differently)."""
+    return cached(*(globals()[n] for n in KERNELS))
+
+
+def cached(*dispatchers) -> Optional[bool]:
+    """:func:`on_disk` for any compiled functions of the package (``fab.shelves``' packer)."""
     if not AVAILABLE:
         return None
     try:
-        return all(bool(globals()[n]._cache._cache_file._load_index()) for n in KERNELS)
+        return all(bool(d._cache._cache_file._load_index()) for d in dispatchers)
     except Exception:  # noqa: BLE001 - a private numba API: unknown rather than wrong
         return None
 
@@ -837,6 +842,7 @@ def ensure_compiled(notify: Optional[Callable[[str], None]] = None,
             return False
         t0 = time.perf_counter()
         if notify:
+            told()
             notify("first run on this machine: compiling the engine's kernels (once; later "
                    "runs load them from the disk cache)")
         _compile_spread(jobs)
@@ -873,3 +879,57 @@ def _compile_spread(jobs: Optional[int]) -> None:
         except subprocess.TimeoutExpired:
             p.kill()
             p.wait()
+
+
+# ------------------------------------------------------------------------------------------
+# the notice of a compile nobody announced (the Python API's first discretize, the first nesting)
+
+#: called once a process with a sentence when one of the package's compiled functions starts
+#: compiling and no warm-up has said so (:func:`ensure_compiled` with ``notify``): the Python
+#: API's first ``discretize`` on a machine, the nesting's first packing.  None: a warning on the
+#: ``equiclass`` logger (one line on stderr unless logging is configured otherwise, as matplotlib
+#: does when it builds its font cache).  The CLI sets its own line, or silence with ``--quiet``.
+compile_notice: Optional[Callable[[str], None]] = None
+_TOLD = False
+COMPILE_MESSAGE = ("compiling equiclass's kernels on first use (once on this machine, a minute or "
+                   "so; later runs load them from the disk cache)")
+
+
+def told() -> None:
+    """Mark the compile of this process as announced (a warm-up's own note said it)."""
+    global _TOLD
+    _TOLD = True
+
+
+def _first_compile(dispatcher) -> None:
+    global _TOLD
+    func = getattr(dispatcher, "py_func", None)
+    if _TOLD or not str(getattr(func, "__module__", "")).startswith("equiclass."):
+        return
+    _TOLD = True
+    if compile_notice is not None:
+        compile_notice(COMPILE_MESSAGE)
+    else:
+        import logging
+        logging.getLogger("equiclass").warning(COMPILE_MESSAGE)
+
+
+if AVAILABLE:
+    try:
+        from numba.core import event as _event
+
+        class _CompileWatch(_event.Listener):
+            """numba's "numba:compile" event starts only on a disk-cache miss: a real compile."""
+
+            def on_start(self, event):
+                try:
+                    _first_compile(event.data["dispatcher"])
+                except Exception:  # noqa: BLE001 - a notice must never break a compile
+                    pass
+
+            def on_end(self, event):
+                pass
+
+        _event.register("numba:compile", _CompileWatch())
+    except Exception:  # noqa: BLE001 - a numba without the event API: no notice
+        pass

@@ -211,3 +211,31 @@ def score(rows) -> tuple:
     a = rows[:, 7] * rows[:, 8]
     nb = int(rows[:, 4].max()) + 1
     return (nb, int(a[rows[:, 4] == nb - 1].sum()), int(a.sum()))
+
+
+_WARM = False   # the packer loaded (or compiled) in this process
+
+
+def warm_up(notify=None) -> None:
+    """Load the compiled packer from numba's disk cache, or compile it there (the first run on a
+    machine: a few seconds), telling ``notify(message)`` before and after as
+    :func:`equiclass.core.kernels.ensure_compiled` does for the engine's kernels.  The CLI calls
+    it before a run that nests (a .3dm file, a cut list, a batch); a server's first Sheets output
+    compiles it otherwise, with the one notice of ``kernels.compile_notice``."""
+    global _WARM
+    if not AVAILABLE or _WARM:
+        return
+    import time
+    fresh = _K.cached(shelf_pack_core) is False
+    if fresh and notify:
+        _K.told()
+        notify("compiling the nesting's packer (once on this machine)")
+    t0 = time.perf_counter()
+    # a one-group job of the types nest() passes: every function of the packer compiles
+    W = np.array([1, 2, 3] * 6, np.int64)
+    tables = Tables(W, np.arange(0, 18, 3), np.full(6, 3), np.ones(3, np.int64), np.array([0.5]),
+                    np.array([3]))
+    shelf_pack(tables, [0], 10, 10)
+    _WARM = True
+    if fresh and notify:
+        notify(f"packer compiled in {time.perf_counter() - t0:.1f} s")
