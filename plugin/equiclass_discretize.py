@@ -169,7 +169,8 @@ def _prompt(getter, current, on_option=None):
 
 
 def ask_options(doc, server, n_faces=0, earlier=False):
-    """Tolerance (% of the diagonal) with the options Oriented / Polygons / AbsTolerance / Server,
+    """Tolerance (% of the diagonal) with the options Oriented / Polygons / Flips / AbsTolerance /
+    Server,
     then the initial number of classes with MaxClasses / Labels / Nesting and, when a selected mesh
     has results of an earlier run (``earlier``), PreviousResults (Replace / Keep).  ``n_faces``: the
     largest selected mesh's faces (Labels defaults to off above transport.LABEL_DOTS_LIMIT).
@@ -179,6 +180,7 @@ def ask_options(doc, server, n_faces=0, earlier=False):
     max_classes = OptionInteger(_setting(doc, "max_classes", 200, int), 1, 100000)
     oriented = OptionToggle(_setting(doc, "oriented", "False", str) == "True", "No", "Yes")
     polygons = OptionToggle(_setting(doc, "polygons", "False", str) == "True", "No", "Yes")
+    flips = OptionToggle(_setting(doc, "flips", "False", str) == "True", "No", "Yes")
     abs_tol = OptionDouble(_setting(doc, "tolerance_abs", 0.0, float), 0.0, 1e12)
     labels_key, labels_default = transport.labels_setting_key(n_faces)
     labels = OptionToggle(_setting(doc, labels_key, str(labels_default), str) == "True", "No", "Yes")
@@ -197,6 +199,7 @@ def ask_options(doc, server, n_faces=0, earlier=False):
     gn.AcceptNothing(True)
     gn.AddOptionToggle("Oriented", oriented)
     gn.AddOptionToggle("Polygons", polygons)
+    gn.AddOptionToggle("Flips", flips)
     gn.AddOptionDouble("AbsTolerance", abs_tol)
     server_option = gn.AddOption("Server")
 
@@ -236,9 +239,12 @@ def ask_options(doc, server, n_faces=0, earlier=False):
     options = {"tolerance": float(tol), "classes": int(classes),
                "max_classes": max(int(max_classes.CurrentValue), int(classes)),
                "oriented": bool(oriented.CurrentValue)}
-    if polygons.CurrentValue:  # keep quads as planar quad panels (docs/polygons.md)
-        options["polygons"] = True
+    geometry, line = transport.geometry_options(bool(polygons.CurrentValue), bool(flips.CurrentValue))
+    options.update(geometry)
+    if line:
+        _say(line)
     _remember(doc, "polygons", bool(polygons.CurrentValue))
+    _remember(doc, "flips", bool(flips.CurrentValue))
     if abs_tol.CurrentValue > 0:
         options["tolerance_abs"] = float(abs_tol.CurrentValue)
     for key in ("tolerance", "classes", "max_classes", "oriented"):

@@ -37,8 +37,8 @@ START_HINT = ("Start it in a terminal with:  equiclass serve   "
 #: The route compute_rhino3d's ``ComputeFetch("equiclass/discretize", [mesh, options])`` posts to.
 FETCH_PATH = "/equiclass/discretize"
 #: Options the command may send (the server's option names; it checks the values).
-OPTIONS = ("tolerance", "tolerance_abs", "classes", "max_classes", "oriented", "polygons", "fixed",
-           "max_deviation", "max_deviation_abs", "time_limit")
+OPTIONS = ("tolerance", "tolerance_abs", "classes", "max_classes", "oriented", "polygons", "flips",
+           "fixed", "max_deviation", "max_deviation_abs", "time_limit")
 
 
 class TransportError(Exception):
@@ -205,7 +205,8 @@ def build_request(mesh_json, options=None):
 
     mesh_json : RhinoCommon ``mesh.ToJSON(SerializationOptions())`` (str)
     options   : {"tolerance": % of the diagonal, "tolerance_abs": model units, "classes": int,
-                 "max_classes": int, "oriented": bool, "fixed": [(x, y, z) or vertex index, ...],
+                 "max_classes": int, "oriented": bool, "polygons": bool, "flips": bool,
+                 "fixed": [(x, y, z) or vertex index, ...],
                  "max_deviation": %, "max_deviation_abs": model units, "time_limit": s}; None values
                 are left out (the server's defaults apply).  The server checks the values.
     """
@@ -876,6 +877,36 @@ def unit_abbreviation(units):
     return UNIT_ABBREVIATIONS.get(u.lower(), u)
 
 
+def geometry_options(polygons, flips):
+    """The options the Polygons and Flips toggles send, and what the command says about them
+    (None, or a line).  Flips applies to triangle meshes only (the server refuses it with
+    polygons): with Polygons=Yes it is not sent, and the line says so."""
+    options = {}
+    if polygons:  # keep quads as planar quad panels (docs/polygons.md)
+        options["polygons"] = True
+    if flips and not polygons:  # interior edges may flip where that pays (docs/flips.md)
+        options["flips"] = True
+    line = None
+    if flips and polygons:
+        line = ("equiclass: Flips applies to triangle meshes; with Polygons=Yes the panels are the "
+                "mesh's own polygons and no edge is flipped")
+    return options, line
+
+
+def flips_line(stats):
+    """The line about edge flips for a run that asked for them (None otherwise): how many edges
+    were flipped, with the classes the run without flips had; the baked meshes hold the new
+    faces."""
+    flips = stats.get("flips")
+    if flips is None:
+        return None
+    if not flips:
+        return "  edge flips: none paid (the faces are the mesh's own)"
+    before = stats.get("classes_without_flips")
+    return "  edge flips: {0} edges flipped{1}; the panels and class meshes hold the new faces".format(
+        int(flips), "" if before is None else " ({0} classes without flips)".format(int(before)))
+
+
 def summary_lines(name, result, units="", seconds=None):
     """What the command prints for one mesh: faces, classes, gap against tolerance, deviation,
     time, the quantity of every class (most used first) and the warnings.  ``units``: the document's
@@ -899,6 +930,8 @@ def summary_lines(name, result, units="", seconds=None):
     if result.cached:
         t += " (from the server's cache)"
     lines.append(t)
+    if flips_line(st):
+        lines.append(flips_line(st))
     order = sorted(range(result.n_classes), key=lambda i: (-result.counts[i], i))
     lines.append("  panels per class: " + ", ".join(
         outline_label(i, result.counts[i]) +

@@ -117,6 +117,8 @@ def test_a_flip_keeps_the_mesh_manifold_oriented_and_away_from_boundary_and_fixe
                      (n0[f], n1[g]), (n0[g], n1[f])):
             assert np.degrees(np.arccos(np.clip(u @ w, -1, 1))) <= limit + 1e-9
     assert np.array_equal(FL.replay_flips(F, flipped), F2)
+    # the faces each flip rewrote, found again from the faces and the added edges alone
+    assert np.array_equal(FL.flip_pairs(F, F2, flipped), np.sort(q.face[which], axis=1))
 
 
 def test_boundary_edges_and_valence_three_vertices_never_flip():
@@ -241,6 +243,95 @@ def test_a_warm_start_from_a_flipped_result_keeps_its_faces(flipped_run):
     # with flips off the triangulation is the designer's again: solved from the start
     w3 = equiclass.discretize(V, F, tolerance=0.6, initial=on)
     assert np.array_equal(w3.faces, F) and w3.flipped is None
+
+
+def test_toggling_flips_off_after_a_flipped_result_is_the_run_without_flips(flipped_run):
+    """The Flips toggle turned off: the server warm-starts from its latest result of the mesh,
+    the flipped one.  The answer is the run without flips from the start, bit for bit, and no
+    warning says the previous result is not of this mesh (it is, flipped)."""
+    V, F, _, _, on = flipped_run
+    assert on.stats["flips"] > 0
+    cold = equiclass.discretize(V, F, tolerance=0.6)
+    for initial in (on, equiclass.result_from_json(equiclass.result_to_json(on))):
+        w = equiclass.discretize(V, F, tolerance=0.6, initial=initial)
+        assert not any("initial" in x for x in w.warnings), w.warnings
+        assert w.warnings == cold.warnings
+        for name in ("vertices", "faces", "labels", "panels", "gaps", "deviation"):
+            assert np.array_equal(getattr(w, name), getattr(cold, name)), name
+    # a flipped result of another mesh still says so
+    other = examples.paraboloid_dome(4)
+    w = equiclass.discretize(*other, tolerance=0.6, initial=on)
+    assert any("not of this mesh" in x for x in w.warnings)
+
+
+def test_toggling_flips_on_after_a_result_without_flips_tries_the_flips(flipped_run):
+    """The Flips toggle turned on: a warm start from the run without flips would answer a step
+    and try no flip; it is the run with flips from the start, bit for bit."""
+    V, F, _, off, on = flipped_run
+    w = equiclass.discretize(V, F, tolerance=0.5, flips=True, initial=off)
+    assert w.stats["flips"] == on.stats["flips"] > 0
+    for name in ("vertices", "faces", "labels", "flipped"):
+        assert np.array_equal(getattr(w, name), getattr(on, name)), name
+    # a step of a run with flips (none paid) stays a step: no flip is tried on it
+    V2, F2 = examples.geodesic_sphere(3)
+    none = equiclass.discretize(V2, F2, tolerance=0.05, flips=True)
+    step = equiclass.discretize(V2, F2, tolerance=0.06, flips=True, initial=none)
+    assert step.stats["flips"] == 0 and "flips_tried" not in step.stats
+
+
+@pytest.mark.parametrize("tolerance,pays", [(0.2, False), (0.1, True)])
+def test_the_candidates_stay_within_their_share_of_the_first_runs_iterations(tolerance, pays,
+                                                                           monkeypatch):
+    """What bounds the time of a run with flips: the solves on flipped faces together take at
+    most CANDIDATE_ITERATIONS of the run without flips' iterations (the progress reports count
+    on from the first run's), whether a flip set pays or not."""
+    monkeypatch.setattr(FL, "TIME_SHARE", 1e6)   # the iterations decide, not the clock
+    V, F = examples.paraboloid_dome(12)
+    off = equiclass.discretize(V, F, tolerance=tolerance)
+    seen = []
+    on = equiclass.discretize(V, F, tolerance=tolerance, flips=True, progress=seen.append)
+    base = off.stats["iterations"]
+    flipped = [p for p in seen if str(p.get("pass", "")).startswith("flips")]
+    assert flipped, "no candidate ran"
+    assert base <= min(p["iteration"] for p in flipped)
+    assert max(p["iteration"] for p in flipped) <= base + FL.CANDIDATE_ITERATIONS * base
+    assert (on.stats["flips"] > 0) == pays
+    if pays:
+        assert on.stats["classes"] < off.stats["classes"] == on.stats["classes_without_flips"]
+    else:   # none paid: the run without flips, bit for bit
+        assert on.stats["flips_tried"] > 0
+        for name in ("vertices", "faces", "labels", "gaps"):
+            assert np.array_equal(getattr(on, name), getattr(off, name)), name
+
+
+def fitting_by_exact_gaps(V, F, q, base, share):
+    """fitting_flips' rule with the exact gap of every old and new face."""
+    from equiclass.core.assign import ClassIndex
+    from equiclass.core.congruence import face_frames
+    rep = [c for c in base.classes if not c.custom]
+    index = ClassIndex(outline_coords(np.asarray([c.outline for c in rep], float)),
+                       bool(base.stats["oriented"]))
+
+    def gap(tri):
+        return index.smallest_gap(face_frames(V[tri])[3])[1]
+    f1, g1 = FL.new_faces(q.abcd)
+    new = np.maximum(gap(f1), gap(g1))
+    old = np.maximum(gap(F[q.face[:, 0]]), gap(F[q.face[:, 1]]))
+    good = np.nonzero(new < share * old)[0]
+    gain = (old[good] - new[good]) / np.maximum(old[good], 1e-300)
+    return good[FL.independent(q.subset(good), gain)] if len(good) else good
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(n=st.integers(4, 8), amp=st.floats(0.2, 1.5), seed=st.integers(0, 10**6),
+       share=st.sampled_from([0.5, 0.7, 0.9, 1.0]))
+def test_fitting_flips_are_those_of_the_exact_gaps(n, amp, seed, share):
+    """The lower bound that spares most exact gaps never changes which flips fit."""
+    V, F = random_sheet(n, amp, seed, closed=False)
+    base = equiclass.discretize(V, F, tolerance=0.5, max_iterations=30)
+    q = FL.flippable(V, F, FL._pinned(V, F, equiclass.parse_options()), max_dihedral=20.0)
+    assert np.array_equal(FL.fitting_flips(V, F, q, base, share),
+                          fitting_by_exact_gaps(V, F, q, base, share))
 
 
 def test_fixed_vertices_keep_their_edges():

@@ -258,6 +258,11 @@ CASES = [
     ["labels_setting_key", 100000],
     ["polygon_area", [[0, 0, 0], [2, 0, 0], [2, 1, 0], [0, 1, 0], [0, 0, 0]]],
     ["polygon_centroid", [[0, 0, 0], [4, 0, 0], [4, 1, 0], [1, 1, 0], [1, 3, 0], [0, 3, 0]]],
+    ["geometry_options", False, True],
+    ["geometry_options", True, True],
+    ["flips_line", {"flips": 12, "classes_without_flips": 2}],
+    ["flips_line", {"flips": 0}],
+    ["flips_line", {"classes": 3}],
 ]
 
 RUNNER = '''
@@ -309,6 +314,12 @@ def test_the_cases_give_what_the_tests_above_say():
     assert got[22]["value"] == 2.0
     # an L of area 4 + 2: centroid ((4 * 2 + 2 * 0.5) / 6, (4 * 0.5 + 2 * 2) / 6)
     assert got[23]["value"] == pytest.approx([1.5, 1.0, 0.0])
+    # Flips: sent alone; with Polygons not sent, and said why
+    assert got[24]["value"] == [{"flips": True}, None]
+    assert got[25]["value"][0] == {"polygons": True}
+    assert "Flips applies to triangle meshes" in got[25]["value"][1]
+    assert got[26]["value"].startswith("  edge flips: 12 edges flipped (2 classes without flips)")
+    assert "none paid" in got[27]["value"] and got[28]["value"] is None
 
 
 def test_the_same_under_python39():

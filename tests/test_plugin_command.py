@@ -516,3 +516,63 @@ def test_a_mesh_with_ngons_and_polygons_yes_says_what_is_sent(server, monkeypatc
     assert result == "success", user.lines
     assert any("1 n-gon(s) are sent as the triangles and quads" in line and
                "equiclass_discretize_polylines.ghx" in line for line in user.lines)
+
+
+def lattice_mesh():
+    """A triangle lattice drawn with some edges the other way (test_core_flips' designer
+    lattice), 10 m across: flips take it from 2 classes to 1."""
+    from test_core_flips import designer_lattice
+    V, F, F_lattice = designer_lattice()
+    return rm.Mesh([tuple(float(1000.0 * c) for c in v) for v in V], [tuple(int(i) for i in f) for f in F]), \
+        F, F_lattice
+
+
+def test_flips_yes_bakes_the_flipped_faces_and_says_how_many(server, monkeypatch):
+    """Flips=Yes (the Tolerance prompt's option, remembered): the server may flip edges; the
+    panels and class meshes hold the flipped faces (the lattice's own), the command says how many
+    edges were flipped and the classes without them, and Flips=No on the next run sends the mesh's
+    own faces back (the run without flips, no warning about the previous result)."""
+    monkeypatch.setenv("EQUICLASS_URL", server)
+    doc = rm.Doc()
+    mesh, F, F_lattice = lattice_mesh()
+    obj = doc.Objects.add_mesh_object(mesh, "lattice")
+    result, user = run(doc, [("objects", [obj]), ("option", "Flips", True), ("number", 0.5),
+                             ("number", 1), ("enter",)])
+    assert result == "success", user.lines
+    assert doc.Strings.GetValue("equiclass", "flips") == "True"
+    (panels,) = doc.on("lattice::panels")
+    assert json.loads(panels.Geometry.GetUserString("equiclass.options"))["flips"] is True
+    faces = [tuple(f) for f in panels.Geometry.faces]
+    assert {tuple(sorted(f)) for f in faces} == {tuple(sorted(f)) for f in F_lattice.tolist()}
+    assert {tuple(sorted(f)) for f in faces} != {tuple(sorted(f)) for f in F.tolist()}
+    labels = json.loads(panels.Geometry.GetUserString("equiclass.labels"))
+    assert set(labels) == {0}
+    (c00,) = doc.on("lattice::classes::C00")
+    assert len(c00.Geometry.faces) == len(F)
+    line = next(line for line in user.lines if "edge flips:" in line)
+    n = int(re.search(r"edge flips: (\d+) edges flipped \(2 classes without flips\)", line).group(1))
+    assert n == sum(1 for f in faces if tuple(sorted(f)) not in {tuple(sorted(g)) for g in F.tolist()}) // 2
+    # Flips=No (remembered as Yes, toggled off): the mesh's own faces, two classes, no flip line
+    result, user = run(doc, [("objects", [obj]), ("option", "Flips", False), ("number", 0.5),
+                             ("number", 1), ("enter",)])
+    assert result == "success", user.lines
+    assert doc.Strings.GetValue("equiclass", "flips") == "False"
+    (panels,) = doc.on("lattice::panels")
+    assert [tuple(f) for f in panels.Geometry.faces] == [tuple(f) for f in F.tolist()]
+    assert len(set(json.loads(panels.Geometry.GetUserString("equiclass.labels")))) == 2
+    assert not any("edge flips" in line or "not of this mesh" in line for line in user.lines), user.lines
+
+
+def test_flips_with_polygons_yes_is_not_sent_and_the_command_says_why(server, monkeypatch):
+    """The server refuses flips with polygons: the command sends Polygons alone and says so."""
+    monkeypatch.setenv("EQUICLASS_URL", server)
+    doc = rm.Doc()
+    obj = doc.Objects.add_mesh_object(quad_grid(), "facade")
+    result, user = run(doc, [("objects", [obj]), ("option", "Polygons", True), ("option", "Flips", True),
+                             ("number", 0.5), ("number", 1), ("enter",)])
+    assert result == "success", user.lines
+    assert any("Flips applies to triangle meshes" in line for line in user.lines)
+    (panels,) = doc.on("facade::panels")
+    assert all(len(f) == 4 for f in panels.Geometry.faces)   # the quads, as Polygons=Yes keeps them
+    assert not any("edge flips" in line for line in user.lines)
+    assert "flips" not in json.loads(panels.Geometry.GetUserString("equiclass.options"))

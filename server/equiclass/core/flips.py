@@ -68,9 +68,16 @@ MAX_DIHEDRAL_DEG = 6.0
 #: where an edge flips, the surface moves by at most this fraction of the tolerance (the
 #: distance between the quad's diagonals)
 MAX_THICKNESS = 1.0
-#: the candidates together may take this share of the first run's time (a guard; see
-#: ``discretize_flips``)
-TIME_SHARE = 1.0
+#: the candidates together get this share of the first run's outer iterations (what decides:
+#: an iteration of a candidate costs about one of the first run, so a run with flips takes
+#: about 1 + this share of the time without, plus the preparation)
+CANDIDATE_ITERATIONS = 0.75
+#: a guard: the candidates stop when the whole run has taken (1 + this share) of the first
+#: run's time; a candidate it stops is never kept (see ``discretize_flips``)
+TIME_SHARE = 0.95
+#: ... and never before this many seconds after the first run: below it, a loaded machine's
+#: jitter would stop candidates of a small mesh the iterations let finish
+GUARD_MIN_SECONDS = 1.0
 #: a flip fits the classes when its new faces' worst gap is at most this share of the old ones'
 FIT_SHARE = 0.7
 #: a new face keeps at least this share of its quad's area (no slivers)
@@ -263,6 +270,18 @@ def carries_flips(initial) -> bool:
     return fl is not None and len(np.asarray(fl).reshape(-1, 4)) > 0
 
 
+def flipped_result_of(initial, F: np.ndarray) -> bool:
+    """A previous Result whose faces are the flips of its ``flipped`` on the faces F: a result of
+    this mesh with ``flips`` on."""
+    if not carries_flips(initial):
+        return False
+    try:
+        F1 = replay_flips(np.asarray(F, np.int64), initial.flipped)
+        return F1 is not None and np.array_equal(F1, np.asarray(initial.faces))
+    except (TypeError, ValueError, IndexError):
+        return False
+
+
 def delaunay_excess(V: np.ndarray, quads: Quads) -> np.ndarray:
     """(q,) degrees by which the angles opposite each edge (at c and d, on the surface) sum past
     180: positive where the intrinsic Delaunay criterion flips the edge."""
@@ -282,19 +301,33 @@ def fitting_flips(V0: np.ndarray, F0: np.ndarray, quads: Quads, base,
     """Indices of the quads whose two new faces, on the original surface, fit the classes of
     ``base`` (a Result of (V0, F0)) better than the two old faces: the larger of the two smallest
     gaps at most ``share`` of the old one.  No two share a face; the largest relative gains
-    first."""
+    first.
+
+    Each old face's gap is computed once (a face is in up to three quads), and a new face's
+    exact gap only where its lower bound, the RMS vertex distance sqrt(D / 3) to its
+    least-squares nearest class, does not already rule the flip out: the same answer as the
+    exact gaps of every face, at a fraction of the branch and bound."""
     rep = [c for c in base.classes if not c.custom]
     if not len(quads) or not rep:
         return np.zeros(0, np.int64)
     b = outline_coords(np.asarray([np.asarray(c.outline, float) for c in rep]))
     index = ClassIndex(b, bool(base.stats.get("oriented", False)))
-
-    def worst(t1, t2):
-        return np.maximum(index.smallest_gap(face_frames(V0[t1])[3])[1],
-                          index.smallest_gap(face_frames(V0[t2])[3])[1])
-    new = worst(*new_faces(quads.abcd))
-    old = worst(F0[quads.face[:, 0]], F0[quads.face[:, 1]])
-    good = np.nonzero(new < share * old)[0]
+    faces, inv = np.unique(quads.face.reshape(-1), return_inverse=True)
+    g_face = index.smallest_gap(face_frames(V0[F0[faces]])[3])[1]
+    old = g_face[inv.reshape(-1, 2)].max(1)
+    alive = np.arange(len(quads))
+    new = np.zeros(len(quads))
+    for tri in new_faces(quads.abcd):
+        a = face_frames(V0[tri[alive]])[3]
+        lab, D, _ = index.nearest(a)
+        low = np.sqrt(np.maximum(D, 0.0) / 3.0) * (1.0 - 1e-9)   # <= the exact gap
+        maybe = low < share * old[alive]
+        alive, a, lab = alive[maybe], a[maybe], lab[maybe]
+        g = index.smallest_gap(a, hint=lab)[1]
+        fits = g < share * old[alive]
+        alive = alive[fits]
+        new[alive] = np.maximum(new[alive], g[fits])
+    good = alive
     if not len(good):
         return good
     gain = (old[good] - new[good]) / np.maximum(old[good], 1e-300)
@@ -319,21 +352,29 @@ def normal_change_from_original(V0: np.ndarray, F0: np.ndarray, X: np.ndarray, F
     n0 = face_normals(V0, F0)
     n1 = face_normals(X, F1)
     out = _angle(n1, n0)
-    for f, g in np.asarray(pairs, np.int64).reshape(-1, 2):
-        for i, j in ((f, g), (g, f)):
-            out[i] = max(out[i], float(_angle(n1[i], n0[j])))
+    p = np.asarray(pairs, np.int64).reshape(-1, 2)
+    for i, j in ((p[:, 0], p[:, 1]), (p[:, 1], p[:, 0])):
+        np.maximum.at(out, i, _angle(n1[i], n0[j]))
     return out
 
 
 def flip_pairs(F0: np.ndarray, F1: np.ndarray, flipped) -> np.ndarray:
     """(r, 2) the two faces (rows of F1) each flip of ``flipped`` produced: the faces of F1 that
-    hold the added edge."""
-    out = []
-    for _, (c, d) in np.asarray(flipped, np.int64).reshape(-1, 2, 2):
-        rows = np.nonzero((F1 == c).any(1) & (F1 == d).any(1))[0]
-        if len(rows) == 2:
-            out.append(rows)
-    return np.asarray(out, np.int64).reshape(-1, 2)
+    hold the added edge (flips whose added edge is not held by exactly two faces are left out)."""
+    F1 = np.asarray(F1, np.int64)
+    cd = np.sort(np.asarray(flipped, np.int64).reshape(-1, 2, 2)[:, 1], axis=1)
+    if not len(cd) or not len(F1):
+        return np.zeros((0, 2), np.int64)
+    n = np.int64(max(int(F1.max()), int(cd.max())) + 1)
+    e = np.sort(np.stack([F1, np.roll(F1, -1, 1)], 2).reshape(-1, 2), axis=1)
+    code = e[:, 0] * n + e[:, 1]
+    order = np.argsort(code, kind="stable")
+    sc = code[order]
+    want = cd[:, 0] * n + cd[:, 1]
+    lo, hi = np.searchsorted(sc, want, "left"), np.searchsorted(sc, want, "right")
+    two = hi - lo == 2
+    rows = order[np.stack([lo[two], lo[two] + 1], 1)] // 3
+    return np.sort(rows, axis=1).reshape(-1, 2)
 
 
 # -- the policy ------------------------------------------------------------------------------
@@ -425,18 +466,23 @@ def discretize_flips(solve: Callable, vertices, faces, opts, *, progress=None, c
 
     A warm start from a flipped result keeps its faces: the flips are replayed on the input
     and the solve runs on them.  Otherwise the run without flips comes first; the candidates of
-    the module docstring follow while the iterations they use stay within those of the first
-    run (a run with flips takes about twice the time at most); the first candidate with the
-    fewest classes that passes ``_admissible`` is kept, else the first result is returned with
-    ``stats.flips`` 0.  The iterations decide; the time (``TIME_SHARE`` of the first run's) only
-    guards: a candidate it stops is never kept."""
+    the module docstring follow within ``CANDIDATE_ITERATIONS`` of the first run's iterations;
+    the first candidate with the fewest classes that passes ``_admissible`` is kept, else the
+    first result is returned with ``stats.flips`` 0.  The iterations decide; the time only
+    guards (the whole run within 1 + ``TIME_SHARE`` of the first run's time): a candidate it
+    stops is never kept."""
     off = replace(opts, flips=False)
     t0 = time.perf_counter()
+    if initial is not None and "flips" not in (getattr(initial, "stats", None) or {}):
+        # a result of a run without flips (the Flips toggle turned on): the run with flips, as
+        # from the start; a warm start answers a step of a run with flips (the same faces)
+        initial = None
     if carries_flips(initial):
         return _warm_flipped(solve, vertices, faces, opts, off, progress, cancel, quads,
                              max_faces, initial, t0)
     base = solve(vertices, faces, options=off, progress=progress, cancel=cancel, quads=quads,
                  max_faces=max_faces, initial=initial)
+    t_base = time.perf_counter() - t0
     base.stats["options"] = opts.to_dict()
     none = replace(base, flipped=np.zeros((0, 2, 2), np.int64),
                    stats=dict(base.stats, flips=0))
@@ -456,23 +502,26 @@ def discretize_flips(solve: Callable, vertices, faces, opts, *, progress=None, c
     if not plan:
         return none
     proj = SurfaceProjector(V0, F0)
-    budget = int(base.stats["iterations"])
-    # the candidates together get the iterations and the time of the first run: the iterations
-    # decide; the time only guards (a candidate stopped by it is never kept, so whatever is kept
-    # is what the run gives without the guard)
-    t_end = time.perf_counter() + TIME_SHARE * (time.perf_counter() - t0)
+    budget = int(CANDIDATE_ITERATIONS * int(base.stats["iterations"]))
+    t_end = t0 + t_base + max(TIME_SHARE * t_base, GUARD_MIN_SECONDS)
     best, used, tried = None, 0, set()
     for what, which in plan:
+        if what == "cold" and best is not None and np.array_equal(which, regular):
+            break   # the warm start already paid with these flips
         left = min(budget - used, opts.max_iterations)
         limit = min(opts.time_limit - (time.perf_counter() - t0), t_end - time.perf_counter())
         if left < 1 or limit <= 0:
             break
         F1, flipped = apply_flips(F0, q, which)
         tried.update(int(i) for i in which)
-        cand_opts = replace(off, max_iterations=left, time_limit=limit)
+        # the solve from the start without the snapshot restart: measured, it ends with the
+        # same classes in fewer iterations (BubbleShell 45 in 150 iterations against 219, spot 17 in 88
+        # against 112)
+        cand_opts = replace(off, max_iterations=left, time_limit=limit,
+                            restarts=0 if what == "cold" else off.restarts)
         t1 = time.perf_counter()
         r = solve(V0, F1, options=cand_opts, cancel=cancel, surface=F0,
-                  progress=_progress_after(progress, budget + used, what),
+                  progress=_progress_after(progress, int(base.stats["iterations"]) + used, what),
                   initial=_warm_from(base, F1) if what == "warm" else None)
         used += int(r.stats["iterations"])
         if time.perf_counter() - t1 >= limit:

@@ -7,6 +7,7 @@ from typing import Optional
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .flips import flipped_result_of
 from .mesh import bbox_diagonal
 from .options import Options, OptionsError
 from .solve import SurfaceProjector, corner_vertices
@@ -65,7 +66,8 @@ def pinned_and_boundary(V0, used, proj: SurfaceProjector, opts: Options, warning
 def previous_vertices(initial, V0: np.ndarray, F: np.ndarray, sides=None,
                       what: str = "mesh", warnings: Optional[list] = None):
     """The vertices of a previous Result when it is of this mesh (the same faces, and ``sides``
-    for polygons, finite vertices of the same count), else None with a warning."""
+    for polygons, finite vertices of the same count), else None with a warning; without one when
+    it is a flipped result of this mesh (``flips`` on then, off now: the run without flips)."""
     try:
         X = np.asarray(initial.vertices, float)
         F1 = np.asarray(initial.faces)
@@ -77,7 +79,9 @@ def previous_vertices(initial, V0: np.ndarray, F: np.ndarray, sides=None,
     except (AttributeError, TypeError, ValueError):
         ok = False
     if not ok:
-        if warnings is not None:
+        # a result of this mesh with flips, and flips now off (the Flips toggle): the faces are
+        # the designer's again and the run is the one without flips, from the start, silently
+        if warnings is not None and not flipped_result_of(initial, F):
             warnings.append(f"initial: the previous result is not of this {what} (other "
                             "vertices or faces); solved from the start")
         return None
