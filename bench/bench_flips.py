@@ -12,7 +12,8 @@ Each case runs in its own process, flips off first, then on.
 Columns: faces, tolerance (% of diagonal), classes off / on, edges flipped (kept) and tried,
 certified max gap (% diag, on), max deviation from the original surface (% diag, off / on),
 max normal change against the input faces (degrees, off / on), seconds off / on and their
-ratio, converged (off / on), and whether every result is certified (the gaps recomputed here
+ratio, the ratio of the process's CPU seconds (less disturbed by other work on a shared
+machine), converged (off / on), and whether every result is certified (the gaps recomputed here
 from the returned vertices and faces match the result's).
 """
 from __future__ import annotations
@@ -47,9 +48,9 @@ def run_case(name: str) -> dict:
     for tag, on in (("off", False), ("on", True)):
         opts = dict(tolerance=tol, time_limit=600.0, flips=on)
         opts.update(extra)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         r = equiclass.discretize(V, F, **opts)
-        secs = time.perf_counter() - t
+        secs, cpu = time.perf_counter() - t, time.process_time() - c
         s = r.stats
         rep = [c for c in r.classes if not c.custom]
         b = outline_coords(np.asarray([c.outline for c in rep], float))
@@ -58,7 +59,7 @@ def run_case(name: str) -> dict:
         out.update({"faces": s["faces"], f"classes_{tag}": s["classes"],
                     f"max_gap_{tag}": s["max_gap_percent"],
                     f"max_dev_{tag}": s["max_deviation_percent"],
-                    f"normal_{tag}": s["max_normal_change_deg"], f"seconds_{tag}": secs,
+                    f"normal_{tag}": s["max_normal_change_deg"], f"seconds_{tag}": secs, f"cpu_{tag}": cpu,
                     f"converged_{tag}": s["converged"],
                     f"certified_{tag}": bool(abs(float(gaps.max()) - s["max_gap"])
                                              <= 1e-9 * s["bbox_diagonal"]),
@@ -134,7 +135,7 @@ def main():
           f"{os.cpu_count()} cores")
     head = (f"{'case':<12} {'faces':>6} {'tol%':>6} {'cls off':>7} {'cls on':>6} {'flips':>5} "
             f"{'tried':>5} {'gap% on':>8} {'dev% off':>8} {'dev% on':>8} {'nrm off':>7} "
-            f"{'nrm on':>6} {'s off':>7} {'s on':>7} {'ratio':>5} {'conv':>7} {'certified':>9}")
+            f"{'nrm on':>6} {'s off':>7} {'s on':>7} {'ratio':>5} {'cpu':>5} {'conv':>7} {'certified':>9}")
     print(head)
     print("-" * len(head))
     for name in args.cases or [c for c in CASES if c not in SLOW]:
@@ -148,7 +149,8 @@ def main():
               f"{r['classes_on']:>6} {r['flips_on']:>5} {r['tried_on'] or r['flips_on']:>5} "
               f"{r['max_gap_on']:>8.4f} {r['max_dev_off']:>8.4f} {r['max_dev_on']:>8.4f} "
               f"{r['normal_off']:>7.2f} {r['normal_on']:>6.2f} {r['seconds_off']:>7.2f} "
-              f"{r['seconds_on']:>7.2f} {r['seconds_on'] / r['seconds_off']:>5.2f} {conv:>7} "
+              f"{r['seconds_on']:>7.2f} {r['seconds_on'] / r['seconds_off']:>5.2f} "
+              f"{r['cpu_on'] / r['cpu_off']:>5.2f} {conv:>7} "
               f"{cert:>9}", flush=True)
 
 

@@ -294,7 +294,8 @@ def test_the_candidates_stay_within_their_share_of_the_first_runs_iterations(tol
     flipped = [p for p in seen if str(p.get("pass", "")).startswith("flips")]
     assert flipped, "no candidate ran"
     assert base <= min(p["iteration"] for p in flipped)
-    assert max(p["iteration"] for p in flipped) <= base + FL.CANDIDATE_ITERATIONS * base
+    assert max(p["iteration"] for p in flipped) <= base + max(FL.CANDIDATE_ITERATIONS * base,
+                                                              FL.CANDIDATE_MIN_ITERATIONS)
     assert (on.stats["flips"] > 0) == pays
     if pays:
         assert on.stats["classes"] < off.stats["classes"] == on.stats["classes_without_flips"]

@@ -41,11 +41,15 @@ sets of flips, both deterministic functions of the mesh and the first result:
   first result's classes than the two old faces (``fitting_flips``): flips that let faces join
   the classes the run found.
 
-The regular set is solved as a warm start from the first result (its classes, the new faces);
-then one solve from the start, of the fitting set when it holds more than half as many flips as
-the regular one, else of the regular set; both within the iterations of the first run.  Flips chosen to let one small class's faces fit the others (in the first result's
-geometry) were measured and found nothing to flip (docs/flips.md): the faces of small classes
-sit where the surface is curved, and the dihedral limit leaves them no flippable edge.
+When the fitting set holds more than half as many flips as the regular one it is solved from
+the start, then the regular set as a warm start from the first result (its classes, the new
+faces) with the iterations left; otherwise the regular set, as a warm start and, when that did
+not pay, from the start.  All within
+``CANDIDATE_ITERATIONS`` of the first run's iterations; the solve from the start without the
+snapshot restart and with twice the failed removals in its merge pass (``COLD_MERGE_TRIALS``).
+Flips chosen to let one small class's faces fit the others (in the first result's geometry)
+were measured and found nothing to flip (docs/flips.md): the faces of small classes sit where
+the surface is curved, and the dihedral limit leaves them no flippable edge.
 """
 from __future__ import annotations
 
@@ -71,10 +75,22 @@ MAX_THICKNESS = 1.0
 #: the candidates together get this share of the first run's outer iterations (what decides:
 #: an iteration of a candidate costs about one of the first run, so a run with flips takes
 #: about 1 + this share of the time without, plus the preparation)
-CANDIDATE_ITERATIONS = 0.75
+CANDIDATE_ITERATIONS = 0.7
+#: ... and at least this many (a small mesh's first run may take 20 iterations, a fraction of a
+#: second: the candidates would have no room)
+CANDIDATE_MIN_ITERATIONS = 30
+#: the solve from the start tolerates this many times the failed class removals of the run
+#: without flips (``merge_trials``) before its merge pass stops: within the same iterations it
+#: can only end with fewer classes, and its iterations are bounded anyway
+COLD_MERGE_TRIALS = 2
+#: ... and uses at most this many times the first run's classes (at least 10 more): a candidate
+#: pays only with fewer classes, and clustering alone, which the solve tries first up to
+#: ``max_classes``, gives up sooner where it cannot pay (the same classes, in the same
+#: iterations, on BubbleShell and spot; spot's candidate 22 % less CPU time)
+COLD_MAX_CLASSES = 2
 #: a guard: the candidates stop when the whole run has taken (1 + this share) of the first
 #: run's time; a candidate it stops is never kept (see ``discretize_flips``)
-TIME_SHARE = 0.95
+TIME_SHARE = 1.5
 #: ... and never before this many seconds after the first run: below it, a loaded machine's
 #: jitter would stop candidates of a small mesh the iterations let finish
 GUARD_MIN_SECONDS = 1.0
@@ -495,14 +511,19 @@ def discretize_flips(solve: Callable, vertices, faces, opts, *, progress=None, c
     q = q.subset(q.thickness <= MAX_THICKNESS * eps)
     regular = regular_flips(V0, q)
     fitting = fitting_flips(V0, F0, q, base)
-    # the warm start takes the regular flips; then the solve from the start the flips that fit
-    # the classes when they are more than half as many, else the regular ones (module docstring)
+    # the solve from the start takes the flips that fit the classes when they are more than
+    # half as many as the regular ones, and the warm start on the regular ones gets what it
+    # leaves; else the warm start on the regular ones first, and the solve from the start on
+    # them when that did not pay (module docstring)
     cold = fitting if len(fitting) > len(regular) / 2 else regular
-    plan = [(w, which) for w, which in (("warm", regular), ("cold", cold)) if len(which)]
+    plan = [("cold", cold), ("warm", regular)] if cold is fitting else \
+        [("warm", regular), ("cold", regular)]
+    plan = [(w, which) for w, which in plan if len(which)]
     if not plan:
         return none
     proj = SurfaceProjector(V0, F0)
-    budget = int(CANDIDATE_ITERATIONS * int(base.stats["iterations"]))
+    budget = max(int(CANDIDATE_ITERATIONS * int(base.stats["iterations"])),
+                 CANDIDATE_MIN_ITERATIONS)
     t_end = t0 + t_base + max(TIME_SHARE * t_base, GUARD_MIN_SECONDS)
     best, used, tried = None, 0, set()
     for what, which in plan:
@@ -517,8 +538,13 @@ def discretize_flips(solve: Callable, vertices, faces, opts, *, progress=None, c
         # the solve from the start without the snapshot restart: measured, it ends with the
         # same classes in fewer iterations (BubbleShell 45 in 150 iterations against 219, spot 17 in 88
         # against 112)
-        cand_opts = replace(off, max_iterations=left, time_limit=limit,
-                            restarts=0 if what == "cold" else off.restarts)
+        cand_opts = replace(off, max_iterations=left, time_limit=limit)
+        if what == "cold":
+            k = int(base.stats["classes"])
+            cand_opts = replace(cand_opts, restarts=0,
+                                merge_trials=COLD_MERGE_TRIALS * off.merge_trials,
+                                max_classes=min(off.max_classes,
+                                                max(COLD_MAX_CLASSES * k, k + 10)))
         t1 = time.perf_counter()
         r = solve(V0, F1, options=cand_opts, cancel=cancel, surface=F0,
                   progress=_progress_after(progress, int(base.stats["iterations"]) + used, what),
