@@ -37,15 +37,15 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 SERVER = ["tests/test_server_hops.py", "tests/test_server_live.py", "tests/test_server_rest.py"]
-POLY = ["tests/test_polygons_io.py", "tests/test_core_polypipeline.py"]
+POLY = ["tests/test_polygons_io.py", "tests/test_core_polygon_engine.py"]
 MUTANTS = {
     "engine_moves_nothing": SERVER + ["tests/test_polygons_io.py", "tests/test_core_pipeline.py",
-                                      "tests/test_core_polypipeline.py"],
+                                      "tests/test_core_polygon_engine.py"],
     "hops_mesh_is_input": ["tests/test_server_hops.py", "tests/test_server_live.py",
                            "tests/test_polygons_io.py"],
     "rest_vertices_are_input": ["tests/test_server_rest.py", "tests/test_polygons_io.py"],
     "polygon_panels_are_faces": POLY,
-    "gaps_halved": SERVER + ["tests/test_core_pipeline.py", "tests/test_core_polypipeline.py",
+    "gaps_halved": SERVER + ["tests/test_core_pipeline.py", "tests/test_core_polygon_engine.py",
                              "tests/test_polygons_io.py"],
     "labels_shifted": SERVER + ["tests/test_polygons_io.py", "tests/test_core_pipeline.py"],
 }

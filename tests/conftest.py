@@ -34,7 +34,7 @@ if str(TESTS) not in sys.path:
 SLOW_MODULES = {"test_cluster_batch", "test_cluster_server", "test_install_wheel", "test_plugin_bake",
                 "test_plugin_command", "test_plugin_transport", "test_ghx", "test_batch",
                 "test_batch_report", "test_server_workers", "test_server_live", "test_server_fuzz",
-                "test_server_security", "test_core_polypipeline", "test_polygons_io",
+                "test_server_security", "test_core_polygon_engine", "test_polygons_io",
                 "test_ci_strict"}
 LIVE_MODULES = {"test_cluster_batch", "test_cluster_server", "test_install_wheel", "test_server_live",
                 "test_server_security", "test_plugin_transport", "test_plugin_command",

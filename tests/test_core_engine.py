@@ -310,8 +310,11 @@ def test_polygons_a_looser_step_from_a_result_that_failed_its_tolerance_starts_o
     assert looser.stats["warm_start"] is False and looser.converged
     assert looser.stats["iterations"] == cold.stats["iterations"]
     np.testing.assert_array_equal(looser.vertices, cold.vertices)
+    # a tighter step is not what the failed-result rule is about (it is solved from the start
+    # here for another reason: the failed answer is further from planar than 0.001 %)
     tighter = equiclass.discretize(V, F, tolerance=0.001, initial=failed, **opts)
-    assert tighter.stats["warm_start"] is True
+    assert not any("did not reach its tolerance" in w for w in tighter.warnings)
+    assert any("from planar, more than this tolerance" in w for w in tighter.warnings)
 
 
 def test_polygons_a_layout_that_cannot_be_planar_within_the_budget_is_diagnosed_with_numbers():
@@ -347,7 +350,9 @@ def test_polygons_carry_their_holds_and_a_chain_of_warm_starts_keeps_the_cold_it
     assert set(h) == {"vertex", "anchor", "target", "iterations"}
     assert all(np.shape(h[k]) == (len(V),) and np.isfinite(h[k]).all() for k in h if k != "iterations")
     assert h["iterations"] == r.stats["iterations"] > 0
-    w = equiclass.discretize(V, F, tolerance=0.04, polygons=True, initial=r)
+    # a tighter step, still above the previous answer's planarity (below it: the next test)
+    t2 = max(0.04, 1.02 * r.stats["max_planarity_percent"])
+    w = equiclass.discretize(V, F, tolerance=t2, polygons=True, initial=r)
     assert w.stats["warm_start"] and w.converged
     assert w.holds["iterations"] == r.stats["iterations"]
     # resumed: never weaker than the previous run's grown weights (rescaled to the new targets)
@@ -355,3 +360,23 @@ def test_polygons_carry_their_holds_and_a_chain_of_warm_starts_keeps_the_cold_it
     cap = 1e4 * r.stats["options"]["closeness"]              # the loop's cap on a weight
     assert (w.holds["vertex"] >= np.minimum(h["vertex"] * scale, cap) * (1 - 1e-9)).all()
     assert (w.holds["anchor"] >= h["anchor"] - 1e-12).all()
+
+
+def test_polygons_a_step_below_the_previous_planarity_solves_from_the_start():
+    """Faces further from planar than the new tolerance fit no class: a previous answer like that
+    is no start, the step is solved from the start (same answer as a cold solve), with a word."""
+    from equiclass.core import polygon_examples as E
+    V, F = E.quad_grid(8, 8, "dome", angle=25)
+    r = equiclass.discretize(V, F, tolerance=0.05, polygons=True)
+    pl = r.stats["max_planarity_percent"]
+    assert 0 < pl < 0.05
+    tight = 0.9 * pl
+    w = equiclass.discretize(V, F, tolerance=tight, polygons=True, initial=r)
+    cold = equiclass.discretize(V, F, tolerance=tight, polygons=True)
+    assert w.stats["warm_start"] is False
+    assert any("from planar, more than this tolerance" in x for x in w.warnings), w.warnings
+    assert w.stats["classes"] == cold.stats["classes"]
+    np.testing.assert_array_equal(w.vertices, cold.vertices)
+    # above it, the same previous answer is a start
+    ok = equiclass.discretize(V, F, tolerance=1.1 * pl, polygons=True, initial=r)
+    assert ok.stats["warm_start"] is True

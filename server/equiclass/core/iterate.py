@@ -1,15 +1,18 @@
 """The local/global iteration of section 4, and the measurements every pass shares.
 
-One outer iteration:
-  1. one Lloyd pass of eq. (2): refit the canonical triangles (generalized Procrustes), reassign
-     every face to its nearest class (exact branch and bound, ``assign.ClassIndex``);
-  2. place every canonical triangle on its face by the best rigid motion (eq. 1) and rotate it
+One outer iteration, written once for both face models (``faces.Triangles``, ``faces.Polygons``):
+  1. one Lloyd pass of eq. (2): refit the canonical panels (generalized Procrustes), reassign
+     every face to its nearest class (exact: branch and bound, ``assign.ClassIndex``, or the
+     pruned search of ``polygons.nearest_class``).  The faces are reassigned after the refit as
+     well as after the solve (without it the counts were less stable under a x1000 rescaling:
+     5 vs 7 on the dome);
+  2. place every canonical panel on its face by the best rigid motion (eq. 1) and rotate it
      toward the original normal (section 3.2; ``adaptive_pull`` turns tilting faces back harder);
   3. one global sparse solve (``solve.GlobalSolver``) for new vertex positions;
   4. measure: max panel gap, deviation from the original, normal change; raise the closeness of
      vertices that near their deviation target or whose faces tilt; near the tolerance, weigh
      the faces still over it more in the next solve (the tolerance is a max, the solve a sum:
-     ``_focus``); when progress stalls, add classes at the worst faces.
+     the face model's ``reweigh``); when progress stalls, add classes at the worst faces.
 
 Which passes run, in which order and why, is ``schedule.py``; building the Result is
 ``pipeline.py``.  Everything here works on plain arrays.
@@ -22,36 +25,16 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from . import kernels as K
-from .assign import pair_gap
-from .clustering import assign, distance_to_classes_for_labels, fit_canonical, kmeans, seed_clusters, used_classes
-from .congruence import distance_to_classes, face_frames, normal_form, outline_coords, place
 from .options import Options
-from .solve import GlobalSolver, SolveTerms, SurfaceProjector, placed_targets
+from .solve import GlobalSolver, SolveTerms, SurfaceProjector
 
 #: past this many vertices grown closeness weights are rounded to powers of two, so the system
 #: is refactored only when a weight doubles (the factorization dominates an iteration there);
 #: below it they are not: rounding was measured to cost classes (BubbleShell 57 -> 65-69)
 QUANTIZE_WEIGHTS_ABOVE = 30_000
-#: reassign every face after the canonical triangles are refitted, as well as after the solve
-#: (off saves one nearest-class search per iteration with class counts within +-1 on five
-#: reference meshes, but the counts became less stable under a x1000 rescaling: 5 vs 7 on the
-#: dome; kept on)
-REASSIGN_AFTER_FIT = True
-#: largest matching weight of a face over the tolerance (``_focus``; 1 = off).  Measured with
-#: the loose climb and the merge of both candidates (classes before -> after): tensile 11 -> 9,
-#: BubbleShell 60 -> 55, Taut 62 -> 56, spot 24 -> 20, dome 9 -> 8 (4 and 16 were worse on
-#: tensile: 10 and 12).
-FOCUS_MAX = 8.0
-#: reweighting starts when at most this share of the faces, and at most this many faces, are
-#: over the tolerance
-FOCUS_SHARE = 0.05
-FOCUS_FACES = 200
-#: the emphasis changes face weights, so the system is refactored at every iteration it is on
-#: (a numeric LDL^T update: 0.5 ms at 1.5k vertices, ~0.1 s at 50k, ~2 s at 250k): only on meshes
-#: of at most this many vertices.  grid100k (50k vertices): 55 -> 45 classes, 224 -> 164
-#: iterations with it
-FOCUS_MAX_VERTICES = 150_000
+#: iterations a stalled loop goes on when no face over the tolerance can seed a class (a polygon
+#: further from planar than the tolerance: a class of its own shape would not fit it either)
+NO_SEED_WAIT = 20
 
 
 class Cancelled(Exception):
@@ -71,7 +54,7 @@ def raise_if_cancelled(cancel) -> None:
 class State:
     """A candidate answer: positions, classes, labels, and what was measured on them."""
     X: np.ndarray
-    b: np.ndarray
+    b: object               # the classes (the face model's: ``faces``)
     labels: np.ndarray
     custom: np.ndarray  # (m,) bool
     max_gap: float
@@ -86,10 +69,10 @@ class State:
 
 @dataclass
 class Engine:
-    """What every pass shares: the input, the options in model units, the solver and the
-    bookkeeping (iterations, history, time, cancellation)."""
+    """What every pass shares: the input and its face model (``faces``), the options in model
+    units, the solver and the bookkeeping (iterations, history, time, cancellation)."""
     V0: np.ndarray
-    F: np.ndarray
+    model: object           # faces.Triangles or faces.Polygons
     opts: Options
     eps: float
     dev_limit: Optional[float]
@@ -106,12 +89,13 @@ class Engine:
     vertex_weight: np.ndarray
     anchor_weight: np.ndarray
     n0: np.ndarray          # (m, 3) original face normals
+    diag: float = 1.0       # the bounding-box diagonal of the used vertices
     history: list = field(default_factory=list)
     iterations: int = 0
     pass_name: str = "climb"
     #: the classes of the smallest-gap state that broke a limit (normal change, deviation): the
     #: guard refits them on the undisturbed surface when no admissible state reached the tolerance
-    rejected_b: Optional[np.ndarray] = None
+    rejected_b: Optional[object] = None
     rejected_gap: float = np.inf
     #: the closeness weight of the running pass (None: ``opts.closeness``); a looser pass lowers
     #: it, and vertices that near their deviation target are still held as hard as at
@@ -123,6 +107,12 @@ class Engine:
     tilt_hold_from: float = 1.0
     #: a warm start: the iterations of the cold solve it descends from (0: a cold solve)
     cold_iterations: int = 0
+    #: a warm start (``initial=``: a slider step)
+    warm: bool = False
+
+    @property
+    def F(self) -> np.ndarray:
+        return self.model.F
 
     @property
     def dev_budget(self) -> float:
@@ -170,47 +160,18 @@ class Engine:
                 self.progress = None
 
 
-def evaluate(X, F, b, oriented, custom, labels=None, hint=None, eps=None):
-    """Assign faces to their nearest class (unless ``labels`` are given), then the per-face max gap
-    of the best rigid placement (0 for custom panels).
-
-    Returns labels (m,), gap (m,), the face frames (c, e1, e2, a) and the least-squares
-    correspondence codes of the assignment (None when ``labels`` were given)."""
-    frames = face_frames(X[F])
-    a = frames[3]
-    code = None
-    if labels is None:
-        labels, _, code = assign(a, b, oriented, hint)
-        if K.AVAILABLE:   # compiled: the same upper bound, made exact over the tolerance
-            gap = K.gap_of_code_k(np.ascontiguousarray(a), np.ascontiguousarray(b[labels]),
-                                  np.ascontiguousarray(code, dtype=np.int64),
-                                  0.0 if eps is None else float(eps), bool(oriented))
-            return labels, np.where(custom, 0.0, gap), frames, code
-        # the gap of the least-squares placement is an upper bound of the panel gap (the best
-        # correspondence for the max distance can only be better); only the faces it puts over
-        # the tolerance need the placement over every correspondence
-        gap = np.abs(place(a, b[labels], code) - a).max(1)
-        over = np.flatnonzero(gap > (0.0 if eps is None else eps))
-        if len(over):
-            gap[over] = pair_gap(a[over], b[labels[over]], oriented)[0]
-    else:
-        gap, _, _ = pair_gap(a, b[labels], oriented)
-    return labels, np.where(custom, 0.0, gap), frames, code
-
-
-def normal_change(n0: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
-    """(m,) degrees between each face's current normal (e1 x e2) and its original normal."""
-    return np.degrees(np.arccos(np.clip((np.cross(e1, e2) * n0).sum(1), -1, 1)))
+def normal_change(n0: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """(m,) degrees between each face's current unit normal and its original normal."""
+    return np.degrees(np.arccos(np.clip((normals * n0).sum(1), -1, 1)))
 
 
 def measure(eng: Engine, st: State) -> State:
     """The same state with its gap, deviation and normal change measured (labels: nearest)."""
-    lab, gap, (c, e1, e2, a), _ = evaluate(st.X, eng.F, st.b, eng.opts.oriented, st.custom,
-                                           hint=st.labels)
+    lab, gap, fr, _ = eng.model.evaluate(st.X, st.b, st.custom, hint=st.labels)
     d2, _, _ = eng.proj.closest(st.X)
     return State(st.X, st.b, np.where(st.custom, 0, lab), st.custom, float(gap.max()),
                  float(np.sqrt(max(float(d2.max()), 0.0))),
-                 float(normal_change(eng.n0, e1, e2).max()), st.iteration)
+                 float(normal_change(eng.n0, fr.normals).max()), st.iteration)
 
 
 def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
@@ -224,75 +185,66 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
     in batches (``n_to_add``).
 
     ``abort_above``: give up (a merge trial) when the gap is still above this after 3 iterations,
-    or has stopped falling.  ``cap_wait``: iterations a stalled loop at ``max_classes`` goes on
-    before it gives up.  ``stop_when(state, iteration)`` ends the loop early (the schedule's
-    diagnosis of a tolerance out of reach); ``on_add(state)`` sees the state before each
-    class addition (the schedule keeps them as restart points)."""
+    or has stopped falling.  ``cap_wait``: iterations a stalled loop at ``max_classes`` (or one
+    that can add no class) goes on before it gives up.  ``stop_when(state, iteration)`` ends the
+    loop early (the schedule's diagnosis of a tolerance out of reach); ``on_add(state)`` sees the
+    state before each class addition (the schedule keeps them as restart points)."""
     opts = eng.opts
-    F = eng.F
-    oriented = opts.oriented
+    model = eng.model
+    m = model.m
     max_classes = opts.max_classes if max_classes is None else max_classes
-    X, b, custom = st.X.copy(), st.b.copy(), st.custom.copy()
+    X, b, custom = st.X.copy(), st.b, st.custom.copy()
     keep = ~custom
     best = st
     since_add = 0
     recent: list = []
-    focus = np.ones(len(F))   # per-face matching weights of the min-max step (FOCUS)
-    c, e1, e2, a = face_frames(X[F])
-    lab, _, code = assign(a, b, oriented, st.labels)
+    focus = np.ones(m)   # per-face matching weights of the min-max step (``faces``: reweigh)
+    fr = model.frames(X)
+    lab, code = model.assign(fr, b, st.labels)
     # tracked queries (vertices, centroids) walk from their previous closest faces; reported
-    # and certified deviations are measured exactly (``measure``, ``pipeline.certify``)
+    # and certified deviations are measured exactly (``measure``, the face model's ``certify``)
     d2v, pv, _ = eng.proj.closest(X, track="vertices", exact=True)
     for it in range(n_iter):
         eng.check_cancel()
         if eng.out_of_time():
             break
         eng.iterations += 1
-        # 1. one Lloyd pass of eq. (2): refit the canonical triangles, reassign
+        # 1. one Lloyd pass of eq. (2): refit the canonical panels, reassign
         if keep.any():
-            b = fit_canonical(a[keep], lab[keep], b, oriented, steps=1)
-            if REASSIGN_AFTER_FIT:
-                lk, _, ck = assign(a[keep], b, oriented, lab[keep])
-            else:
-                # the labels are those of the measurement just before (step 4 of the previous
-                # iteration, or the entry assignment): only the correspondences change
-                lk = lab[keep]
-                _, ck = distance_to_classes_for_labels(a[keep], b, lk, oriented)
-            used = used_classes(lk, len(b))
+            b = model.fit(fr, lab, b, keep)
+            lk, ck = model.assign(fr, b, lab, keep)
+            used = model.used(lk, b)
             if len(used) < len(b):  # a class lost all its faces
                 remap = -np.ones(len(b), np.int64)
                 remap[used] = np.arange(len(used))
-                b, lk = b[used], remap[lk]
-            lab = np.zeros(len(F), np.int64)
-            code = np.zeros(len(F), np.int64)
+                b, lk = model.take(b, used), np.maximum(remap[lk], 0)
+            lab = np.zeros(m, np.int64)
+            code = np.zeros(m, np.int64)
             lab[keep], code[keep] = lk, ck
         # 2. placement (eq. 1) + rotation toward the original normal (section 3.2)
         # (the reported normal change is against the face's own original normal: the adaptive
         # pull turns a face there when it has turned away from it, else toward the closest
         # point's normal)
-        _, pc, nc = eng.proj.closest(c, track="centroids")
-        targets = placed_targets(a, b, lab, code, keep, c, e1, e2, eng.n0, nc, opts.normal_pull,
-                                 opts.adaptive_pull)
+        _, pc, nc = eng.proj.closest(fr.centroids, track="centroids")
+        targets = model.targets(fr, b, lab, code, keep, eng.n0, nc, opts, focus, X, eng.warm)
         # 3. global solve
         tb = eng.proj.closest_on_boundary(X[eng.boundary]) if len(eng.boundary) else None
         terms = SolveTerms(free=eng.free, boundary=eng.boundary, alpha=eng.alpha,
                            beta=opts.boundary, vertex_weight=eng.vertex_weight,
-                           face_weight=np.where(custom, 0.0, focus),
+                           face_weight=model.face_weight(custom, focus),
                            anchor_weight=eng.anchor_weight, anchor=eng.V0)
         X = eng.solver.solve(X, targets, terms, pv, pc, tb)
         # 4. measure: gap of the best placement of each face's nearest class
-        lab, gap, (c, e1, e2, a), code = evaluate(X, F, b, oriented, custom, hint=lab,
-                                                  eps=eng.eps)
+        lab, gap, fr, code = model.evaluate(X, b, custom, hint=lab, eps=eng.eps)
         lab = np.where(custom, 0, lab)
         d2v, pv, _ = eng.proj.closest(X, track="vertices")
         dev = np.sqrt(np.maximum(d2v, 0))
-        tilt = normal_change(eng.n0, e1, e2)
+        tilt = normal_change(eng.n0, fr.normals)
         max_gap, max_dev, max_normal = float(gap.max()), float(dev.max()), float(tilt.max())
         _adapt_weights(eng, dev, tilt)
-        if FOCUS_MAX > 1 and len(X) <= FOCUS_MAX_VERTICES:
-            focus = _focus(focus, gap, eng.eps)
+        focus = model.reweigh(focus, gap, eng.eps, fr, X, eng.warm)
         eng.record(len(b), max_gap, max_dev)
-        cur = State(X.copy(), b.copy(), lab.copy(), custom.copy(), max_gap, max_dev, max_normal,
+        cur = State(X.copy(), b, lab.copy(), custom.copy(), max_gap, max_dev, max_normal,
                     eng.iterations)
         if eng.better(cur, best):
             best = cur
@@ -321,22 +273,19 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
                 if on_add is not None:
                     on_add(cur)
                 n_add = n_to_add(gap, eng.eps, len(b), max_classes, warm=warm)
-                b = add_classes(a, b, gap, n_add, eng.eps, oriented, custom)
-                lab, _, code = assign(a, b, oriented, lab)
+                b2 = model.add_classes(fr, b, gap, n_add, eng.eps, custom)
+                if len(b2) == len(b):
+                    # no face over the tolerance can seed a class (polygons not planar enough
+                    # yet): the solve goes on planarizing them, for up to NO_SEED_WAIT iterations
+                    if since_add > NO_SEED_WAIT:
+                        break
+                    continue
+                b = b2
+                lab, code = model.assign(fr, b, lab)
                 lab = np.where(custom, 0, lab)
                 since_add = 0
                 recent = []
     return best, eng.reached(best)
-
-
-def _focus(w: np.ndarray, gap: np.ndarray, eps: float) -> np.ndarray:
-    """Min-max, not least squares (ours): the tolerance is a max over faces, the solve's energy
-    a sum.  Near the tolerance (few faces over it) the faces over it weigh twice as much at each
-    iteration (up to FOCUS_MAX), the others return to 1 (Lawson-style reweighting)."""
-    over = gap > eps
-    if over.mean() > FOCUS_SHARE or over.sum() > FOCUS_FACES:
-        return np.ones_like(w) if (w != 1).any() else w
-    return np.where(over, np.minimum(2.0 * w, FOCUS_MAX), np.maximum(1.0, 0.5 * w))
 
 
 def _adapt_weights(eng: Engine, dev: np.ndarray, tilt: np.ndarray) -> None:
@@ -346,7 +295,6 @@ def _adapt_weights(eng: Engine, dev: np.ndarray, tilt: np.ndarray) -> None:
     that slides onto other facets tilts its faces while staying on the surface).  Weights only
     grow within a run of passes."""
     opts = eng.opts
-    F = eng.F
     # weights are relative to the running pass's closeness: in a looser pass (eng.closeness
     # below opts.closeness) a vertex that nears its target is held as hard as at opts.closeness
     r = opts.closeness / eng.alpha if eng.alpha > 0 else 1.0
@@ -356,7 +304,8 @@ def _adapt_weights(eng: Engine, dev: np.ndarray, tilt: np.ndarray) -> None:
         bad = tilt > eng.tilt_hold_from * opts.max_tilt
         if bad.any():
             wt = np.zeros(len(dev))
-            np.maximum.at(wt, F[bad].reshape(-1), np.repeat(2.0 * tilt[bad] / opts.max_tilt, 3))
+            verts, count = eng.model.corners(bad)
+            np.maximum.at(wt, verts, np.repeat(2.0 * tilt[bad] / opts.max_tilt, count))
             w = np.maximum(w, wt * eng.vertex_weight)
             aw = eng.anchor_weight
             grown = np.where(wt > 0, np.maximum(2 * aw, 0.5 * r), 0)
@@ -403,76 +352,3 @@ def n_to_add(gap: np.ndarray, eps: float, k: int, max_classes: int, warm: bool =
     else:
         n = max(1, min(over // 20, max(1, k // 3)))
     return int(max(0, min(n, max_classes - k)))
-
-
-def add_classes(a, b, gap, n_add, eps, oriented, custom):
-    """Add up to n_add classes shaped like the worst faces, skipping faces congruent (within the
-    tolerance) to a class just added."""
-    order = np.argsort(-np.where(custom, -1, gap), kind="stable")
-    new = []
-    for f in order[: max(50, 20 * n_add)]:
-        if gap[f] <= eps or len(new) >= n_add:
-            break
-        cand = outline_coords(normal_form(a[f:f + 1], oriented))
-        if new:
-            D, _ = distance_to_classes(cand, np.concatenate(new), oriented)
-            if D.min() < (2 * eps) ** 2:
-                continue
-        new.append(cand)
-    if not new:
-        f = int(order[0])
-        new = [outline_coords(normal_form(a[f:f + 1], oriented))]
-    return np.concatenate([b] + new)
-
-
-def clustering_only(vertices: np.ndarray, faces: np.ndarray, eps: float, oriented: bool = False,
-                    max_classes: int = 10**6, deadline: Optional[float] = None,
-                    max_work: Optional[float] = None, check: Optional[Callable] = None):
-    """Classes needed at tolerance ``eps`` (model units) without moving any vertex: deterministic
-    seeding, k-means, classes added at the worst faces until every panel gap is <= eps.
-    Clustering alone is always a valid answer (zero deviation); the optimizer must beat it.
-    Returns (b (k,3) complex, labels (m,), gap (m,)), or None when max_classes, the deadline
-    (a time.perf_counter() value) or ``max_work`` (faces x classes, a deterministic cap) comes
-    first.  ``check`` is called between steps (cancellation)."""
-    c, e1, e2, a = face_frames(vertices[faces])
-    b, lab, D, code = seed_clusters(a, 1, oriented)
-    none = np.zeros(len(faces), bool)
-    while True:
-        _, gap, _, _ = evaluate(vertices, faces, b, oriented, none, lab)
-        if gap.max() <= eps:
-            return b, lab, gap
-        if check is not None:
-            check()
-        if len(b) >= max_classes or (deadline is not None and time.perf_counter() > deadline) \
-                or (max_work is not None and len(b) * len(faces) > max_work):
-            return None
-        over = int((gap > eps).sum())
-        n_add = int(min(max(1, min(over // 10, len(b) // 2 + 1)), max_classes - len(b)))
-        b = add_classes(a, b, gap, n_add, eps, oriented, none)
-        b, lab, D, code = kmeans(a, b, oriented, max_iter=10)
-
-
-def classes_without_moving_lower_bound(a: np.ndarray, eps: float, cap: int) -> int:
-    """A lower bound of the classes clustering alone needs at tolerance ``eps``, in well under a
-    second: faces whose sorted side lengths differ by more than 4 eps (max norm) cannot share a
-    class (each side of a member is within 2 eps of its class's, ``assign``'s gap bound), so a
-    greedy set of pairwise-separated faces needs one class each.  Stops counting at ``cap``."""
-    from scipy.spatial import cKDTree
-
-    from .assign import side_lengths
-    s = side_lengths(a)
-    if not len(s):
-        return 0
-    # visit faces in a fixed order (largest first): deterministic
-    order = np.lexsort((s[:, 0], s[:, 1], -s[:, 2]))
-    tree = cKDTree(s)
-    taken = np.zeros(len(s), bool)
-    n = 0
-    for f in order:
-        if taken[f]:
-            continue
-        n += 1
-        if n >= cap:
-            return n
-        taken[tree.query_ball_point(s[f], 4.0 * eps, p=np.inf)] = True
-    return n

@@ -16,7 +16,7 @@ history, the preview plot and the Hops report can show which state was kept):
             time once the max gap is within 1.5x the tolerance (any climb past 60k faces adds
             in bulk; a warm start's climb adds one per face over the tolerance after 2 stalled
             iterations, ``iterate.n_to_add``).  Near the tolerance the faces over it weigh
-            more in the solve (min-max, ``iterate._focus``).  When ``max_classes`` is reached
+            more in the solve (min-max, ``faces.focus_weights``).  When ``max_classes`` is reached
             and the gap stays above the tolerance the climb ends, and the result says why, with
             the numbers.
   restart   (``restarts`` > 0, the loose climbs do not run, at most 20k vertices: on larger
@@ -63,10 +63,7 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-from .assign import ClassIndex
-from .clustering import kmeans
-from .congruence import face_frames
-from .iterate import Engine, State, classes_without_moving_lower_bound, clustering_only, iterate, measure
+from .iterate import Engine, State, iterate, measure
 
 #: outer iterations a class removal may take before it counts as failed
 MERGE_TRIAL_ITERATIONS = 12
@@ -134,6 +131,7 @@ class Outcome:
     kept: str = ""
     estimate: Optional[int] = None
     fell_back: bool = False
+    baseline_classes: Optional[int] = None   # clustering alone's, when it ran and reached
 
 
 class Candidate(NamedTuple):
@@ -181,6 +179,7 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
     """The passes of the module docstring, in order; each takes and returns values (states,
     candidates), the engine carries the iteration count, the history and the weights."""
     opts = eng.opts
+    lo = eng.model.min_classes     # 1, or one per number of sides (polygons)
     log = _Passes(eng)
     estimate, base = _estimate_and_baseline(eng, warm)
     k_base = len(base[0]) if base is not None else None
@@ -192,17 +191,18 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
     if warm is not None and reached and warm_same_tolerance:
         # the previous answer already holds at these options: nothing to do
         log.mark("warm start", st)
-        return Outcome(st, True, passes=log.items, kept="warm start", estimate=estimate)
+        return Outcome(st, True, passes=log.items, kept="warm start", estimate=estimate,
+                       baseline_classes=k_base)
     kept = "warm start" if warm is not None else "start"
     climb_iterations, snapshots = 0, []
-    climb_cap = opts.max_classes if k_base is None else max(1, min(opts.max_classes, k_base - 1))
-    if not reached and (k_base is None or k_base > 1):
+    climb_cap = opts.max_classes if k_base is None else max(lo, min(opts.max_classes, k_base - 1))
+    if not reached and (k_base is None or k_base > lo):
         st, reached, snapshots, climb_iterations = _climb(eng, st, warm is not None, climb_cap, log)
         kept = "climb"
 
-    loose = reached and warm is None and st.k > 2 and st.max_dev < LOOSE_BELOW * eng.dev_budget \
+    loose = reached and warm is None and st.k > lo + 1 and st.max_dev < LOOSE_BELOW * eng.dev_budget \
         and len(eng.V0) <= LOOSE_MAX_VERTICES
-    if reached and opts.restarts and st.k > 2 and snapshots and warm is None and not loose \
+    if reached and opts.restarts and st.k > lo + 1 and snapshots and warm is None and not loose \
             and len(eng.V0) <= RESTART_MAX_VERTICES:
         st, kept = _restart(eng, st, kept, snapshots, log)
 
@@ -217,7 +217,7 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
         reached = True
 
     origin = kept
-    if reached and opts.merge and any(c.state.k > 1 for c in cands):
+    if reached and opts.merge and any(c.state.k > lo for c in cands):
         best, origin = _merge_candidates(eng, cands, warm is not None, log)
         cands = [best]
     elif cands:
@@ -236,7 +236,7 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
         if st.k < k_before:
             kept = "custom"
     st, kept, reached = _guard(eng, st, kept, reached)
-    out = Outcome(st, reached, passes=log.items, kept=kept, estimate=estimate,
+    out = Outcome(st, reached, passes=log.items, kept=kept, estimate=estimate, baseline_classes=k_base,
                   fell_back=origin == "baseline")
     if out.fell_back:
         got = (f"the optimizer's best needs {k_opt}" if reached_opt
@@ -251,14 +251,13 @@ def _estimate_and_baseline(eng: Engine, warm: Optional[State]):
     """estimate: a lower bound of the classes clustering alone needs; baseline: clustering alone
     at the tolerance, first, when it is cheap (faces x classes bounded): it caps the climb, and
     is kept when the climb cannot beat it.  Returns (estimate, (b, labels, gap) or None)."""
-    opts, F, V0 = eng.opts, eng.F, eng.V0
-    a0 = face_frames(V0[F])[3]
-    estimate = classes_without_moving_lower_bound(a0, eng.eps, cap=max(4 * opts.max_classes, 50))
+    opts, V0 = eng.opts, eng.V0
+    estimate = eng.model.lower_bound(V0, eng.eps, cap=max(4 * opts.max_classes, 50))
     base = None
     if estimate <= opts.max_classes and warm is None:
-        base = clustering_only(V0, F, eng.eps, opts.oriented, max_classes=opts.max_classes,
-                               deadline=eng.t0 + min(0.25 * opts.time_limit, 30.0),
-                               max_work=BASELINE_MAX_WORK, check=eng.check_cancel)
+        base = eng.model.clustering_only(V0, eng.eps, max_classes=opts.max_classes,
+                                         deadline=eng.t0 + min(0.25 * opts.time_limit, 30.0),
+                                         max_work=BASELINE_MAX_WORK, check=eng.check_cancel)
     return estimate, base
 
 
@@ -288,7 +287,7 @@ def _restart(eng: Engine, st: State, kept: str, snapshots: list, log: _Passes):
     """From the climb's state at about 60% of its class count, a more patient climb capped at one
     class fewer; kept when it reaches the tolerance with fewer classes.  Returns (state, kept)."""
     for i in range(eng.opts.restarts):
-        if eng.out_of_time() or st.k <= 2:
+        if eng.out_of_time() or st.k <= eng.model.min_classes + 1:
             break
         target = 0.6 * st.k
         snap = min(snapshots, key=lambda s: (abs(s.k - target), s.k))
@@ -310,7 +309,7 @@ def _loose(eng: Engine, start: State, cands: list, climb_iterations: int, main: 
     opts = eng.opts
     for i, (closeness, hold_from) in enumerate(LOOSE):
         best = cands[0].state
-        if best.k <= 2 or eng.out_of_time() or (i > 0 and cands[0].origin != "loose"):
+        if best.k <= eng.model.min_classes + 1 or eng.out_of_time() or (i > 0 and cands[0].origin != "loose"):
             break   # (the next one runs only where the first found fewer classes)
         _set_context(eng, _Context(np.ones_like(eng.vertex_weight),
                                    np.zeros_like(eng.anchor_weight),
@@ -351,7 +350,7 @@ def _merge_candidates(eng: Engine, cands: list, warm: bool, log: _Passes):
     for name, cst, ctx in cands:
         _set_context(eng, ctx.copy())
         first = name
-        if cst.k > 1 and not eng.out_of_time():
+        if cst.k > eng.model.min_classes and not eng.out_of_time():
             d = log.start("merge")
             # a warm start re-solves a slider step: past its first failed removal it goes on
             # only while within a share of the iterations of the solve it descends from
@@ -414,12 +413,11 @@ def _merge_order(eng: Engine, st: State) -> list:
     merge without moving a vertex).  Classes whose members all sit far from every other class are
     not tried: the optimizer would have to move the surface a long way."""
     keep = ~st.custom
-    a = face_frames(st.X[eng.F[keep]])[3]
     lab = st.labels[keep]
     k = st.k
-    if k < 2 or not len(a):
+    if k <= eng.model.min_classes or not len(lab):
         return []
-    second = np.sqrt(ClassIndex(st.b, eng.opts.oriented).second_nearest_D(a, lab) / 3.0)
+    second = eng.model.second_nearest(st.X, st.b, st.labels, keep)
     score = np.zeros(k)
     np.maximum.at(score, lab, second)
     return [int(j) for j in np.argsort(score, kind="stable") if score[j] < 4.0 * eng.eps]
@@ -443,15 +441,17 @@ def _merge_pass(eng: Engine, st: State, max_failures: int,
             return True
         return eng.iterations < until and streak < WARM_FAILURE_STREAK
 
-    while st.k > 1 and not eng.out_of_time() and len(failed) < max_failures and within_budget():
+    model = eng.model
+    while st.k > model.min_classes and not eng.out_of_time() and len(failed) < max_failures \
+            and within_budget():
         cand = [j for j in _merge_order(eng, st)
-                if not any(np.allclose(st.b[j], f, atol=1e-3 * eng.eps) for f in failed)]
+                if not any(model.same(model.outline(st.b, j), f, 1e-3 * eng.eps) for f in failed)]
         if not cand:
             break
         j = cand[0]
         keep = np.ones(st.k, bool)
         keep[j] = False
-        b2 = st.b[keep]
+        b2 = model.take(st.b, keep)
         remap = np.cumsum(keep) - 1
         hint = np.where(keep[st.labels], remap[st.labels], -1)
         trial = State(st.X, b2, hint, st.custom, np.inf, st.max_dev, st.max_normal, st.iteration)
@@ -461,7 +461,7 @@ def _merge_pass(eng: Engine, st: State, max_failures: int,
             st = new
             streak = 0
         else:
-            failed.append(st.b[j].copy())
+            failed.append(model.outline(st.b, j).copy())
             streak += 1
     return st
 
@@ -469,16 +469,18 @@ def _merge_pass(eng: Engine, st: State, max_failures: int,
 def _custom_pass(eng: Engine, st: State) -> State:
     """Spend the one-off panel budget on the smallest classes when that removes them."""
     budget = eng.opts.max_custom - int(st.custom.sum())
-    while budget > 0 and st.k > 1:
+    model = eng.model
+    while budget > 0 and st.k > model.min_classes and not eng.out_of_time():
         counts = np.bincount(st.labels[~st.custom], minlength=st.k)
-        j = int(np.argmin(counts))
-        if counts[j] > budget:
+        # (a class the face model must keep, e.g. the last of a polygon group, is not spent)
+        j = int(np.argmin(np.where(model.removable(st.b), counts, np.iinfo(np.int64).max)))
+        if counts[j] > budget or not model.removable(st.b)[j]:
             break
         custom = st.custom | ((st.labels == j) & ~st.custom)
         keep = np.ones(st.k, bool)
         keep[j] = False
         remap = np.cumsum(keep) - 1
-        trial = State(st.X, st.b[keep], np.where(custom, 0, remap[st.labels]), custom, np.inf,
+        trial = State(st.X, model.take(st.b, keep), np.where(custom, 0, remap[st.labels]), custom, np.inf,
                       st.max_dev, st.max_normal, st.iteration)
         new, reached = iterate(eng, trial, 8, allow_add=False, max_classes=int(keep.sum()))
         if not reached:
@@ -488,11 +490,7 @@ def _custom_pass(eng: Engine, st: State) -> State:
     return st
 
 
-def kmeans_state(eng: Engine, X: np.ndarray, b: np.ndarray, custom: np.ndarray) -> State:
+def kmeans_state(eng: Engine, X: np.ndarray, b, custom: np.ndarray) -> State:
     """Classes b refitted by k-means on positions X (no vertex moved), measured."""
-    a = face_frames(X[eng.F])[3]
-    keep = ~custom
-    b2, lab, _, _ = kmeans(a[keep], b, eng.opts.oriented, max_iter=10)
-    labels = np.zeros(len(eng.F), np.int64)
-    labels[keep] = lab
+    b2, labels = eng.model.kmeans(X, b, custom)
     return measure(eng, State(X, b2, labels, custom, np.inf, 0.0))

@@ -1,4 +1,4 @@
-"""Planar polygon panels end to end through the core (discretize_polygons) and the polygon validator."""
+"""Planar polygon panels end to end through the one engine (the polygon face model, core.faces) and the polygon validator."""
 from __future__ import annotations
 
 import json
@@ -94,13 +94,20 @@ def test_too_far_from_planar_says_so():
 
 @pytest.mark.parametrize("k", [1, 2, 3])
 def test_planar_classes_need_no_motion(k):
-    """A mesh made of k planar polygon classes returns <= k classes, ~zero gap, no vertex moved."""
+    """A mesh made of k planar polygon classes: clustering alone finds the k classes with ~zero gap
+    and no vertex moved; the answer is that, or fewer classes within the tolerance (the optimizer
+    must beat clustering alone to be kept)."""
     V, F = E.planar_classes_mesh(k=k)
     r = discretize_polygons(V, F, tolerance=0.05, time_limit=60)
     assert r.stats["converged"]
+    assert r.stats["baseline_classes"] == k
     assert r.stats["classes"] <= k
-    assert r.stats["max_gap"] <= 1e-9 * r.stats["bbox_diagonal"]
-    assert np.abs(r.vertices - V).max() <= 1e-12
+    if r.stats["classes"] == k:
+        assert r.stats["max_gap"] <= 1e-9 * r.stats["bbox_diagonal"]
+        assert np.abs(r.vertices - V).max() <= 1e-12
+    else:
+        assert r.stats["kept"]["pass"] != "baseline"
+        assert r.stats["max_gap"] <= r.stats["tolerance"] * (1 + 1e-9)
     _check_certified(r, F)
 
 
@@ -170,7 +177,7 @@ from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays  # noqa: E402
 
-from equiclass.core import polypipeline as PP  # noqa: E402
+from equiclass.core import faces as PP  # noqa: E402
 
 
 @settings(max_examples=60, deadline=None)
@@ -178,18 +185,18 @@ from equiclass.core import polypipeline as PP  # noqa: E402
        arrays(float, 12, elements=st.floats(1, 30)))
 def test_minimax_weights_grow_only_where_the_shape_is_out(gap_r, planar_r, prev):
     eps = 0.01
-    w = PP._minimax_weights(np.ones(12), gap_r * eps, eps, planar_r * eps)
+    w = PP.minimax_weights(np.ones(12), gap_r * eps, eps, planar_r * eps)
     assert np.all(w >= 1) and np.all(w <= PP.MINIMAX_CAP)
     # a fresh face below MINIMAX_FROM of the tolerance, or too far from planar, is not weighted
     quiet = (gap_r <= PP.MINIMAX_FROM) | (planar_r > PP.MINIMAX_PLANARITY_GATE)
     assert np.all(w[quiet] == 1)
     # at the tolerance a planar-enough face is matched 1 + MINIMAX_GAIN times harder
-    at = PP._minimax_weights(np.ones(1), np.array([eps]), eps, np.zeros(1))
+    at = PP.minimax_weights(np.ones(1), np.array([eps]), eps, np.zeros(1))
     assert at[0] == pytest.approx(1 + PP.MINIMAX_GAIN)
     # more gap never means less weight; a weight decays at most by MINIMAX_DECAY per iteration
-    w2 = PP._minimax_weights(np.ones(12), (gap_r + 0.5) * eps, eps, planar_r * eps)
+    w2 = PP.minimax_weights(np.ones(12), (gap_r + 0.5) * eps, eps, planar_r * eps)
     assert np.all(w2 >= w)
-    wd = PP._minimax_weights(prev, gap_r * eps, eps, planar_r * eps)
+    wd = PP.minimax_weights(prev, gap_r * eps, eps, planar_r * eps)
     assert np.all(wd >= np.minimum(PP.MINIMAX_DECAY * prev, PP.MINIMAX_CAP) - 1e-12)
 
 
