@@ -100,6 +100,47 @@ def test_the_procrustes_fit_equals_the_reference(ops, n, seed, oriented):
     np.testing.assert_allclose(fit, REF.fit_canonical(A, nrm, lab, B, oriented, steps=2), atol=1e-8)
 
 
+@SETTINGS
+@given(n=sides, seed=seeds, flat=st.sampled_from([1.0, 1e-4, 1e-9, 0.0]))
+def test_planarity_equals_the_reference_and_measures_the_best_plane(ops, n, seed, flat):
+    """The max vertex distance to the least-squares plane: the reference's eigh, the kernel's
+    Jacobi rotations; zero for planar faces, rigid-motion invariant."""
+    rng = np.random.default_rng(seed)
+    P = rng.normal(size=(20, n, 3))
+    P[..., 2] *= flat
+    pl = ops.planarity(P)
+    np.testing.assert_allclose(pl, REF.planarity(P), atol=1e-12 * (1 + np.abs(P).max()))
+    Pm = P @ rotation(rng).T + rng.normal(size=3)
+    np.testing.assert_allclose(ops.planarity(Pm), pl, atol=1e-9)
+    if flat == 0.0:
+        assert np.all(pl <= 1e-12)
+    if n == 3:
+        assert np.all(pl <= 1e-12)     # three points are always planar
+
+
+@SETTINGS
+@given(n=sides, seed=seeds)
+def test_the_normal_pull_equals_the_reference(ops, n, seed):
+    """``rotate_toward`` (section 3.2's rotation about the centroid, by a fraction of the angle
+    between two normals), including the fraction 0 and parallel or opposite normals."""
+    from equiclass.core.solve import rotate_toward
+    rng = np.random.default_rng(seed)
+    T = rng.normal(size=(10, n, 3))
+    m = rng.normal(size=(10, 3))
+    m /= np.linalg.norm(m, axis=1, keepdims=True)
+    nt = rng.normal(size=(10, 3))
+    nt /= np.linalg.norm(nt, axis=1, keepdims=True)
+    nt[0], nt[1] = m[0], -m[1]
+    frac = rng.uniform(0, 1, 10)
+    for f in (frac, 0.3, 0.0):
+        np.testing.assert_allclose(ops.rotate_toward(T, m, nt, f), rotate_toward(T, m, nt, f),
+                                   atol=1e-12)
+    R = ops.rotate_toward(T, m, nt, frac)          # a rigid motion of each polygon
+    d0 = np.linalg.norm(T[:, :, None] - T[:, None], axis=-1)
+    np.testing.assert_allclose(np.linalg.norm(R[:, :, None] - R[:, None], axis=-1)[2:], d0[2:],
+                               atol=1e-12)
+
+
 @pytest.mark.parametrize("oriented", [False, True])
 def test_symmetric_and_flat_faces(ops, oriented):
     """A square on a square (8 equal correspondences), a face whose p x q vanishes (a collinear

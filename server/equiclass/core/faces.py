@@ -43,7 +43,7 @@ from .clustering import seed_clusters, used_classes
 from .congruence import distance_to_classes, face_frames, normal_form, outline_coords, place, to_3d
 from .mesh import face_areas, face_normals, fan_triangles, polygon_half_edges
 from .result import POLYGONS, TRIANGLES
-from .solve import GlobalSolver, SolveTerms, adaptive_pull, placed_targets, rotate_toward
+from .solve import GlobalSolver, SolveTerms, adaptive_pull, placed_targets
 
 #: min-max face weights of a triangle (``Triangles.reweigh``, ours): the tolerance is a max over
 #: faces, the solve's energy a sum.  The largest weight of a face over the tolerance (1 = off).
@@ -589,11 +589,30 @@ class Polygons:
         return gap, T, mir
 
     def evaluate(self, X, b, custom, labels=None, hint=None, eps=None):
+        """As ``Triangles.evaluate``: with ``labels`` the gaps of those classes; else the
+        nearest classes, and the gap of the least-squares placement (an upper bound of the panel
+        gap) made exact, over every correspondence, for the faces it puts over MINIMAX_FROM x
+        ``eps`` (the minimax weights read the gaps from there on)."""
         fr = self.frames(X)
-        code = None
-        if labels is None:
-            labels, code = self.assign(fr, b)
-        gap, _, _ = self._gaps(fr, b, labels, custom)
+        if labels is not None:
+            gap, _, _ = self._gaps(fr, b, labels, custom)
+            return labels, gap, fr, None
+        labels, code = self.assign(fr, b)
+        gap = np.zeros(self.m)
+        lim = 0.0 if eps is None else MINIMAX_FROM * float(eps)
+        for k, idx in self.groups.items():
+            _, A, nrm = fr.data[k]
+            Bk = b.groups[k][self._local(b, k, labels[idx])]
+            Q, _ = P.place(A, nrm, Bk, code[idx], self.oriented)
+            g = np.sqrt(((Q - A) ** 2).sum(-1)).max(1)
+            over = np.flatnonzero(g > lim)
+            if len(over):
+                g[over] = P.best_placement(A[over], nrm[over], Bk[over], self.oriented,
+                                           minmax=True)[2]
+            gap[idx] = g
+        if custom.any():
+            T = np.full((self.m, P.MAX_SIDES, 3), np.nan)
+            self._own_panels(fr, custom, T, gap)
         return labels, gap, fr, code
 
     def targets(self, fr: Frames, b: PolygonClasses, lab, code, keep, n0, nc, opts, focus, X,
@@ -617,9 +636,9 @@ class Polygons:
             if opts.adaptive_pull:
                 own = (mk * n0[idx]).sum(1) < (mk * nc[idx]).sum(1)
                 nt = np.where(own[:, None], n0[idx], nc[idx])
-                Tk = rotate_toward(Tk, mk, nt, adaptive_pull(mk, nt, opts.normal_pull))
+                Tk = P.rotate_toward(Tk, mk, nt, adaptive_pull(mk, nt, opts.normal_pull))
             else:
-                Tk = rotate_toward(Tk, mk, nc[idx], opts.normal_pull)
+                Tk = P.rotate_toward(Tk, mk, nc[idx], opts.normal_pull)
             fw = focus[idx]
             if not warm and (fw != 1).any():
                 Xf = X[self.F[idx, :k]]

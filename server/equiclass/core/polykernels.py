@@ -2,6 +2,8 @@
 ``polygons`` as their reference (``tests/test_core_polykernels.py`` runs both).
 
   polygon_normals(P)                        unit area vectors (Newell)
+  planarity(P)                              max vertex distance to the least-squares plane
+  rotate_toward(T, m, n, fraction)          ``solve.rotate_toward`` (the normal pull)
   face_frames(P)                            centroid, centred vertices, normal
   pair_distance(A, normal, B, oriented)     D and code of paired rows (face i, class i)
   distance_matrix(A, normal, B, oriented)   D and code of every face against every class
@@ -18,8 +20,6 @@ ties between classes go to the lower class index, as there.  Importing this modu
 (``kernels.AVAILABLE``); ``backend`` chooses between the two forms.
 """
 from __future__ import annotations
-
-from functools import partial
 
 import numpy as np
 
@@ -369,8 +369,121 @@ def _polygon_normals(P):
     return out
 
 
+@njit
+def _planarity(P):
+    """Max distance of each polygon's vertices to its least-squares plane: the plane's normal is
+    the eigenvector of the smallest eigenvalue of the vertex covariance, found by cyclic Jacobi
+    rotations (3 x 3, to machine precision in a few sweeps)."""
+    f, n = P.shape[0], P.shape[1]
+    out = np.zeros(f)
+    C = np.empty((n, 3))
+    a = np.empty((3, 3))
+    V = np.empty((3, 3))
+    for i in range(f):
+        for c in range(3):
+            m = 0.0
+            for v in range(n):
+                m += P[i, v, c]
+            m /= n
+            for v in range(n):
+                C[v, c] = P[i, v, c] - m
+        for r in range(3):
+            for c in range(3):
+                x = 0.0
+                for v in range(n):
+                    x += C[v, r] * C[v, c]
+                a[r, c] = x
+                V[r, c] = 1.0 if r == c else 0.0
+        scale = a[0, 0] + a[1, 1] + a[2, 2]
+        for _ in range(30):
+            off = a[0, 1] * a[0, 1] + a[0, 2] * a[0, 2] + a[1, 2] * a[1, 2]
+            if off <= 1e-30 * scale * scale + _TINY:
+                break
+            for pq in range(3):
+                p = 0 if pq < 2 else 1
+                q = 1 if pq == 0 else 2
+                apq = a[p, q]
+                if apq == 0.0:
+                    continue
+                theta = (a[q, q] - a[p, p]) / (2.0 * apq)
+                t = 1.0 / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                if theta < 0:
+                    t = -t
+                cs = 1.0 / np.sqrt(t * t + 1.0)
+                sn = t * cs
+                for k in range(3):   # a <- a G (columns p, q)
+                    akp, akq = a[k, p], a[k, q]
+                    a[k, p] = cs * akp - sn * akq
+                    a[k, q] = sn * akp + cs * akq
+                for k in range(3):   # a <- G^T a (rows p, q)
+                    apk, aqk = a[p, k], a[q, k]
+                    a[p, k] = cs * apk - sn * aqk
+                    a[q, k] = sn * apk + cs * aqk
+                for k in range(3):   # V <- V G
+                    vkp, vkq = V[k, p], V[k, q]
+                    V[k, p] = cs * vkp - sn * vkq
+                    V[k, q] = sn * vkp + cs * vkq
+        j = 0
+        if a[1, 1] < a[j, j]:
+            j = 1
+        if a[2, 2] < a[j, j]:
+            j = 2
+        h = 0.0
+        for v in range(n):
+            d = abs(C[v, 0] * V[0, j] + C[v, 1] * V[1, j] + C[v, 2] * V[2, j])
+            if d > h:
+                h = d
+        out[i] = h
+    return out
+
+
+@njit
+def _rotate_toward(T, m, nt, frac):
+    """``solve.rotate_toward`` one polygon at a time (Rodrigues about the centroid)."""
+    f, n = T.shape[0], T.shape[1]
+    out = np.empty_like(T)
+    for i in range(f):
+        ax = m[i, 1] * nt[i, 2] - m[i, 2] * nt[i, 1]
+        ay = m[i, 2] * nt[i, 0] - m[i, 0] * nt[i, 2]
+        az = m[i, 0] * nt[i, 1] - m[i, 1] * nt[i, 0]
+        s = np.sqrt(ax * ax + ay * ay + az * az)
+        c = min(max(m[i, 0] * nt[i, 0] + m[i, 1] * nt[i, 1] + m[i, 2] * nt[i, 2], -1.0), 1.0)
+        theta = np.arctan2(s, c) * frac[i]
+        kx = ky = kz = 0.0
+        if s > 1e-15:
+            kx, ky, kz = ax / s, ay / s, az / s
+        ct, st = np.cos(theta), np.sin(theta)
+        cx = cy = cz = 0.0
+        for v in range(n):
+            cx += T[i, v, 0]
+            cy += T[i, v, 1]
+            cz += T[i, v, 2]
+        cx, cy, cz = cx / n, cy / n, cz / n
+        for v in range(n):
+            vx, vy, vz = T[i, v, 0] - cx, T[i, v, 1] - cy, T[i, v, 2] - cz
+            kvx = ky * vz - kz * vy
+            kvy = kz * vx - kx * vz
+            kvz = kx * vy - ky * vx
+            kd = (vx * kx + vy * ky + vz * kz) * (1 - ct)
+            out[i, v, 0] = cx + vx * ct + kvx * st + kx * kd
+            out[i, v, 1] = cy + vy * ct + kvy * st + ky * kd
+            out[i, v, 2] = cz + vz * ct + kvz * st + kz * kd
+    return out
+
+
 def _f(x):
     return np.ascontiguousarray(x, dtype=np.float64)
+
+
+def rotate_toward(tris, m, n, fraction):
+    fraction = np.asarray(fraction, float)
+    if not np.any(fraction):
+        return tris
+    return _rotate_toward(_f(tris), _f(m), _f(n), _f(np.broadcast_to(fraction, (len(tris),))))
+
+
+def planarity(P):
+    return _planarity(_f(P))
 
 
 def polygon_normals(P):
@@ -419,8 +532,44 @@ def nearest_class(A, normal, B, oriented: bool = False, keys_a=None, keys_b=None
     return (lab, D, code, int(evals)) if return_stats else (lab, D, code)
 
 
-fit_canonical = partial(_ref.fit_canonical, pair_distance=pair_distance,
-                        aligned_members=aligned_members)
+@njit
+def _fit_sums(A, nrm, B, labels, w, oriented):
+    """One Procrustes step's sums: every face aligned with its class by its best correspondence
+    (``_pair_distance`` then ``_aligned_members`` of the reference), weighted, summed per class
+    vertex.  Returns acc (k, n, 2), cnt (k,)."""
+    f, n = A.shape[0], A.shape[1]
+    k = B.shape[0]
+    acc = np.zeros((k, n, 2))
+    cnt = np.zeros(k)
+    fr = np.empty(9)
+    for i in range(f):
+        j = labels[i]
+        sg = _side(B, j)
+        nx, ny, nz = nrm[i, 0] * sg, nrm[i, 1] * sg, nrm[i, 2] * sg
+        _, s = _trace_best(A, i, B, j, nx, ny, nz, oriented)
+        px, py, pz, qx, qy, qz = _pq(A, i, B, j, s)
+        _frame(px, py, pz, qx, qy, qz, nx, ny, nz, oriented, fr)
+        wi = w[i]
+        for v in range(n):
+            t = _sigma(s, v, n)
+            acc[j, t, 0] += (A[i, v, 0] * fr[0] + A[i, v, 1] * fr[1] + A[i, v, 2] * fr[2]) * wi
+            acc[j, t, 1] += (A[i, v, 0] * fr[3] + A[i, v, 1] * fr[4] + A[i, v, 2] * fr[5]) * wi
+        cnt[j] += wi
+    return acc, cnt
+
+
+def fit_canonical(A, normal, labels, B, oriented: bool = False, steps: int = 2, weights=None):
+    """``polygons.fit_canonical`` with each step's sums in one kernel (``_fit_sums``)."""
+    B = np.array(B, float)
+    A, normal = _f(A), _f(normal)
+    labels = np.ascontiguousarray(labels, np.int64)
+    w = np.ones(len(A)) if weights is None else _f(weights)
+    for _ in range(steps):
+        acc, cnt = _fit_sums(A, normal, B, labels, w, bool(oriented))
+        has = cnt > 0
+        B[has] = acc[has] / cnt[has, None, None]
+        B = _ref.centred(_ref.normal_form(B, oriented))
+    return B
 
 
 def warm_up() -> None:
@@ -428,6 +577,7 @@ def warm_up() -> None:
     rng = np.random.default_rng(0)
     P = rng.normal(size=(3, 4, 3))
     c, A, nrm = face_frames(P)
+    planarity(P)
     B = _ref.centred(_ref.normal_form(_ref.planar_coords(P)))
     for oriented in (False, True):
         _, code = pair_distance(A, nrm, B, oriented)
@@ -436,3 +586,5 @@ def warm_up() -> None:
         best_placement(A, nrm, B, oriented, True)
         aligned_members(A, nrm, B, code, oriented)
         nearest_class(A, nrm, B, oriented)
+        fit_canonical(A, nrm, np.zeros(len(A), np.int64), B[:1], oriented, steps=1)
+    rotate_toward(P, nrm, nrm[::-1], 0.5)
