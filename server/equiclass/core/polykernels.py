@@ -345,18 +345,25 @@ def _nearest_class(A, nrm, B, ka, kb, oriented):
 
 
 @njit
+def _centre(P, i, C):
+    """C (n, 3) <- polygon P[i] centred on its vertex mean."""
+    n = P.shape[1]
+    for c in range(3):
+        m = 0.0
+        for v in range(n):
+            m += P[i, v, c]
+        m /= n
+        for v in range(n):
+            C[v, c] = P[i, v, c] - m
+
+
+@njit
 def _polygon_normals(P):
     f, n = P.shape[0], P.shape[1]
     out = np.zeros((f, 3))
     C = np.empty((n, 3))
     for i in range(f):
-        for c in range(3):
-            m = 0.0
-            for v in range(n):
-                m += P[i, v, c]
-            m /= n
-            for v in range(n):
-                C[v, c] = P[i, v, c] - m
+        _centre(P, i, C)
         sx = sy = sz = 0.0
         for v in range(n):
             w = (v + 1) % n
@@ -380,13 +387,7 @@ def _planarity(P):
     a = np.empty((3, 3))
     V = np.empty((3, 3))
     for i in range(f):
-        for c in range(3):
-            m = 0.0
-            for v in range(n):
-                m += P[i, v, c]
-            m /= n
-            for v in range(n):
-                C[v, c] = P[i, v, c] - m
+        _centre(P, i, C)
         for r in range(3):
             for c in range(3):
                 x = 0.0
