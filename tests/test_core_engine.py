@@ -380,3 +380,51 @@ def test_polygons_a_step_below_the_previous_planarity_solves_from_the_start():
     # above it, the same previous answer is a start
     ok = equiclass.discretize(V, F, tolerance=1.1 * pl, polygons=True, initial=r)
     assert ok.stats["warm_start"] is True
+
+
+def _newell(V, faces, sides):
+    out = []
+    for f, s in zip(np.asarray(faces), sides):
+        P = V[f[:s]] - V[f[:s]].mean(0)
+        n = np.cross(P, np.roll(P, -1, axis=0)).sum(0)
+        out.append(n / np.linalg.norm(n))
+    return np.asarray(out)
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), n=st.integers(5, 9), shape=st.sampled_from(["dome", "saddle", "wavy"]),
+       tol=st.sampled_from([0.01, 0.05, 0.2]), max_classes=st.integers(1, 6),
+       max_tilt=st.sampled_from([0.0, 2.0, 10.0]), iters=st.integers(1, 30))
+def test_polygons_every_returned_result_keeps_the_normal_change_limit(seed, n, shape, tol, max_classes,
+                                                                      max_tilt, iters):
+    """The triangle engine's guard, on quads: whatever stops the run, no returned face has
+    turned further from its original normal than max_tilt (else 10 degrees), measured here
+    from the faces' own Newell normals."""
+    from equiclass.core import polygon_examples as E
+    V, F = E.quad_grid(n, n, shape, angle=10 + seed % 40)
+    r = equiclass.discretize(V, F, polygons=True, tolerance=tol, max_classes=max_classes,
+                             max_tilt=max_tilt, max_iterations=iters, time_limit=20)
+    limit = max_tilt if max_tilt > 0 else 10.0
+    n0, n1 = _newell(V, r.faces, r.sides), _newell(r.vertices, r.faces, r.sides)
+    got = np.degrees(np.arccos(np.clip((n0 * n1).sum(1), -1, 1)))
+    assert got.max() <= limit + 1e-6, (got.max(), r.stats["kept"], r.warnings)
+    assert r.stats["max_normal_change_deg"] <= limit + 1e-6
+    assert r.stats["normal_change_limit_deg"] == limit
+
+
+def test_polygons_a_tolerance_out_of_reach_is_diagnosed_with_the_numbers():
+    """The triangle engine's max_classes diagnosis, on quads: said early, with the numbers."""
+    from equiclass.core import polygon_examples as E
+    V, F = E.quad_grid(12, 12, "dome", angle=25)
+    r = equiclass.discretize(V, F, polygons=True, tolerance=0.03, max_classes=2, time_limit=60)
+    assert not r.converged
+    text = " ".join(r.warnings)
+    assert "max_classes" in text and "without moving a vertex" in text, r.warnings
+    assert "panel layout" in text and "raise the tolerance" in text
+    climb = [p for p in r.stats["passes"] if p["pass"] == "climb"][0]
+    assert climb["note"] == "max_classes reached"
+    assert r.stats["iterations"] < 120
+    assert r.stats["classes"] <= 2
+    # the numbers said are the measured ones: the best gap is at least the tolerance
+    best = float(text.split("max gap is ")[1].split("%")[0])
+    assert best >= 0.03

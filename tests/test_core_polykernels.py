@@ -167,3 +167,37 @@ def test_the_backend_is_chosen_once():
     if backend.COMPILED:
         from equiclass.core import polykernels
         assert backend.polygons.nearest_class is polykernels.nearest_class
+
+
+#: the triangle kernels chosen by ``kernels.compiled_or``: (module, name, its numpy form)
+TRIANGLE_KERNELS = [("assign", "pair_distance", "pair_distance_np"), ("assign", "pair_gap", "pair_gap_np"),
+                    ("clustering", "fit_step", "fit_step_np"),
+                    ("clustering", "distance_to_classes_for_labels", "distance_to_classes_for_labels_np"),
+                    ("congruence", "face_frames", "face_frames_np"),
+                    ("solve", "_compressed", "_compressed_np"), ("solve", "placed_targets", "placed_targets_np"),
+                    ("faces", "least_squares_gap", "least_squares_gap_np")]
+
+
+def test_the_triangle_kernels_are_chosen_once_at_import():
+    """Each name is its compiled wrapper when the kernels load and its numpy form when they do
+    not (a child process with EQUICLASS_NO_COMPILE=1): no call site asks which one runs."""
+    import importlib
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from equiclass.core import kernels
+    for mod, name, ref in TRIANGLE_KERNELS:
+        m = importlib.import_module(f"equiclass.core.{mod}")
+        assert (getattr(m, name) is getattr(m, ref)) == (not kernels.AVAILABLE), (mod, name)
+    code = ("import importlib, json; from equiclass.core import kernels, solve; "
+            f"ks = {TRIANGLE_KERNELS!r}; "
+            "print(json.dumps([kernels.AVAILABLE, solve._WALK is None] + [getattr(importlib.import_module("
+            "'equiclass.core.' + m), n) is getattr(importlib.import_module('equiclass.core.' + m), r) "
+            "for m, n, r in ks]))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         env=dict(os.environ, EQUICLASS_NO_COMPILE="1"))
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got[0] is False and all(got[1:]), got

@@ -64,18 +64,6 @@ def _c(z: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(z, dtype=np.complex128)
 
 
-def pair_distance(a: np.ndarray, b: np.ndarray, oriented: bool):
-    """D and best correspondence code of face a_i against class b_i, for paired rows.
-
-    a, b : (p, 3) complex centred.  Returns D (p,) float and code (p,) int64 (see congruence).
-    This is the one kernel every D of the assignment is computed with: compiled
-    (``kernels.pair_distance_k``) when numba is there, else ``pair_distance_np``.
-    """
-    if _K.AVAILABLE:
-        return _K.pair_distance_k(_c(a), _c(b), bool(oriented))
-    return pair_distance_np(a, b, oriented)
-
-
 def pair_distance_np(a: np.ndarray, b: np.ndarray, oriented: bool):
     """The numpy form of ``pair_distance`` (explicit sums of the nine vertex products: no
     reductions over short axes)."""
@@ -109,17 +97,15 @@ def pair_distance_np(a: np.ndarray, b: np.ndarray, oriented: bool):
     return np.maximum(base - 2 * np.sqrt(val), 0.0), code.astype(np.int64)
 
 
-def pair_gap(a: np.ndarray, b: np.ndarray, oriented: bool):
-    """Panel gap of face a_i with class b_i, for paired rows: over the allowed correspondences,
-    the least-squares rigid placement with the smallest max vertex distance (ties: the lower
-    correspondence code, as ``congruence.best_placement``).
+@_K.compiled_or(pair_distance_np)
+def pair_distance(a: np.ndarray, b: np.ndarray, oriented: bool):
+    """D and best correspondence code of face a_i against class b_i, for paired rows.
 
-    Returns gap (p,), the sum of squared vertex distances of that placement (p,) and its code (p,).
-    Compiled (``kernels.pair_gap_k``) when numba is there, else ``pair_gap_np``.
+    a, b : (p, 3) complex centred.  Returns D (p,) float and code (p,) int64 (see congruence).
+    This is the one kernel every D of the assignment is computed with: compiled
+    (``kernels.pair_distance_k``), or ``pair_distance_np`` (``kernels.compiled_or``).
     """
-    if _K.AVAILABLE:
-        return _K.pair_gap_k(_c(a), _c(b), bool(oriented))
-    return pair_gap_np(a, b, oriented)
+    return _K.pair_distance_k(_c(a), _c(b), bool(oriented))
 
 
 def pair_gap_np(a: np.ndarray, b: np.ndarray, oriented: bool):
@@ -160,6 +146,18 @@ def pair_gap_np(a: np.ndarray, b: np.ndarray, oriented: bool):
     from .congruence import place
     dist = np.abs(place(a, b, pick) - a)
     return dist.max(1), (dist * dist).sum(1), pick
+
+
+@_K.compiled_or(pair_gap_np)
+def pair_gap(a: np.ndarray, b: np.ndarray, oriented: bool):
+    """Panel gap of face a_i with class b_i, for paired rows: over the allowed correspondences,
+    the least-squares rigid placement with the smallest max vertex distance (ties: the lower
+    correspondence code, as ``congruence.best_placement``).
+
+    Returns gap (p,), the sum of squared vertex distances of that placement (p,) and its code (p,).
+    Compiled (``kernels.pair_gap_k``), or ``pair_gap_np`` (``kernels.compiled_or``).
+    """
+    return _K.pair_gap_k(_c(a), _c(b), bool(oriented))
 
 
 _pair_gap = pair_gap

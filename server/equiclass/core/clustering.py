@@ -49,16 +49,8 @@ def fit_canonical(a: np.ndarray, labels: np.ndarray, b: np.ndarray, oriented: bo
     their triangle).  Returns new b (k, 3) complex, centred, in normal form orientation."""
     b = b.copy()
     w = np.ones(len(a)) if weights is None else np.asarray(weights, float)
-    if _K.AVAILABLE:
-        a = np.ascontiguousarray(a, dtype=np.complex128)
-        labels = np.ascontiguousarray(labels, dtype=np.int64)
-        w = np.ascontiguousarray(w, dtype=np.float64)
     for _ in range(steps):
-        if _K.AVAILABLE:
-            acc, cnt = _K.fit_step_k(a, labels, np.ascontiguousarray(b, dtype=np.complex128), w,
-                                     bool(oriented))
-        else:
-            acc, cnt = fit_step_np(a, labels, b, w, oriented)
+        acc, cnt = fit_step(a, labels, b, w, oriented)
         has = cnt > 0
         b[has] = acc[has] / cnt[has, None]
         b = outline_coords(normal_form(b, oriented))
@@ -76,11 +68,12 @@ def fit_step_np(a, labels, b, w, oriented):
     return acc, np.bincount(labels, weights=w, minlength=k)
 
 
-def distance_to_classes_for_labels(a, b, labels, oriented):
-    """D and best code of each face against its own class only.  Returns (m,), (m,)."""
-    if _K.AVAILABLE:
-        return pair_distance(a, b[labels], oriented)
-    return distance_to_classes_for_labels_np(a, b, labels, oriented)
+@_K.compiled_or(fit_step_np)
+def fit_step(a, labels, b, w, oriented):
+    """One Procrustes accumulation (``kernels.fit_step_k``, or ``fit_step_np``)."""
+    cx = np.ascontiguousarray
+    return _K.fit_step_k(cx(a, dtype=np.complex128), cx(labels, dtype=np.int64),
+                         cx(b, dtype=np.complex128), cx(w, dtype=np.float64), bool(oriented))
 
 
 def distance_to_classes_for_labels_np(a, b, labels, oriented):
@@ -96,6 +89,12 @@ def distance_to_classes_for_labels_np(a, b, labels, oriented):
         best, c = both.max(1), both.argmax(1)
     d = (np.abs(a) ** 2).sum(1) + (np.abs(b[labels]) ** 2).sum(1) - 2 * best
     return np.maximum(d, 0.0), c.astype(np.int64)
+
+
+@_K.compiled_or(distance_to_classes_for_labels_np)
+def distance_to_classes_for_labels(a, b, labels, oriented):
+    """D and best code of each face against its own class only.  Returns (m,), (m,)."""
+    return pair_distance(a, b[labels], oriented)
 
 
 def used_classes(labels: np.ndarray, k: int) -> np.ndarray:

@@ -30,19 +30,6 @@ def allowed_codes(oriented: bool) -> np.ndarray:
     return ORIENTED_CODES if oriented else ALL_CODES
 
 
-def face_frames(tris: np.ndarray):
-    """Local 2D frames of 3D triangles.
-
-    tris : (m, 3, 3) float
-    Returns centroid (m, 3), e1 (m, 3), e2 (m, 3), a (m, 3) complex (centred 2D coordinates).
-    """
-    tris = np.asarray(tris, float)
-    if _K.AVAILABLE and tris.ndim == 3 and tris.shape[1:] == (3, 3):
-        c, e1, e2, _, a = _K.frames_k(np.ascontiguousarray(tris))
-        return c, e1, e2, a
-    return face_frames_np(tris)
-
-
 def face_frames_np(tris: np.ndarray):
     """The numpy form of ``face_frames`` (the reference of ``kernels.frames_k``)."""
     tris = np.asarray(tris, float)
@@ -54,6 +41,20 @@ def face_frames_np(tris: np.ndarray):
     e2 = np.cross(n, e1)
     rel = tris - c[:, None, :]
     a = np.einsum("mlk,mk->ml", rel, e1) + 1j * np.einsum("mlk,mk->ml", rel, e2)
+    return c, e1, e2, a
+
+
+@_K.compiled_or(face_frames_np)
+def face_frames(tris: np.ndarray):
+    """Local 2D frames of 3D triangles (``kernels.frames_k``, or ``face_frames_np``).
+
+    tris : (m, 3, 3) float
+    Returns centroid (m, 3), e1 (m, 3), e2 (m, 3), a (m, 3) complex (centred 2D coordinates).
+    """
+    tris = np.asarray(tris, float)
+    if tris.ndim != 3 or tris.shape[1:] != (3, 3):
+        return face_frames_np(tris)
+    c, e1, e2, _, a = _K.frames_k(np.ascontiguousarray(tris))
     return c, e1, e2, a
 
 

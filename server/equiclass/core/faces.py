@@ -120,6 +120,24 @@ def _remove_one(n: int, j: int):
 
 # ============================================================================ triangles
 
+def least_squares_gap_np(a, bl, code, eps: float, oriented: bool) -> np.ndarray:
+    """The gap of the least-squares placement of each class bl_i by correspondence code_i, an
+    upper bound of the panel gap (the best correspondence for the max distance can only be
+    better), made exact (over every correspondence) where it is over ``eps``."""
+    gap = np.abs(place(a, bl, code) - a).max(1)
+    over = np.flatnonzero(gap > eps)
+    if len(over):
+        gap[over] = pair_gap(a[over], bl[over], oriented)[0]
+    return gap
+
+
+@K.compiled_or(least_squares_gap_np)
+def least_squares_gap(a, bl, code, eps: float, oriented: bool) -> np.ndarray:
+    """``least_squares_gap_np`` compiled (``kernels.gap_of_code_k``)."""
+    cx = np.ascontiguousarray
+    return K.gap_of_code_k(cx(a), cx(bl), cx(code, dtype=np.int64), eps, bool(oriented))
+
+
 class Triangles:
     """Triangles (m, 3); classes (k, 3) complex outlines (``congruence``)."""
     name = TRIANGLES
@@ -201,18 +219,8 @@ class Triangles:
         code = None
         if labels is None:
             labels, _, code = _tri_assign(a, b, oriented, hint)
-            if K.AVAILABLE:   # compiled: the same upper bound, made exact over the tolerance
-                gap = K.gap_of_code_k(np.ascontiguousarray(a), np.ascontiguousarray(b[labels]),
-                                      np.ascontiguousarray(code, dtype=np.int64),
-                                      0.0 if eps is None else float(eps), bool(oriented))
-                return labels, np.where(custom, 0.0, gap), fr, code
-            # the gap of the least-squares placement is an upper bound of the panel gap (the
-            # best correspondence for the max distance can only be better); only the faces it
-            # puts over the tolerance need the placement over every correspondence
-            gap = np.abs(place(a, b[labels], code) - a).max(1)
-            over = np.flatnonzero(gap > (0.0 if eps is None else eps))
-            if len(over):
-                gap[over] = pair_gap(a[over], b[labels[over]], oriented)[0]
+            gap = least_squares_gap(a, b[labels], code, 0.0 if eps is None else float(eps),
+                                    oriented)
         else:
             gap, _, _ = pair_gap(a, b[labels], oriented)
         return labels, np.where(custom, 0.0, gap), fr, code

@@ -23,7 +23,9 @@ radius shrinks with the best class found so far.  Ties go to the lower class ind
 numpy form, so the answers are those of brute force (``tests/test_core_kernels.py``).
 
 numba is a dependency; when it cannot be imported (a platform without wheels) or
-``EQUICLASS_NO_COMPILE=1`` is set, ``AVAILABLE`` is False and the callers use the numpy forms.
+``EQUICLASS_NO_COMPILE=1`` is set, ``AVAILABLE`` is False and the callers use the numpy forms:
+each wrapper is declared with ``compiled_or(its numpy form)``, the one place the choice is made
+(the polygon kernels: ``backend``).
 Compiled code is cached on disk (``cache=True``): the first run on a machine compiles for a few
 seconds, later processes load it in milliseconds.
 """
@@ -42,6 +44,21 @@ if os.environ.get("EQUICLASS_NO_COMPILE", "").strip() not in ("1", "true", "yes"
         AVAILABLE = True
     except Exception:  # no wheel for this platform: the numpy forms are used
         AVAILABLE = False
+
+
+def compiled_or(reference: Callable) -> Callable:
+    """The backend, chosen once, here, for every kernel: decorates the wrapper of a compiled
+    kernel, which is what the name means when the kernels are available (``AVAILABLE``), and
+    ``reference`` (its numpy form) when they are not.  The callers call the name; no call site
+    asks which backend runs.
+
+        @compiled_or(pair_distance_np)
+        def pair_distance(a, b, oriented):
+            return pair_distance_k(...)
+    """
+    def choose(compiled: Callable) -> Callable:
+        return compiled if AVAILABLE else reference
+    return choose
 
 # the correspondences of ``congruence.PERMS`` (cyclic ones first, then reversed; congruence
 # imports this module, so the table stands here again: a test checks the two are equal)

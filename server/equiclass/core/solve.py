@@ -58,6 +58,11 @@ class _LDL:
                                 for k in range(b.shape[1])])
 
 
+#: the walk of a tracked query from its previous closest faces (``kernels.closest_walk_k``;
+#: without the compiled kernels every query asks the k-d tree)
+_WALK = K.compiled_or(None)(lambda *args: K.closest_walk_k(*args))
+
+
 class SurfaceProjector:
     """Closest points and normals on the original surface and on its boundary polylines.
     The AABB trees are built once (libigl)."""
@@ -99,13 +104,12 @@ class SurfaceProjector:
         of the motion.  ``exact`` asks the tree and restarts the track there."""
         P = np.ascontiguousarray(P, dtype=np.float64)
         prev = self._tracks.get(track) if track is not None else None
-        if K.AVAILABLE and prev is not None and len(prev) == len(P) and not exact:
+        if _WALK is not None and prev is not None and len(prev) == len(P) and not exact:
             if self._adj is None:
                 n = len(self.V)
                 self._adj = vertex_faces(self.F, n) + (faces_across_edges(self.F, n),)
             vf_ptr, vf_idx, TT = self._adj
-            d2, C, fi, ok = K.closest_walk_k(self.V, self.F, vf_ptr, vf_idx, TT, P, prev,
-                                             self.WALK_STEPS)
+            d2, C, fi, ok = _WALK(self.V, self.F, vf_ptr, vf_idx, TT, P, prev, self.WALK_STEPS)
             if not ok.all():
                 bad = np.flatnonzero(~ok)
                 d2[bad], fi[bad], C[bad] = self._tree_query(P[bad])
@@ -157,19 +161,6 @@ class SolveTerms:
     anchor: Optional[np.ndarray] = None         # (n, 3) the original vertex positions
 
 
-def _compressed(major: np.ndarray, minor: np.ndarray, n_major: int, n_minor: int):
-    """The compressed pattern (CSC with columns as ``major``, or CSR with rows) of the entries
-    (major, minor), duplicates summed: for every entry its position in the data array, the
-    int32 minor indices and pointers, and the sorted keys major * n_minor + minor (compiled:
-    ``kernels.compressed_k``, 10x faster than the sort at 2M entries)."""
-    if K.AVAILABLE:
-        inv, idx, ptr = K.compressed_k(np.ascontiguousarray(major, np.int64),
-                                       np.ascontiguousarray(minor, np.int64), int(n_major))
-        ukeys = np.repeat(np.arange(n_major, dtype=np.int64), np.diff(ptr)) * max(n_minor, 1) + idx
-        return inv, idx, ptr, ukeys
-    return _compressed_np(major, minor, n_major, n_minor)
-
-
 def _compressed_np(major: np.ndarray, minor: np.ndarray, n_major: int, n_minor: int):
     """``_compressed`` by one sort of the keys (the reference of the compiled form)."""
     keys = major.astype(np.int64) * max(n_minor, 1) + minor
@@ -177,6 +168,18 @@ def _compressed_np(major: np.ndarray, minor: np.ndarray, n_major: int, n_minor: 
     ptr = np.zeros(n_major + 1, np.int32)
     np.cumsum(np.bincount(ukeys // max(n_minor, 1), minlength=n_major), out=ptr[1:])
     return inv.reshape(-1), (ukeys % max(n_minor, 1)).astype(np.int32), ptr, ukeys
+
+
+@K.compiled_or(_compressed_np)
+def _compressed(major: np.ndarray, minor: np.ndarray, n_major: int, n_minor: int):
+    """The compressed pattern (CSC with columns as ``major``, or CSR with rows) of the entries
+    (major, minor), duplicates summed: for every entry its position in the data array, the
+    int32 minor indices and pointers, and the sorted keys major * n_minor + minor (compiled:
+    ``kernels.compressed_k``, 10x faster than the sort at 2M entries)."""
+    inv, idx, ptr = K.compressed_k(np.ascontiguousarray(major, np.int64),
+                                   np.ascontiguousarray(minor, np.int64), int(n_major))
+    ukeys = np.repeat(np.arange(n_major, dtype=np.int64), np.diff(ptr)) * max(n_minor, 1) + idx
+    return inv, idx, ptr, ukeys
 
 
 class GlobalSolver:
@@ -377,27 +380,6 @@ class GlobalSolver:
         return Xn
 
 
-def placed_targets(a, b, lab, code, keep, c, e1, e2, n0, nc, pull: float, adaptive: bool):
-    """Steps 2 of the outer iteration: every kept face's canonical triangle placed on it by the
-    best rigid motion (eq. 1; other faces keep their own shape), in 3D, then rotated about its
-    centroid toward a target normal (section 3.2): with ``adaptive`` the face's own original
-    normal when it has turned away from it, else the closest original point's normal, by the
-    fraction ``adaptive_pull`` gives; otherwise the closest point's normal by ``pull``.
-
-    a (m, 3) complex face coordinates in the frames (c, e1, e2); b (k, 3) classes; lab, code (m,)
-    class and correspondence; keep (m,) bool; n0 (m, 3) original normals, nc (m, 3) normals at
-    the closest points of the centroids.  Returns (m, 3, 3)."""
-    if K.AVAILABLE:
-        m_i = np.cross(e1, e2)
-        cx = np.ascontiguousarray
-        return K.targets_k(cx(a, dtype=np.complex128), cx(b, dtype=np.complex128),
-                           cx(lab, dtype=np.int64), cx(code, dtype=np.int64),
-                           cx(keep, dtype=np.bool_), cx(c, dtype=float), cx(e1, dtype=float),
-                           cx(e2, dtype=float), cx(m_i, dtype=float), cx(n0, dtype=float),
-                           cx(nc, dtype=float), float(pull), bool(adaptive), 4.0, 10.0)
-    return placed_targets_np(a, b, lab, code, keep, c, e1, e2, n0, nc, pull, adaptive)
-
-
 def placed_targets_np(a, b, lab, code, keep, c, e1, e2, n0, nc, pull, adaptive):
     """The numpy form of ``placed_targets`` (the reference of ``kernels.targets_k``)."""
     m_i = np.cross(e1, e2)
@@ -409,6 +391,26 @@ def placed_targets_np(a, b, lab, code, keep, c, e1, e2, n0, nc, pull, adaptive):
         nt = np.where(own[:, None], n0, nc)
         return rotate_toward(targets, m_i, nt, adaptive_pull(m_i, nt, pull))
     return rotate_toward(targets, m_i, nc, pull)
+
+
+@K.compiled_or(placed_targets_np)
+def placed_targets(a, b, lab, code, keep, c, e1, e2, n0, nc, pull: float, adaptive: bool):
+    """Steps 2 of the outer iteration: every kept face's canonical triangle placed on it by the
+    best rigid motion (eq. 1; other faces keep their own shape), in 3D, then rotated about its
+    centroid toward a target normal (section 3.2): with ``adaptive`` the face's own original
+    normal when it has turned away from it, else the closest original point's normal, by the
+    fraction ``adaptive_pull`` gives; otherwise the closest point's normal by ``pull``.
+
+    a (m, 3) complex face coordinates in the frames (c, e1, e2); b (k, 3) classes; lab, code (m,)
+    class and correspondence; keep (m,) bool; n0 (m, 3) original normals, nc (m, 3) normals at
+    the closest points of the centroids.  Returns (m, 3, 3)."""
+    m_i = np.cross(e1, e2)
+    cx = np.ascontiguousarray
+    return K.targets_k(cx(a, dtype=np.complex128), cx(b, dtype=np.complex128),
+                       cx(lab, dtype=np.int64), cx(code, dtype=np.int64),
+                       cx(keep, dtype=np.bool_), cx(c, dtype=float), cx(e1, dtype=float),
+                       cx(e2, dtype=float), cx(m_i, dtype=float), cx(n0, dtype=float),
+                       cx(nc, dtype=float), float(pull), bool(adaptive), 4.0, 10.0)
 
 
 def rotate_toward(tris: np.ndarray, m: np.ndarray, n: np.ndarray, fraction: float) -> np.ndarray:
