@@ -68,6 +68,10 @@ def test_distances_and_placements_equal_the_reference(ops, n, seed, oriented):
     Qr, mr = REF.place(A, nrm, B[lab], code, oriented)
     np.testing.assert_allclose(Q, Qr, atol=1e-9)
     assert np.array_equal(mir, mr)
+    # the gap of that placement bounds the panel gap (the best correspondence) from above
+    pg = ops.placed_gap(A, nrm, B[lab], code, oriented)
+    np.testing.assert_allclose(pg, np.linalg.norm(Qr - A, axis=2).max(1), rtol=1e-9, atol=1e-12)
+    assert np.all(pg >= REF.best_placement(A, nrm, B[lab], oriented)[2] - 1e-12)
     for minmax in (True, False):
         Q, c_, g, d, m_ = ops.best_placement(A, nrm, B[lab], oriented, minmax=minmax)
         Qr, cr, gr, dr, mr = REF.best_placement(A, nrm, B[lab], oriented, minmax=minmax)

@@ -446,6 +446,7 @@ class Polygons:
         self.oriented = oriented
         self.groups = {int(k): np.nonzero(sides == k)[0] for k in np.unique(sides)}
         self.min_classes = len(self.groups)
+        self._key_cache: dict = {}
 
     # -- set-up
     def surface(self) -> np.ndarray:
@@ -539,6 +540,15 @@ class Polygons:
         s = keep[idx]
         return idx[s], s
 
+    def _keys(self, k: int, A: np.ndarray) -> np.ndarray:
+        """The pruning keys of the faces A (one group's, of one set of frames), computed once
+        for the frames (the loop assigns on the same frames twice)."""
+        hit = self._key_cache.get(k)
+        if hit is None or hit[0] is not A:
+            hit = (A, P.pair_distances_sorted(A))
+            self._key_cache[k] = hit
+        return hit[1]
+
     def assign(self, fr: Frames, b: PolygonClasses, hint=None, keep=None):
         lab = np.zeros(self.m, np.int64)
         code = np.zeros(self.m, np.int64)
@@ -547,7 +557,8 @@ class Polygons:
             if not len(sel):
                 continue
             _, A, nrm = fr.data[k]
-            l_, _, c_ = P.nearest_class(A[s], nrm[s], b.groups[k], self.oriented)
+            l_, _, c_ = P.nearest_class(A[s], nrm[s], b.groups[k], self.oriented,
+                                        keys_a=self._keys(k, A)[s])
             lab[sel], code[sel] = l_ + b.offset[k], c_
         if keep is not None:
             return lab[keep], code[keep]
@@ -611,8 +622,7 @@ class Polygons:
         for k, idx in self.groups.items():
             _, A, nrm = fr.data[k]
             Bk = b.groups[k][self._local(b, k, labels[idx])]
-            Q, _ = P.place(A, nrm, Bk, code[idx], self.oriented)
-            g = np.sqrt(((Q - A) ** 2).sum(-1)).max(1)
+            g = P.placed_gap(A, nrm, Bk, code[idx], self.oriented)
             over = np.flatnonzero(g > lim)
             if len(over):
                 g[over] = P.best_placement(A[over], nrm[over], Bk[over], self.oriented,

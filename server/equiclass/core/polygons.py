@@ -271,6 +271,14 @@ def place(A: np.ndarray, normal: np.ndarray, B: np.ndarray, code: np.ndarray, or
     return Q, (N * normal).sum(1) < 0
 
 
+def placed_gap(A: np.ndarray, normal: np.ndarray, B: np.ndarray, code: np.ndarray,
+               oriented: bool = False) -> np.ndarray:
+    """(f,) max vertex distance of ``place`` (the least-squares placement by correspondence
+    code_i): an upper bound of the panel gap of B_i on A_i."""
+    Q, _ = place(A, normal, B, code, oriented)
+    return np.sqrt(((Q - A) ** 2).sum(-1)).max(1)
+
+
 def best_placement(A: np.ndarray, normal: np.ndarray, B: np.ndarray, oriented: bool = False,
                    minmax: bool = True, chunk: int = 8192):
     """Best placement of B_i on A_i over all allowed correspondences: the least-squares placement

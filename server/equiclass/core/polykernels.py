@@ -8,6 +8,7 @@
   pair_distance(A, normal, B, oriented)     D and code of paired rows (face i, class i)
   distance_matrix(A, normal, B, oriented)   D and code of every face against every class
   place(A, normal, B, code, oriented)       the placed class of a given correspondence
+  placed_gap(A, normal, B, code, oriented)  its max vertex distance (a bound of the panel gap)
   best_placement(A, normal, B, ...)         the placement of smallest gap over correspondences
   aligned_members(A, normal, B, code, ...)  faces in their class's frame (the Procrustes step)
   pair_distances_sorted(P)                  the pruning keys
@@ -207,6 +208,26 @@ def _place(A, nrm, B, code, oriented):
     for i in range(f):
         mir[i] = _placed(A, i, nrm, B, i, code[i], oriented, fr, Q[i])
     return Q, mir
+
+
+@njit
+def _placed_gap(A, nrm, B, code, oriented):
+    f, n = A.shape[0], A.shape[1]
+    g = np.empty(f)
+    fr = np.empty(9)
+    Q = np.empty((n, 3))
+    for i in range(f):
+        _placed(A, i, nrm, B, i, code[i], oriented, fr, Q)
+        gap = 0.0
+        for v in range(n):
+            e = 0.0
+            for c in range(3):
+                x = Q[v, c] - A[i, v, c]
+                e += x * x
+            if e > gap:
+                gap = e
+        g[i] = np.sqrt(gap)
+    return g
 
 
 @njit
@@ -509,6 +530,10 @@ def place(A, normal, B, code, oriented: bool = False):
     return _place(_f(A), _f(normal), _f(B), np.ascontiguousarray(code, np.int64), bool(oriented))
 
 
+def placed_gap(A, normal, B, code, oriented: bool = False):
+    return _placed_gap(_f(A), _f(normal), _f(B), np.ascontiguousarray(code, np.int64), bool(oriented))
+
+
 def best_placement(A, normal, B, oriented: bool = False, minmax: bool = True, chunk: int = 0):
     return _best_placement(_f(A), _f(normal), _f(B), bool(oriented), bool(minmax))
 
@@ -584,6 +609,7 @@ def warm_up() -> None:
         _, code = pair_distance(A, nrm, B, oriented)
         distance_matrix(A, nrm, B, oriented)
         place(A, nrm, B, code, oriented)
+        placed_gap(A, nrm, B, code, oriented)
         best_placement(A, nrm, B, oriented, True)
         aligned_members(A, nrm, B, code, oriented)
         nearest_class(A, nrm, B, oriented)
