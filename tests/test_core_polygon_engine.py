@@ -9,7 +9,7 @@ import pytest
 import equiclass
 from answer_checks import correspondences, fit_gap, kabsch_place, planarity, shape_difference
 from equiclass.core import polygon_examples as E
-from equiclass.core.mesh import MeshError, validate_polygons
+from equiclass.core.mesh import MeshError, validate_mesh
 from equiclass.core.result import result_from_json, result_to_json
 
 
@@ -149,7 +149,7 @@ def test_result_json_round_trip():
 def test_validation_names_bad_polygons(faces, problem, index):
     V = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [1, 1, 0], [2, 1, 0], [0.5, 0.5, 0]], float)
     with pytest.raises(MeshError) as e:
-        validate_polygons(V, faces)
+        validate_mesh(V, faces, polygons=True)
     assert e.value.problem == problem
     assert index in e.value.indices
     assert f"{index}" in str(e.value)
@@ -157,10 +157,10 @@ def test_validation_names_bad_polygons(faces, problem, index):
 
 def test_validation_repairs_winding_and_keeps_quads():
     V = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [1, 1, 0], [2, 1, 0]], float)
-    vp = validate_polygons(V, [[0, 1, 4, 3], [4, 5, 2, 1]])
+    vp = validate_mesh(V, [[0, 1, 4, 3], [4, 5, 2, 1]], polygons=True)
     assert vp.polygons() == [[0, 1, 4, 3], [1, 2, 5, 4]]
     assert any("reversed the winding" in w for w in vp.warnings)
-    vp = validate_polygons(V, np.array([[0, 1, 4, 3, -1], [1, 2, 5, -1, -1]]))
+    vp = validate_mesh(V, np.array([[0, 1, 4, 3, -1], [1, 2, 5, -1, -1]]), polygons=True)
     assert vp.sides.tolist() == [4, 3]
 
 

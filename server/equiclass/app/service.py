@@ -194,10 +194,9 @@ class Solver:
 
     def validate(self, vertices: Any, faces: Any, polygons: bool = False) -> ValidatedMesh:
         """validate_mesh with this server's face limit and quad policy (MeshError otherwise);
-        with ``polygons`` validate_polygons (quads and n-gons kept)."""
+        with ``polygons`` the polygon validator (quads and n-gons kept)."""
         if polygons:
-            from ..core.mesh import validate_polygons
-            return validate_polygons(vertices, faces, max_faces=self.max_faces)
+            return validate_mesh(vertices, faces, polygons=True, max_faces=self.max_faces)
         return validate_mesh(vertices, faces, quads=self.quads, max_faces=self.max_faces)
 
     def check_face_count(self, n_faces: int) -> None:

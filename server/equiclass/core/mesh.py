@@ -433,11 +433,6 @@ class ValidatedPolygons(ValidatedMesh):
         return [f[:s].tolist() for f, s in zip(self.faces, self.sides)]
 
 
-def validate_polygons(vertices: Any, faces: Any, *, max_faces: Optional[int] = None) -> ValidatedPolygons:
-    """``validate_mesh(vertices, faces, polygons=True, max_faces=max_faces)`` (the former name)."""
-    return validate_mesh(vertices, faces, polygons=True, max_faces=max_faces)
-
-
 def polygon_half_edges(faces: np.ndarray, sides: np.ndarray):
     """Directed half-edges (h, 2) of a padded polygon array and the face of each (h,)."""
     m = len(faces)

@@ -10,7 +10,7 @@ is, with any number of sides.
     polylines_to_polygons(curves_or_loops, tol=None, max_faces=None) -> ValidatedPolygons
 
 Corners closer than ``tol`` (default 1e-6 of the bounding-box diagonal of all corners) become one
-vertex.  The result goes through the one polygon validator (``core.mesh.validate_polygons``): bad
+vertex.  The result goes through the one polygon validator (``core.mesh.validate_mesh(..., polygons=True)``): bad
 faces are refused naming them, with the face index equal to the polyline's index.
 """
 from __future__ import annotations
@@ -19,7 +19,7 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
-from ..core.mesh import MeshError, validate_polygons
+from ..core.mesh import MeshError, validate_mesh
 
 #: default welding distance, relative to the bounding-box diagonal of all corners
 WELD_RELATIVE = 1e-6
@@ -143,4 +143,4 @@ def polylines_to_polygons(items: Sequence, tol: Optional[float] = None,
             raise MeshError("duplicate", f"{what}: {both} are the same panel (the same corners); "
                                          "remove one", [seen[key], i], "face")
         seen[key] = i
-    return validate_polygons(V, faces, max_faces=max_faces)
+    return validate_mesh(V, faces, polygons=True, max_faces=max_faces)

@@ -89,11 +89,11 @@ POLYGONS_KEY = "equiclass.polygons"
 
 def mesh_to_polygons(mesh: "rhino3dm.Mesh", max_faces: Optional[int] = None):
     """Read a rhino3dm mesh as planar-panel polygons (``polygons=True``) through
-    :func:`equiclass.core.mesh.validate_polygons`: triangles and quads are kept as they are.
+    :func:`equiclass.core.mesh.validate_mesh` with ``polygons=True``: triangles and quads are kept as they are.
     n-gons (5..8 sides) come back from meshes equiclass wrote (the ``equiclass.polygons`` user
     string); other n-gons arrive as the triangles or quads rhino3dm stores them as.
     Returns a :class:`~equiclass.core.mesh.ValidatedPolygons`."""
-    from ..core.mesh import validate_polygons
+    from ..core.mesh import validate_mesh
     V = mesh_vertices(mesh)
     F4 = mesh_face_tuples(mesh)
     if len(F4) == 0:
@@ -109,7 +109,7 @@ def mesh_to_polygons(mesh: "rhino3dm.Mesh", max_faces: Optional[int] = None):
                 polys = stored
         except (ValueError, TypeError):
             pass
-    return validate_polygons(V, polys, max_faces=max_faces)
+    return validate_mesh(V, polys, polygons=True, max_faces=max_faces)
 
 
 def _fan_faces(polys: list) -> list:
