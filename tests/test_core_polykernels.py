@@ -68,6 +68,10 @@ def test_distances_and_placements_equal_the_reference(ops, n, seed, oriented):
     Qr, mr = REF.place(A, nrm, B[lab], code, oriented)
     np.testing.assert_allclose(Q, Qr, atol=1e-9)
     assert np.array_equal(mir, mr)
+    # the gap of that placement bounds the panel gap (the best correspondence) from above
+    pg = ops.placed_gap(A, nrm, B[lab], code, oriented)
+    np.testing.assert_allclose(pg, np.linalg.norm(Qr - A, axis=2).max(1), rtol=1e-9, atol=1e-12)
+    assert np.all(pg >= REF.best_placement(A, nrm, B[lab], oriented)[2] - 1e-12)
     for minmax in (True, False):
         Q, c_, g, d, m_ = ops.best_placement(A, nrm, B[lab], oriented, minmax=minmax)
         Qr, cr, gr, dr, mr = REF.best_placement(A, nrm, B[lab], oriented, minmax=minmax)
@@ -100,6 +104,47 @@ def test_the_procrustes_fit_equals_the_reference(ops, n, seed, oriented):
     np.testing.assert_allclose(fit, REF.fit_canonical(A, nrm, lab, B, oriented, steps=2), atol=1e-8)
 
 
+@SETTINGS
+@given(n=sides, seed=seeds, flat=st.sampled_from([1.0, 1e-4, 1e-9, 0.0]))
+def test_planarity_equals_the_reference_and_measures_the_best_plane(ops, n, seed, flat):
+    """The max vertex distance to the least-squares plane: the reference's eigh, the kernel's
+    Jacobi rotations; zero for planar faces, rigid-motion invariant."""
+    rng = np.random.default_rng(seed)
+    P = rng.normal(size=(20, n, 3))
+    P[..., 2] *= flat
+    pl = ops.planarity(P)
+    np.testing.assert_allclose(pl, REF.planarity(P), atol=1e-12 * (1 + np.abs(P).max()))
+    Pm = P @ rotation(rng).T + rng.normal(size=3)
+    np.testing.assert_allclose(ops.planarity(Pm), pl, atol=1e-9)
+    if flat == 0.0:
+        assert np.all(pl <= 1e-12)
+    if n == 3:
+        assert np.all(pl <= 1e-12)     # three points are always planar
+
+
+@SETTINGS
+@given(n=sides, seed=seeds)
+def test_the_normal_pull_equals_the_reference(ops, n, seed):
+    """``rotate_toward`` (section 3.2's rotation about the centroid, by a fraction of the angle
+    between two normals), including the fraction 0 and parallel or opposite normals."""
+    from equiclass.core.solve import rotate_toward
+    rng = np.random.default_rng(seed)
+    T = rng.normal(size=(10, n, 3))
+    m = rng.normal(size=(10, 3))
+    m /= np.linalg.norm(m, axis=1, keepdims=True)
+    nt = rng.normal(size=(10, 3))
+    nt /= np.linalg.norm(nt, axis=1, keepdims=True)
+    nt[0], nt[1] = m[0], -m[1]
+    frac = rng.uniform(0, 1, 10)
+    for f in (frac, 0.3, 0.0):
+        np.testing.assert_allclose(ops.rotate_toward(T, m, nt, f), rotate_toward(T, m, nt, f),
+                                   atol=1e-12)
+    R = ops.rotate_toward(T, m, nt, frac)          # a rigid motion of each polygon
+    d0 = np.linalg.norm(T[:, :, None] - T[:, None], axis=-1)
+    np.testing.assert_allclose(np.linalg.norm(R[:, :, None] - R[:, None], axis=-1)[2:], d0[2:],
+                               atol=1e-12)
+
+
 @pytest.mark.parametrize("oriented", [False, True])
 def test_symmetric_and_flat_faces(ops, oriented):
     """A square on a square (8 equal correspondences), a face whose p x q vanishes (a collinear
@@ -126,3 +171,37 @@ def test_the_backend_is_chosen_once():
     if backend.COMPILED:
         from equiclass.core import polykernels
         assert backend.polygons.nearest_class is polykernels.nearest_class
+
+
+#: the triangle kernels chosen by ``kernels.compiled_or``: (module, name, its numpy form)
+TRIANGLE_KERNELS = [("assign", "pair_distance", "pair_distance_np"), ("assign", "pair_gap", "pair_gap_np"),
+                    ("clustering", "fit_step", "fit_step_np"),
+                    ("clustering", "distance_to_classes_for_labels", "distance_to_classes_for_labels_np"),
+                    ("congruence", "face_frames", "face_frames_np"),
+                    ("solve", "_compressed", "_compressed_np"), ("solve", "placed_targets", "placed_targets_np"),
+                    ("faces", "least_squares_gap", "least_squares_gap_np")]
+
+
+def test_the_triangle_kernels_are_chosen_once_at_import():
+    """Each name is its compiled wrapper when the kernels load and its numpy form when they do
+    not (a child process with EQUICLASS_NO_COMPILE=1): no call site asks which one runs."""
+    import importlib
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from equiclass.core import kernels
+    for mod, name, ref in TRIANGLE_KERNELS:
+        m = importlib.import_module(f"equiclass.core.{mod}")
+        assert (getattr(m, name) is getattr(m, ref)) == (not kernels.AVAILABLE), (mod, name)
+    code = ("import importlib, json; from equiclass.core import kernels, solve; "
+            f"ks = {TRIANGLE_KERNELS!r}; "
+            "print(json.dumps([kernels.AVAILABLE, solve._WALK is None] + [getattr(importlib.import_module("
+            "'equiclass.core.' + m), n) is getattr(importlib.import_module('equiclass.core.' + m), r) "
+            "for m, n, r in ks]))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         env=dict(os.environ, EQUICLASS_NO_COMPILE="1"))
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got[0] is False and all(got[1:]), got
