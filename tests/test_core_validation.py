@@ -412,3 +412,21 @@ def test_fixed_index_out_of_range():
         equiclass.discretize(V, F, fixed=[3, 16, 40])
     msg = str(ei.value)
     assert "must be < 16" in msg and "16" in msg and "40" in msg
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(1, 6), st.integers(3, 10))
+def test_a_polygon_array_is_validated_as_its_list_of_lists(seed, m, k):
+    """The vectorized path for integer arrays (trailing -1 or repeated indices as padding) gives
+    the faces, sides and refusals of the per-face path of the same polygons as lists."""
+    rng = np.random.default_rng(seed)
+    arr = rng.integers(-2, 8, size=(m, k))
+    V = rng.normal(size=(8, 3))
+
+    def run(faces):
+        try:
+            r = validate_mesh(V, faces, polygons=True)
+            return ("ok", r.faces.tolist(), r.sides.tolist(), r.warnings)
+        except MeshError as e:
+            return ("refused", str(e))
+    assert run(arr) == run(arr.tolist())

@@ -470,6 +470,8 @@ def _polygon_faces(V, faces, max_faces):
     and indices, degenerate, non-simple and self-overlapping polygons."""
     if isinstance(faces, np.ndarray) and faces.ndim == 2 and faces.shape[1] >= 3:
         arr, _ = _as_polygons(faces)
+        if len(arr) and len(V):
+            return _polygon_array(V, arr, max_faces)
         polys = arr.tolist()
     else:
         try:
@@ -515,8 +517,43 @@ def _polygon_faces(V, faces, max_faces):
     F = -np.ones((m, MAX_POLYGON_SIDES), np.int64)
     for fi, p in enumerate(clean):
         F[fi, :len(p)] = p
+    return _checked_polygons(V, F, sides)
+
+
+def _polygon_array(V, arr: np.ndarray, max_faces):
+    """``_polygon_faces`` for an integer array (m, k): the same rules and refusals, vectorized
+    (trailing -1 or repeated indices are padding, down to 3 sides)."""
+    m, k = arr.shape
+    pad = np.zeros((m, k), bool)
+    tail = np.ones(m, bool)
+    for j in range(k - 1, 2, -1):
+        tail &= (arr[:, j] < 0) | (arr[:, j] == arr[:, j - 1])
+        pad[:, j] = tail
+    sides = (~pad).sum(1)
+    large = np.flatnonzero(sides > MAX_POLYGON_SIDES).tolist()
+    if large:
+        raise MeshError("polygon_size", f"{len(large)} faces have fewer than 3 or more than "
+                                        f"{MAX_POLYGON_SIDES} vertices (faces {_listed(large)})",
+                        large, "face")
+    real = ~pad
+    oob = np.flatnonzero((((arr < 0) | (arr >= len(V))) & real).any(1)).tolist()
+    if oob:
+        raise MeshError("index", f"{len(oob)} faces index vertices outside 0..{len(V) - 1} "
+                                 f"(faces {_listed(oob)})", oob, "face")
+    if max_faces is not None and m > max_faces:
+        raise MeshError("too_large", f"the mesh has {m} faces; the limit is {max_faces}")
+    F = -np.ones((m, MAX_POLYGON_SIDES), np.int64)
+    w = min(k, MAX_POLYGON_SIDES)
+    F[:, :w] = np.where(real[:, :w], arr[:, :w], -1)
+    return _checked_polygons(V, F, sides.astype(np.int64))
+
+
+def _checked_polygons(V, F: np.ndarray, sides: np.ndarray):
+    """Refuse degenerate, non-simple and self-overlapping polygons (F (m, 8) padded with -1)."""
+    m = len(F)
     # degenerate: a repeated vertex, a zero-length edge or zero area
-    rep = [fi for fi, p in enumerate(clean) if len(set(p)) < len(p)]
+    srt = np.sort(np.where(F >= 0, F, -np.arange(1, F.shape[1] + 1)), axis=1)
+    rep = np.flatnonzero((srt[:, 1:] == srt[:, :-1]).any(1)).tolist()
     if rep:
         raise MeshError("degenerate", f"{len(rep)} faces use the same vertex twice "
                                       f"(faces {_listed(rep)})", rep, "face")
