@@ -102,6 +102,10 @@ def test_the_procrustes_fit_equals_the_reference(ops, n, seed, oriented):
     lab, _, _ = REF.nearest_class(A, nrm, B, oriented)
     fit = ops.fit_canonical(A, nrm, lab, B, oriented, steps=2)
     np.testing.assert_allclose(fit, REF.fit_canonical(A, nrm, lab, B, oriented, steps=2), atol=1e-8)
+    # the members' best correspondences, when known (the loop's), are the ones the fit finds
+    _, code = REF.pair_distance(A, nrm, B[lab], oriented)
+    np.testing.assert_allclose(ops.fit_canonical(A, nrm, lab, B, oriented, steps=2, codes=code), fit,
+                               atol=1e-12)
 
 
 @SETTINGS

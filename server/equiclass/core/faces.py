@@ -205,7 +205,7 @@ class Triangles:
         lab, _, code = _tri_assign(a, b, self.oriented, hint)
         return lab, code
 
-    def fit(self, fr: Frames, labels, b, keep):
+    def fit(self, fr: Frames, labels, b, keep, codes=None):
         return _tri_fit(fr.data[2][keep], labels[keep], b, self.oriented, steps=1)
 
     def evaluate(self, X, b, custom, labels=None, hint=None, eps=None):
@@ -564,7 +564,9 @@ class Polygons:
             return lab[keep], code[keep]
         return lab, code
 
-    def fit(self, fr: Frames, labels, b: PolygonClasses, keep):
+    def fit(self, fr: Frames, labels, b: PolygonClasses, keep, codes=None):
+        """One Procrustes step per group (``codes``: the faces' best correspondences with their
+        classes, known from the assignment, so the step does not search them again)."""
         out = {}
         for k, idx in self.groups.items():
             sel, s = self._sel(k, keep)
@@ -573,7 +575,8 @@ class Polygons:
                 continue
             _, A, nrm = fr.data[k]
             out[k] = P.fit_canonical(A[s], nrm[s], labels[sel] - b.offset[k], b.groups[k],
-                                     self.oriented, steps=1)
+                                     self.oriented, steps=1,
+                                     codes=None if codes is None else codes[sel])
         return PolygonClasses(out)
 
     def _own_panels(self, fr: Frames, custom, T, gap=None, mir=None) -> None:

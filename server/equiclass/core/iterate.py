@@ -211,7 +211,7 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
         eng.iterations += 1
         # 1. one Lloyd pass of eq. (2): refit the canonical panels, reassign
         if keep.any():
-            b = model.fit(fr, lab, b, keep)
+            b = model.fit(fr, lab, b, keep, code)
             lk, ck = model.assign(fr, b, lab, keep)
             used = model.used(lk, b)
             if len(used) < len(b):  # a class lost all its faces

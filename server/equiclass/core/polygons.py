@@ -326,18 +326,22 @@ def aligned_members(A: np.ndarray, normal: np.ndarray, B: np.ndarray, code: np.n
 
 
 def fit_canonical(A: np.ndarray, normal: np.ndarray, labels: np.ndarray, B: np.ndarray,
-                  oriented: bool = False, steps: int = 2, weights=None, *,
+                  oriented: bool = False, steps: int = 2, weights=None, codes=None, *,
                   pair_distance=pair_distance, aligned_members=aligned_members) -> np.ndarray:
     """Generalized Procrustes fit of every class to its members: align each member with its best
     correspondence, average the aligned copies in the class plane (the least-squares optimum for
     those alignments, planar by construction), back to the normal form.  Classes without members
-    keep their polygon.  Returns B (k, n, 2) centred.  (``pair_distance`` and
+    keep their polygon.  ``codes``: the members' best correspondences with B, when known (the
+    first step skips their search).  Returns B (k, n, 2) centred.  (``pair_distance`` and
     ``aligned_members``: the kernels of the backend in use, ``polykernels.fit_canonical``.)"""
     k = len(B)
     B = np.array(B, float)
     w = np.ones(len(A)) if weights is None else np.asarray(weights, float)
-    for _ in range(steps):
-        _, code = pair_distance(A, normal, B[labels], oriented)
+    for step in range(steps):
+        if codes is not None and step == 0:   # the best correspondences, already known
+            code = np.asarray(codes, np.int64)
+        else:
+            _, code = pair_distance(A, normal, B[labels], oriented)
         est = aligned_members(A, normal, B[labels], code, oriented)
         wst = est * w[:, None, None]
         acc = np.stack([np.stack([np.bincount(labels, weights=wst[:, v, c], minlength=k)

@@ -559,10 +559,10 @@ def nearest_class(A, normal, B, oriented: bool = False, keys_a=None, keys_b=None
 
 
 @njit
-def _fit_sums(A, nrm, B, labels, w, oriented):
+def _fit_sums(A, nrm, B, labels, codes, w, oriented):
     """One Procrustes step's sums: every face aligned with its class by its best correspondence
-    (``_pair_distance`` then ``_aligned_members`` of the reference), weighted, summed per class
-    vertex.  Returns acc (k, n, 2), cnt (k,)."""
+    (``_pair_distance`` then ``_aligned_members`` of the reference; ``codes[i]`` >= 0: that one,
+    already known), weighted, summed per class vertex.  Returns acc (k, n, 2), cnt (k,)."""
     f, n = A.shape[0], A.shape[1]
     k = B.shape[0]
     acc = np.zeros((k, n, 2))
@@ -572,7 +572,9 @@ def _fit_sums(A, nrm, B, labels, w, oriented):
         j = labels[i]
         sg = _side(B, j)
         nx, ny, nz = nrm[i, 0] * sg, nrm[i, 1] * sg, nrm[i, 2] * sg
-        _, s = _trace_best(A, i, B, j, nx, ny, nz, oriented)
+        s = codes[i]
+        if s < 0:
+            _, s = _trace_best(A, i, B, j, nx, ny, nz, oriented)
         px, py, pz, qx, qy, qz = _pq(A, i, B, j, s)
         _frame(px, py, pz, qx, qy, qz, nx, ny, nz, oriented, fr)
         wi = w[i]
@@ -584,14 +586,17 @@ def _fit_sums(A, nrm, B, labels, w, oriented):
     return acc, cnt
 
 
-def fit_canonical(A, normal, labels, B, oriented: bool = False, steps: int = 2, weights=None):
+def fit_canonical(A, normal, labels, B, oriented: bool = False, steps: int = 2, weights=None,
+                  codes=None):
     """``polygons.fit_canonical`` with each step's sums in one kernel (``_fit_sums``)."""
     B = np.array(B, float)
     A, normal = _f(A), _f(normal)
     labels = np.ascontiguousarray(labels, np.int64)
     w = np.ones(len(A)) if weights is None else _f(weights)
-    for _ in range(steps):
-        acc, cnt = _fit_sums(A, normal, B, labels, w, bool(oriented))
+    search = np.full(len(A), -1, np.int64)
+    for step in range(steps):
+        c = search if codes is None or step else np.ascontiguousarray(codes, np.int64)
+        acc, cnt = _fit_sums(A, normal, B, labels, c, w, bool(oriented))
         has = cnt > 0
         B[has] = acc[has] / cnt[has, None, None]
         B = _ref.centred(_ref.normal_form(B, oriented))
