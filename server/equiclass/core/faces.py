@@ -112,12 +112,6 @@ def _local_edge_length(V: np.ndarray, he: np.ndarray) -> np.ndarray:
     return np.where(c > 0, s / np.maximum(c, 1), np.inf)
 
 
-def _remove_one(n: int, j: int):
-    keep = np.ones(n, bool)
-    keep[j] = False
-    return keep
-
-
 # ============================================================================ triangles
 
 def least_squares_gap_np(a, bl, code, eps: float, oriented: bool) -> np.ndarray:
@@ -420,11 +414,6 @@ class PolygonClasses:
     def outline(self, j: int) -> np.ndarray:
         n = int(self.sides[j])
         return self.groups[n][j - self.offset[n]]
-
-    def with_group(self, n: int, b: np.ndarray) -> "PolygonClasses":
-        g = dict(self.groups)
-        g[n] = b
-        return PolygonClasses(g)
 
     def copy(self) -> "PolygonClasses":
         return PolygonClasses({n: b.copy() for n, b in self.groups.items()})
