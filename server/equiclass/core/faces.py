@@ -415,8 +415,6 @@ class PolygonClasses:
         n = int(self.sides[j])
         return self.groups[n][j - self.offset[n]]
 
-    def copy(self) -> "PolygonClasses":
-        return PolygonClasses({n: b.copy() for n, b in self.groups.items()})
 
 
 class Polygons:
