@@ -75,7 +75,7 @@ MAX_THICKNESS = 1.0
 #: the candidates together get this share of the first run's outer iterations (what decides:
 #: an iteration of a candidate costs about one of the first run, so a run with flips takes
 #: about 1 + this share of the time without, plus the preparation)
-CANDIDATE_ITERATIONS = 0.7
+CANDIDATE_ITERATIONS = 0.75
 #: ... and at least this many (a small mesh's first run may take 20 iterations, a fraction of a
 #: second: the candidates would have no room)
 CANDIDATE_MIN_ITERATIONS = 30
