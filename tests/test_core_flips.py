@@ -325,11 +325,11 @@ def fitting_by_exact_gaps(V, F, q, base, share):
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(n=st.integers(4, 8), amp=st.floats(0.2, 1.5), seed=st.integers(0, 10**6),
-       share=st.sampled_from([0.5, 0.7, 0.9, 1.0]))
-def test_fitting_flips_are_those_of_the_exact_gaps(n, amp, seed, share):
+       share=st.sampled_from([0.5, 0.7, 0.9, 1.0]), oriented=st.booleans())
+def test_fitting_flips_are_those_of_the_exact_gaps(n, amp, seed, share, oriented):
     """The lower bound that spares most exact gaps never changes which flips fit."""
     V, F = random_sheet(n, amp, seed, closed=False)
-    base = equiclass.discretize(V, F, tolerance=0.5, max_iterations=30)
+    base = equiclass.discretize(V, F, tolerance=0.5, max_iterations=30, oriented=oriented)
     q = FL.flippable(V, F, FL._pinned(V, F, equiclass.parse_options()), max_dihedral=20.0)
     assert np.array_equal(FL.fitting_flips(V, F, q, base, share),
                           fitting_by_exact_gaps(V, F, q, base, share))
