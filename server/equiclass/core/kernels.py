@@ -75,6 +75,9 @@ ROUND = 1e-12
 
 if AVAILABLE:
     njit = _nb.njit(cache=True, nogil=True, error_model="numpy")
+    #: small helpers of the polygon kernels, inlined into their callers by numba (called, they
+    #: cost 3x: the polygon distance took 750 ns a quad, 235 ns inlined)
+    njit_inline = _nb.njit(inline="always", cache=True, nogil=True, error_model="numpy")
 
     @njit
     def _d_one(a, i, b, j, nperm):

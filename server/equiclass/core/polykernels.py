@@ -25,12 +25,12 @@ from __future__ import annotations
 import numpy as np
 
 from . import polygons as _ref
-from .kernels import njit
+from .kernels import njit, njit_inline
 
 _TINY = 1e-300
 
 
-@njit
+@njit_inline
 def _side(B, j):
     """+1 for a counter-clockwise class polygon B[j], -1 for a clockwise one (``_panel_side``)."""
     n = B.shape[1]
@@ -41,7 +41,7 @@ def _side(B, j):
     return -1.0 if 0.5 * s < 0 else 1.0
 
 
-@njit
+@njit_inline
 def _sigma(s, v, n):
     """Class vertex matched to face vertex v by correspondence s (cyclic, then reversed)."""
     if s < n:
@@ -51,7 +51,7 @@ def _sigma(s, v, n):
     return t + n if t < 0 else t
 
 
-@njit
+@njit_inline
 def _pq(A, i, B, j, s):
     """p, q (six numbers) of face A[i] and class B[j] under correspondence s."""
     n = A.shape[1]
@@ -70,7 +70,7 @@ def _pq(A, i, B, j, s):
     return px, py, pz, qx, qy, qz
 
 
-@njit
+@njit_inline
 def _norm2(A, i):
     s = 0.0
     for v in range(A.shape[1]):
@@ -79,7 +79,7 @@ def _norm2(A, i):
     return s
 
 
-@njit
+@njit_inline
 def _trace_one(A, i, B, j, s, nx, ny, nz, oriented):
     """The trace of the best rotation of class B[j] onto face A[i] by correspondence s (with the
     panel facing (nx, ny, nz) when oriented)."""
@@ -93,7 +93,7 @@ def _trace_one(A, i, B, j, s, nx, ny, nz, oriented):
     return np.sqrt(max(px * px + py * py + pz * pz + qx * qx + qy * qy + qz * qz + 2 * c, 0.0))
 
 
-@njit
+@njit_inline
 def _trace_best(A, i, B, j, nx, ny, nz, oriented):
     """The best trace over the allowed correspondences and its (first) correspondence."""
     n = A.shape[1]
@@ -107,7 +107,7 @@ def _trace_best(A, i, B, j, nx, ny, nz, oriented):
     return best, code
 
 
-@njit
+@njit_inline
 def _dist_one(A, i, nrm, B, j, oriented):
     """D and code of face A[i] against class B[j]."""
     sg = _side(B, j)
@@ -136,7 +136,7 @@ def _distance_matrix(A, nrm, B, oriented):
     return D, code
 
 
-@njit
+@njit_inline
 def _frame(px, py, pz, qx, qy, qz, nx, ny, nz, oriented, out):
     """The rotation of a placement from its p, q and the panel side (``polygons._frame``): r1 into
     out[0:3], r2 into out[3:6], the placed normal N into out[6:9]."""
@@ -182,7 +182,7 @@ def _frame(px, py, pz, qx, qy, qz, nx, ny, nz, oriented, out):
     out[6], out[7], out[8] = Nx, Ny, Nz
 
 
-@njit
+@njit_inline
 def _placed(A, i, nrm, B, j, s, oriented, fr, Q):
     """Place class B[j] on face A[i] by correspondence s: Q (n, 3) (face-vertex order); returns
     whether the panel lies flipped over."""
@@ -365,7 +365,7 @@ def _nearest_class(A, nrm, B, ka, kb, oriented):
     return lab, D, code, evals
 
 
-@njit
+@njit_inline
 def _centre(P, i, C):
     """C (n, 3) <- polygon P[i] centred on its vertex mean."""
     n = P.shape[1]
