@@ -149,6 +149,27 @@ def test_the_normal_pull_equals_the_reference(ops, n, seed):
                                atol=1e-12)
 
 
+@SETTINGS
+@given(n=sides, seed=seeds)
+def test_the_twist_kept_in_a_target_equals_the_reference(ops, n, seed):
+    """``keep_twist``: a weight 1 leaves the target as it is; else the target moves along its own
+    normal by (w - 1) / w of each face vertex's height over its centroid (the face's twist)."""
+    rng = np.random.default_rng(seed)
+    f = 12
+    T = np.concatenate([rng.normal(size=(f, n, 2)), np.zeros((f, n, 1))], -1)   # planar targets
+    X = rng.normal(size=(f, n, 3))
+    m = np.tile([0.0, 0.0, 1.0], (f, 1))
+    w = rng.uniform(1, 6, f)
+    w[::3] = 1.0
+    out = ops.keep_twist(T, X, m, w)
+    np.testing.assert_allclose(out, REF.keep_twist(T, X, m, w), atol=1e-12)
+    np.testing.assert_array_equal(out[::3], T[::3])
+    h = X[..., 2] - X[..., 2].mean(1, keepdims=True)
+    # (the planar targets' normal, turned to m's side, is +z whatever their winding)
+    np.testing.assert_allclose(out[..., 2], ((w - 1) / w)[:, None] * h, atol=1e-12)
+    np.testing.assert_allclose(out[..., :2], T[..., :2], atol=1e-12)
+
+
 @pytest.mark.parametrize("oriented", [False, True])
 def test_symmetric_and_flat_faces(ops, oriented):
     """A square on a square (8 equal correspondences), a face whose p x q vanishes (a collinear

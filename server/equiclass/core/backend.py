@@ -20,7 +20,8 @@ from . import solve as _solve
 COMPILED = bool(kernels.AVAILABLE)
 
 #: the functions of ``core.polygons`` that ``core.polykernels`` compiles, same signatures
-POLYGON_KERNELS = ("polygon_normals", "planarity", "rotate_toward", "face_frames", "pair_distance",
+POLYGON_KERNELS = ("polygon_normals", "planarity", "rotate_toward", "keep_twist", "face_frames",
+                   "pair_distance",
                    "distance_matrix", "place", "placed_gap", "best_placement", "aligned_members", "pair_distances_sorted", "nearest_class",
                    "fit_canonical")
 

@@ -649,11 +649,7 @@ class Polygons:
                 Tk = P.rotate_toward(Tk, mk, nc[idx], opts.normal_pull)
             fw = focus[idx]
             if not warm and (fw != 1).any():
-                Xf = X[self.F[idx, :k]]
-                h = ((Xf - Xf.mean(1, keepdims=True)) * mk[:, None, :]).sum(-1)
-                nT = P.polygon_normals(Tk)
-                nT *= np.where((nT * mk).sum(1) < 0, -1.0, 1.0)[:, None]
-                Tk = Tk + ((fw - 1) / fw)[:, None, None] * h[..., None] * nT[:, None, :]
+                Tk = P.keep_twist(Tk, X[self.F[idx, :k]], mk, fw)
             T[idx, :k] = Tk
             T[idx, k:] = T[idx, :1]
         return T

@@ -112,6 +112,17 @@ def planar_coords(P: np.ndarray) -> np.ndarray:
     return np.stack([np.einsum("fni,fi->fn", A, u), np.einsum("fni,fi->fn", A, w)], axis=-1)
 
 
+def keep_twist(T: np.ndarray, Xf: np.ndarray, m: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Targets T (f, n, 3) that keep (w - 1) / w of the faces' present non-planarity: the
+    heights of the face vertices Xf (f, n, 3) over their centroid along the face normals m
+    (f, 3), added along each target's own normal (turned to m's side).  A face weight w > 1
+    then matches the in-plane shape only (``faces.MINIMAX_*``); w = 1 leaves T as it is."""
+    h = ((Xf - Xf.mean(1, keepdims=True)) * m[:, None, :]).sum(-1)
+    nT = polygon_normals(T)
+    nT *= np.where((nT * m).sum(1) < 0, -1.0, 1.0)[:, None]
+    return T + ((w - 1) / w)[:, None, None] * h[..., None] * nT[:, None, :]
+
+
 # ---------------------------------------------------------------- canonical polygons
 
 def signed_area_2d(B: np.ndarray) -> np.ndarray:

@@ -4,6 +4,7 @@
   polygon_normals(P)                        unit area vectors (Newell)
   planarity(P)                              max vertex distance to the least-squares plane
   rotate_toward(T, m, n, fraction)          ``solve.rotate_toward`` (the normal pull)
+  keep_twist(T, Xf, m, w)                   targets that keep a share of the faces' twist
   face_frames(P)                            centroid, centred vertices, normal
   pair_distance(A, normal, B, oriented)     D and code of paired rows (face i, class i)
   distance_matrix(A, normal, B, oriented)   D and code of every face against every class
@@ -493,8 +494,43 @@ def _rotate_toward(T, m, nt, frac):
     return out
 
 
+@njit
+def _keep_twist(T, Xf, m, w):
+    """``polygons.keep_twist`` one polygon at a time."""
+    f, n = T.shape[0], T.shape[1]
+    out = T.copy()
+    C = np.empty((n, 3))
+    for i in range(f):
+        if w[i] == 1.0:
+            continue
+        _centre(T, i, C)
+        sx = sy = sz = 0.0
+        for v in range(n):
+            u = (v + 1) % n
+            sx += C[v, 1] * C[u, 2] - C[v, 2] * C[u, 1]
+            sy += C[v, 2] * C[u, 0] - C[v, 0] * C[u, 2]
+            sz += C[v, 0] * C[u, 1] - C[v, 1] * C[u, 0]
+        ln = np.sqrt(sx * sx + sy * sy + sz * sz)
+        if ln > 0:
+            sx, sy, sz = sx / ln, sy / ln, sz / ln
+        if sx * m[i, 0] + sy * m[i, 1] + sz * m[i, 2] < 0:
+            sx, sy, sz = -sx, -sy, -sz
+        _centre(Xf, i, C)
+        r = (w[i] - 1.0) / w[i]
+        for v in range(n):
+            h = C[v, 0] * m[i, 0] + C[v, 1] * m[i, 1] + C[v, 2] * m[i, 2]
+            out[i, v, 0] += r * h * sx
+            out[i, v, 1] += r * h * sy
+            out[i, v, 2] += r * h * sz
+    return out
+
+
 def _f(x):
     return np.ascontiguousarray(x, dtype=np.float64)
+
+
+def keep_twist(T, Xf, m, w):
+    return _keep_twist(_f(T), _f(Xf), _f(m), _f(w))
 
 
 def rotate_toward(tris, m, n, fraction):
@@ -620,3 +656,4 @@ def warm_up() -> None:
         nearest_class(A, nrm, B, oriented)
         fit_canonical(A, nrm, np.zeros(len(A), np.int64), B[:1], oriented, steps=1)
     rotate_toward(P, nrm, nrm[::-1], 0.5)
+    keep_twist(P, P + 0.1, nrm, np.array([1.0, 2.0, 3.0]))
