@@ -219,7 +219,7 @@ class Triangles:
             gap, _, _ = pair_gap(a, b[labels], oriented)
         return labels, np.where(custom, 0.0, gap), fr, code
 
-    def targets(self, fr: Frames, b, lab, code, keep, n0, nc, opts, focus, X, warm=False):
+    def targets(self, fr: Frames, b, lab, code, keep, n0, nc, opts, focus, X):
         e1, e2, a = fr.data
         return placed_targets(a, b, lab, code, keep, fr.centroids, e1, e2, n0, nc,
                               opts.normal_pull, opts.adaptive_pull)
@@ -227,7 +227,7 @@ class Triangles:
     def face_weight(self, custom, focus):
         return np.where(custom, 0.0, focus)
 
-    def reweigh(self, focus, gap, eps, fr, X, warm=False):
+    def reweigh(self, focus, gap, eps, fr, X):
         if FOCUS_MAX > 1 and len(X) <= FOCUS_MAX_VERTICES:
             return focus_weights(focus, gap, eps)
         return focus
@@ -623,13 +623,12 @@ class Polygons:
             self._own_panels(fr, custom, T, gap)
         return labels, gap, fr, code
 
-    def targets(self, fr: Frames, b: PolygonClasses, lab, code, keep, n0, nc, opts, focus, X,
-                warm=False):
+    def targets(self, fr: Frames, b: PolygonClasses, lab, code, keep, n0, nc, opts, focus, X):
         """Least-squares placements (m, 8, 3) (padding copies corner 0) rotated toward the
         original normal (section 3.2, with the adaptive pull of the triangle engine); one-off
-        faces get their own planar projection (pulled planar too).  In a cold solve the part of a
-        face weight above 1 matches the in-plane shape only: the face's present non-planarity,
-        along the target's normal, is added to its target (``MINIMAX_*``, ``reweigh``)."""
+        faces get their own planar projection (pulled planar too).  The part of a face weight
+        above 1 matches the in-plane shape only: the face's present non-planarity, along the
+        target's normal, is kept in its target (``MINIMAX_*``, ``reweigh``)."""
         custom = ~keep
         T = np.zeros((self.m, P.MAX_SIDES, 3))
         for k, idx in self.groups.items():
@@ -648,7 +647,7 @@ class Polygons:
             else:
                 Tk = P.rotate_toward(Tk, mk, nc[idx], opts.normal_pull)
             fw = focus[idx]
-            if not warm and (fw != 1).any():
+            if (fw != 1).any():
                 Tk = P.keep_twist(Tk, X[self.F[idx, :k]], mk, fw)
             T[idx, :k] = Tk
             T[idx, k:] = T[idx, :1]
@@ -657,17 +656,11 @@ class Polygons:
     def face_weight(self, custom, focus):
         return np.where(custom, 1.0, focus)
 
-    def reweigh(self, focus, gap, eps, fr, X, warm=False):
-        """A cold solve: the minimax face weights, in-plane and gated by planarity (``MINIMAX_*``).
-        A warm start: the triangle engine's min-max weights (``focus_weights``) on the whole
-        matching, with the same planarity gate: a slider step has few iterations to spend, and
-        the in-plane weighting needs many (the bench's 0.8x steps: dome 0.22 -> 0.13 of a cold
-        solve, mixed 1.0 s -> 0.7 s; without the gate the mixed mesh took 4.5 s for 25 classes
-        where a cold solve finds 21)."""
-        planar = self.planarity(X)
-        if warm:
-            return np.where(planar > MINIMAX_PLANARITY_GATE * eps, 1.0, focus_weights(focus, gap, eps))
-        return minimax_weights(focus, gap, eps, planar)
+    def reweigh(self, focus, gap, eps, fr, X):
+        """The minimax face weights, in-plane and gated by planarity (``MINIMAX_*``), in every
+        pass and in warm starts too (the bench's 0.8x steps: dome 35 -> 27 classes, saddle
+        25 -> 20, against the triangle rule in the warm starts; mixed 16 -> 19)."""
+        return minimax_weights(focus, gap, eps, self.planarity(X))
 
     def add_classes(self, fr: Frames, b: PolygonClasses, gap, n_add, eps, custom):
         """Up to n_add classes shaped like the worst faces (each in its own group), skipping faces

@@ -107,8 +107,6 @@ class Engine:
     tilt_hold_from: float = 1.0
     #: a warm start: the iterations of the cold solve it descends from (0: a cold solve)
     cold_iterations: int = 0
-    #: a warm start (``initial=``: a slider step)
-    warm: bool = False
 
     @property
     def F(self) -> np.ndarray:
@@ -226,7 +224,7 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
         # pull turns a face there when it has turned away from it, else toward the closest
         # point's normal)
         _, pc, nc = eng.proj.closest(fr.centroids, track="centroids")
-        targets = model.targets(fr, b, lab, code, keep, eng.n0, nc, opts, focus, X, eng.warm)
+        targets = model.targets(fr, b, lab, code, keep, eng.n0, nc, opts, focus, X)
         # 3. global solve
         tb = eng.proj.closest_on_boundary(X[eng.boundary]) if len(eng.boundary) else None
         terms = SolveTerms(free=eng.free, boundary=eng.boundary, alpha=eng.alpha,
@@ -242,7 +240,7 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
         tilt = normal_change(eng.n0, fr.normals)
         max_gap, max_dev, max_normal = float(gap.max()), float(dev.max()), float(tilt.max())
         _adapt_weights(eng, dev, tilt)
-        focus = model.reweigh(focus, gap, eng.eps, fr, X, eng.warm)
+        focus = model.reweigh(focus, gap, eng.eps, fr, X)
         eng.record(len(b), max_gap, max_dev)
         cur = State(X.copy(), b, lab.copy(), custom.copy(), max_gap, max_dev, max_normal,
                     eng.iterations)

@@ -156,7 +156,6 @@ def discretize(vertices, faces, *, progress: Optional[Callable] = None, cancel=N
     else:
         start = warm   # (a warm start does not need the seeding: it starts from the result)
         eng.pass_name = "warm start"
-        eng.warm = True
     eng.record(start.k, start.max_gap, start.max_dev)
     if stop is not None:
         warnings.append(stop)
