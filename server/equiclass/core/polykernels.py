@@ -4,6 +4,7 @@
   polygon_normals(P)                        unit area vectors (Newell)
   planarity(P)                              max vertex distance to the least-squares plane
   rotate_toward(T, m, n, fraction)          ``solve.rotate_toward`` (the normal pull)
+  keep_twist(T, Xf, m, w)                   targets that keep a share of the faces' twist
   face_frames(P)                            centroid, centred vertices, normal
   pair_distance(A, normal, B, oriented)     D and code of paired rows (face i, class i)
   distance_matrix(A, normal, B, oriented)   D and code of every face against every class
@@ -25,12 +26,12 @@ from __future__ import annotations
 import numpy as np
 
 from . import polygons as _ref
-from .kernels import njit
+from .kernels import njit, njit_inline
 
 _TINY = 1e-300
 
 
-@njit
+@njit_inline
 def _side(B, j):
     """+1 for a counter-clockwise class polygon B[j], -1 for a clockwise one (``_panel_side``)."""
     n = B.shape[1]
@@ -41,7 +42,7 @@ def _side(B, j):
     return -1.0 if 0.5 * s < 0 else 1.0
 
 
-@njit
+@njit_inline
 def _sigma(s, v, n):
     """Class vertex matched to face vertex v by correspondence s (cyclic, then reversed)."""
     if s < n:
@@ -51,7 +52,7 @@ def _sigma(s, v, n):
     return t + n if t < 0 else t
 
 
-@njit
+@njit_inline
 def _pq(A, i, B, j, s):
     """p, q (six numbers) of face A[i] and class B[j] under correspondence s."""
     n = A.shape[1]
@@ -70,7 +71,7 @@ def _pq(A, i, B, j, s):
     return px, py, pz, qx, qy, qz
 
 
-@njit
+@njit_inline
 def _norm2(A, i):
     s = 0.0
     for v in range(A.shape[1]):
@@ -79,7 +80,7 @@ def _norm2(A, i):
     return s
 
 
-@njit
+@njit_inline
 def _trace_one(A, i, B, j, s, nx, ny, nz, oriented):
     """The trace of the best rotation of class B[j] onto face A[i] by correspondence s (with the
     panel facing (nx, ny, nz) when oriented)."""
@@ -93,7 +94,7 @@ def _trace_one(A, i, B, j, s, nx, ny, nz, oriented):
     return np.sqrt(max(px * px + py * py + pz * pz + qx * qx + qy * qy + qz * qz + 2 * c, 0.0))
 
 
-@njit
+@njit_inline
 def _trace_best(A, i, B, j, nx, ny, nz, oriented):
     """The best trace over the allowed correspondences and its (first) correspondence."""
     n = A.shape[1]
@@ -107,7 +108,7 @@ def _trace_best(A, i, B, j, nx, ny, nz, oriented):
     return best, code
 
 
-@njit
+@njit_inline
 def _dist_one(A, i, nrm, B, j, oriented):
     """D and code of face A[i] against class B[j]."""
     sg = _side(B, j)
@@ -136,7 +137,7 @@ def _distance_matrix(A, nrm, B, oriented):
     return D, code
 
 
-@njit
+@njit_inline
 def _frame(px, py, pz, qx, qy, qz, nx, ny, nz, oriented, out):
     """The rotation of a placement from its p, q and the panel side (``polygons._frame``): r1 into
     out[0:3], r2 into out[3:6], the placed normal N into out[6:9]."""
@@ -182,7 +183,7 @@ def _frame(px, py, pz, qx, qy, qz, nx, ny, nz, oriented, out):
     out[6], out[7], out[8] = Nx, Ny, Nz
 
 
-@njit
+@njit_inline
 def _placed(A, i, nrm, B, j, s, oriented, fr, Q):
     """Place class B[j] on face A[i] by correspondence s: Q (n, 3) (face-vertex order); returns
     whether the panel lies flipped over."""
@@ -365,7 +366,7 @@ def _nearest_class(A, nrm, B, ka, kb, oriented):
     return lab, D, code, evals
 
 
-@njit
+@njit_inline
 def _centre(P, i, C):
     """C (n, 3) <- polygon P[i] centred on its vertex mean."""
     n = P.shape[1]
@@ -493,8 +494,43 @@ def _rotate_toward(T, m, nt, frac):
     return out
 
 
+@njit
+def _keep_twist(T, Xf, m, w):
+    """``polygons.keep_twist`` one polygon at a time."""
+    f, n = T.shape[0], T.shape[1]
+    out = T.copy()
+    C = np.empty((n, 3))
+    for i in range(f):
+        if w[i] == 1.0:
+            continue
+        _centre(T, i, C)
+        sx = sy = sz = 0.0
+        for v in range(n):
+            u = (v + 1) % n
+            sx += C[v, 1] * C[u, 2] - C[v, 2] * C[u, 1]
+            sy += C[v, 2] * C[u, 0] - C[v, 0] * C[u, 2]
+            sz += C[v, 0] * C[u, 1] - C[v, 1] * C[u, 0]
+        ln = np.sqrt(sx * sx + sy * sy + sz * sz)
+        if ln > 0:
+            sx, sy, sz = sx / ln, sy / ln, sz / ln
+        if sx * m[i, 0] + sy * m[i, 1] + sz * m[i, 2] < 0:
+            sx, sy, sz = -sx, -sy, -sz
+        _centre(Xf, i, C)
+        r = (w[i] - 1.0) / w[i]
+        for v in range(n):
+            h = C[v, 0] * m[i, 0] + C[v, 1] * m[i, 1] + C[v, 2] * m[i, 2]
+            out[i, v, 0] += r * h * sx
+            out[i, v, 1] += r * h * sy
+            out[i, v, 2] += r * h * sz
+    return out
+
+
 def _f(x):
     return np.ascontiguousarray(x, dtype=np.float64)
+
+
+def keep_twist(T, Xf, m, w):
+    return _keep_twist(_f(T), _f(Xf), _f(m), _f(w))
 
 
 def rotate_toward(tris, m, n, fraction):
@@ -620,3 +656,4 @@ def warm_up() -> None:
         nearest_class(A, nrm, B, oriented)
         fit_canonical(A, nrm, np.zeros(len(A), np.int64), B[:1], oriented, steps=1)
     rotate_toward(P, nrm, nrm[::-1], 0.5)
+    keep_twist(P, P + 0.1, nrm, np.array([1.0, 2.0, 3.0]))
