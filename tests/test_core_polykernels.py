@@ -68,6 +68,10 @@ def test_distances_and_placements_equal_the_reference(ops, n, seed, oriented):
     Qr, mr = REF.place(A, nrm, B[lab], code, oriented)
     np.testing.assert_allclose(Q, Qr, atol=1e-9)
     assert np.array_equal(mir, mr)
+    # the gap of that placement bounds the panel gap (the best correspondence) from above
+    pg = ops.placed_gap(A, nrm, B[lab], code, oriented)
+    np.testing.assert_allclose(pg, np.linalg.norm(Qr - A, axis=2).max(1), rtol=1e-9, atol=1e-12)
+    assert np.all(pg >= REF.best_placement(A, nrm, B[lab], oriented)[2] - 1e-12)
     for minmax in (True, False):
         Q, c_, g, d, m_ = ops.best_placement(A, nrm, B[lab], oriented, minmax=minmax)
         Qr, cr, gr, dr, mr = REF.best_placement(A, nrm, B[lab], oriented, minmax=minmax)
@@ -98,6 +102,72 @@ def test_the_procrustes_fit_equals_the_reference(ops, n, seed, oriented):
     lab, _, _ = REF.nearest_class(A, nrm, B, oriented)
     fit = ops.fit_canonical(A, nrm, lab, B, oriented, steps=2)
     np.testing.assert_allclose(fit, REF.fit_canonical(A, nrm, lab, B, oriented, steps=2), atol=1e-8)
+    # the members' best correspondences, when known (the loop's), are the ones the fit finds
+    _, code = REF.pair_distance(A, nrm, B[lab], oriented)
+    np.testing.assert_allclose(ops.fit_canonical(A, nrm, lab, B, oriented, steps=2, codes=code), fit,
+                               atol=1e-12)
+
+
+@SETTINGS
+@given(n=sides, seed=seeds, flat=st.sampled_from([1.0, 1e-4, 1e-9, 0.0]))
+def test_planarity_equals_the_reference_and_measures_the_best_plane(ops, n, seed, flat):
+    """The max vertex distance to the least-squares plane: the reference's eigh, the kernel's
+    Jacobi rotations; zero for planar faces, rigid-motion invariant."""
+    rng = np.random.default_rng(seed)
+    P = rng.normal(size=(20, n, 3))
+    P[..., 2] *= flat
+    pl = ops.planarity(P)
+    np.testing.assert_allclose(pl, REF.planarity(P), atol=1e-12 * (1 + np.abs(P).max()))
+    Pm = P @ rotation(rng).T + rng.normal(size=3)
+    np.testing.assert_allclose(ops.planarity(Pm), pl, atol=1e-9)
+    if flat == 0.0:
+        assert np.all(pl <= 1e-12)
+    if n == 3:
+        assert np.all(pl <= 1e-12)     # three points are always planar
+
+
+@SETTINGS
+@given(n=sides, seed=seeds)
+def test_the_normal_pull_equals_the_reference(ops, n, seed):
+    """``rotate_toward`` (section 3.2's rotation about the centroid, by a fraction of the angle
+    between two normals), including the fraction 0 and parallel or opposite normals."""
+    from equiclass.core.solve import rotate_toward
+    rng = np.random.default_rng(seed)
+    T = rng.normal(size=(10, n, 3))
+    m = rng.normal(size=(10, 3))
+    m /= np.linalg.norm(m, axis=1, keepdims=True)
+    nt = rng.normal(size=(10, 3))
+    nt /= np.linalg.norm(nt, axis=1, keepdims=True)
+    nt[0], nt[1] = m[0], -m[1]
+    frac = rng.uniform(0, 1, 10)
+    for f in (frac, 0.3, 0.0):
+        np.testing.assert_allclose(ops.rotate_toward(T, m, nt, f), rotate_toward(T, m, nt, f),
+                                   atol=1e-12)
+    R = ops.rotate_toward(T, m, nt, frac)          # a rigid motion of each polygon
+    d0 = np.linalg.norm(T[:, :, None] - T[:, None], axis=-1)
+    np.testing.assert_allclose(np.linalg.norm(R[:, :, None] - R[:, None], axis=-1)[2:], d0[2:],
+                               atol=1e-12)
+
+
+@SETTINGS
+@given(n=sides, seed=seeds)
+def test_the_twist_kept_in_a_target_equals_the_reference(ops, n, seed):
+    """``keep_twist``: a weight 1 leaves the target as it is; else the target moves along its own
+    normal by (w - 1) / w of each face vertex's height over its centroid (the face's twist)."""
+    rng = np.random.default_rng(seed)
+    f = 12
+    T = np.concatenate([rng.normal(size=(f, n, 2)), np.zeros((f, n, 1))], -1)   # planar targets
+    X = rng.normal(size=(f, n, 3))
+    m = np.tile([0.0, 0.0, 1.0], (f, 1))
+    w = rng.uniform(1, 6, f)
+    w[::3] = 1.0
+    out = ops.keep_twist(T, X, m, w)
+    np.testing.assert_allclose(out, REF.keep_twist(T, X, m, w), atol=1e-12)
+    np.testing.assert_array_equal(out[::3], T[::3])
+    h = X[..., 2] - X[..., 2].mean(1, keepdims=True)
+    # (the planar targets' normal, turned to m's side, is +z whatever their winding)
+    np.testing.assert_allclose(out[..., 2], ((w - 1) / w)[:, None] * h, atol=1e-12)
+    np.testing.assert_allclose(out[..., :2], T[..., :2], atol=1e-12)
 
 
 @pytest.mark.parametrize("oriented", [False, True])
@@ -126,3 +196,37 @@ def test_the_backend_is_chosen_once():
     if backend.COMPILED:
         from equiclass.core import polykernels
         assert backend.polygons.nearest_class is polykernels.nearest_class
+
+
+#: the triangle kernels chosen by ``kernels.compiled_or``: (module, name, its numpy form)
+TRIANGLE_KERNELS = [("assign", "pair_distance", "pair_distance_np"), ("assign", "pair_gap", "pair_gap_np"),
+                    ("clustering", "fit_step", "fit_step_np"),
+                    ("clustering", "distance_to_classes_for_labels", "distance_to_classes_for_labels_np"),
+                    ("congruence", "face_frames", "face_frames_np"),
+                    ("solve", "_compressed", "_compressed_np"), ("solve", "placed_targets", "placed_targets_np"),
+                    ("faces", "least_squares_gap", "least_squares_gap_np")]
+
+
+def test_the_triangle_kernels_are_chosen_once_at_import():
+    """Each name is its compiled wrapper when the kernels load and its numpy form when they do
+    not (a child process with EQUICLASS_NO_COMPILE=1): no call site asks which one runs."""
+    import importlib
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from equiclass.core import kernels
+    for mod, name, ref in TRIANGLE_KERNELS:
+        m = importlib.import_module(f"equiclass.core.{mod}")
+        assert (getattr(m, name) is getattr(m, ref)) == (not kernels.AVAILABLE), (mod, name)
+    code = ("import importlib, json; from equiclass.core import kernels, solve; "
+            f"ks = {TRIANGLE_KERNELS!r}; "
+            "print(json.dumps([kernels.AVAILABLE, solve._WALK is None] + [getattr(importlib.import_module("
+            "'equiclass.core.' + m), n) is getattr(importlib.import_module('equiclass.core.' + m), r) "
+            "for m, n, r in ks]))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         env=dict(os.environ, EQUICLASS_NO_COMPILE="1"))
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got[0] is False and all(got[1:]), got

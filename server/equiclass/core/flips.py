@@ -41,11 +41,15 @@ sets of flips, both deterministic functions of the mesh and the first result:
   first result's classes than the two old faces (``fitting_flips``): flips that let faces join
   the classes the run found.
 
-The regular set is solved as a warm start from the first result (its classes, the new faces);
-then one solve from the start, of the fitting set when it holds more than half as many flips as
-the regular one, else of the regular set; both within the iterations of the first run.  Flips chosen to let one small class's faces fit the others (in the first result's
-geometry) were measured and found nothing to flip (docs/flips.md): the faces of small classes
-sit where the surface is curved, and the dihedral limit leaves them no flippable edge.
+When the fitting set holds more than half as many flips as the regular one it is solved from
+the start, then the regular set as a warm start from the first result (its classes, the new
+faces) with the iterations left; otherwise the regular set, as a warm start and, when that did
+not pay, from the start.  All within
+``CANDIDATE_ITERATIONS`` of the first run's iterations; the solve from the start without the
+snapshot restart and with twice the failed removals in its merge pass (``COLD_MERGE_TRIALS``).
+Flips chosen to let one small class's faces fit the others (in the first result's geometry)
+were measured and found nothing to flip (docs/flips.md): the faces of small classes sit where
+the surface is curved, and the dihedral limit leaves them no flippable edge.
 """
 from __future__ import annotations
 
@@ -68,9 +72,28 @@ MAX_DIHEDRAL_DEG = 6.0
 #: where an edge flips, the surface moves by at most this fraction of the tolerance (the
 #: distance between the quad's diagonals)
 MAX_THICKNESS = 1.0
-#: the candidates together may take this share of the first run's time (a guard; see
-#: ``discretize_flips``)
-TIME_SHARE = 1.0
+#: the candidates together get this share of the first run's outer iterations (what decides:
+#: an iteration of a candidate costs about one of the first run, so a run with flips takes
+#: about 1 + this share of the time without, plus the preparation)
+CANDIDATE_ITERATIONS = 0.75
+#: ... and at least this many (a small mesh's first run may take 20 iterations, a fraction of a
+#: second: the candidates would have no room)
+CANDIDATE_MIN_ITERATIONS = 30
+#: the solve from the start tolerates this many times the failed class removals of the run
+#: without flips (``merge_trials``) before its merge pass stops: within the same iterations it
+#: can only end with fewer classes, and its iterations are bounded anyway
+COLD_MERGE_TRIALS = 2
+#: ... and uses at most this many times the first run's classes (at least 10 more): a candidate
+#: pays only with fewer classes, and clustering alone, which the solve tries first up to
+#: ``max_classes``, gives up sooner where it cannot pay (the same classes, in the same
+#: iterations, on BubbleShell and spot; spot's candidate 22 % less CPU time)
+COLD_MAX_CLASSES = 2
+#: a guard: the candidates stop when the whole run has taken (1 + this share) of the first
+#: run's time; a candidate it stops is never kept (see ``discretize_flips``)
+TIME_SHARE = 1.5
+#: ... and never before this many seconds after the first run: below it, a loaded machine's
+#: jitter would stop candidates of a small mesh the iterations let finish
+GUARD_MIN_SECONDS = 1.0
 #: a flip fits the classes when its new faces' worst gap is at most this share of the old ones'
 FIT_SHARE = 0.7
 #: a new face keeps at least this share of its quad's area (no slivers)
@@ -263,6 +286,18 @@ def carries_flips(initial) -> bool:
     return fl is not None and len(np.asarray(fl).reshape(-1, 4)) > 0
 
 
+def flipped_result_of(initial, F: np.ndarray) -> bool:
+    """A previous Result whose faces are the flips of its ``flipped`` on the faces F: a result of
+    this mesh with ``flips`` on."""
+    if not carries_flips(initial):
+        return False
+    try:
+        F1 = replay_flips(np.asarray(F, np.int64), initial.flipped)
+        return F1 is not None and np.array_equal(F1, np.asarray(initial.faces))
+    except (TypeError, ValueError, IndexError):
+        return False
+
+
 def delaunay_excess(V: np.ndarray, quads: Quads) -> np.ndarray:
     """(q,) degrees by which the angles opposite each edge (at c and d, on the surface) sum past
     180: positive where the intrinsic Delaunay criterion flips the edge."""
@@ -282,19 +317,33 @@ def fitting_flips(V0: np.ndarray, F0: np.ndarray, quads: Quads, base,
     """Indices of the quads whose two new faces, on the original surface, fit the classes of
     ``base`` (a Result of (V0, F0)) better than the two old faces: the larger of the two smallest
     gaps at most ``share`` of the old one.  No two share a face; the largest relative gains
-    first."""
+    first.
+
+    Each old face's gap is computed once (a face is in up to three quads), and a new face's
+    exact gap only where its lower bound, the RMS vertex distance sqrt(D / 3) to its
+    least-squares nearest class, does not already rule the flip out: the same answer as the
+    exact gaps of every face, at a fraction of the branch and bound."""
     rep = [c for c in base.classes if not c.custom]
     if not len(quads) or not rep:
         return np.zeros(0, np.int64)
     b = outline_coords(np.asarray([np.asarray(c.outline, float) for c in rep]))
     index = ClassIndex(b, bool(base.stats.get("oriented", False)))
-
-    def worst(t1, t2):
-        return np.maximum(index.smallest_gap(face_frames(V0[t1])[3])[1],
-                          index.smallest_gap(face_frames(V0[t2])[3])[1])
-    new = worst(*new_faces(quads.abcd))
-    old = worst(F0[quads.face[:, 0]], F0[quads.face[:, 1]])
-    good = np.nonzero(new < share * old)[0]
+    faces, inv = np.unique(quads.face.reshape(-1), return_inverse=True)
+    g_face = index.smallest_gap(face_frames(V0[F0[faces]])[3])[1]
+    old = g_face[inv.reshape(-1, 2)].max(1)
+    alive = np.arange(len(quads))
+    new = np.zeros(len(quads))
+    for tri in new_faces(quads.abcd):
+        a = face_frames(V0[tri[alive]])[3]
+        lab, D, _ = index.nearest(a)
+        low = np.sqrt(np.maximum(D, 0.0) / 3.0) * (1.0 - 1e-9)   # <= the exact gap
+        maybe = low < share * old[alive]
+        alive, a, lab = alive[maybe], a[maybe], lab[maybe]
+        g = index.smallest_gap(a, hint=lab)[1]
+        fits = g < share * old[alive]
+        alive = alive[fits]
+        new[alive] = np.maximum(new[alive], g[fits])
+    good = alive
     if not len(good):
         return good
     gain = (old[good] - new[good]) / np.maximum(old[good], 1e-300)
@@ -319,21 +368,29 @@ def normal_change_from_original(V0: np.ndarray, F0: np.ndarray, X: np.ndarray, F
     n0 = face_normals(V0, F0)
     n1 = face_normals(X, F1)
     out = _angle(n1, n0)
-    for f, g in np.asarray(pairs, np.int64).reshape(-1, 2):
-        for i, j in ((f, g), (g, f)):
-            out[i] = max(out[i], float(_angle(n1[i], n0[j])))
+    p = np.asarray(pairs, np.int64).reshape(-1, 2)
+    for i, j in ((p[:, 0], p[:, 1]), (p[:, 1], p[:, 0])):
+        np.maximum.at(out, i, _angle(n1[i], n0[j]))
     return out
 
 
 def flip_pairs(F0: np.ndarray, F1: np.ndarray, flipped) -> np.ndarray:
     """(r, 2) the two faces (rows of F1) each flip of ``flipped`` produced: the faces of F1 that
-    hold the added edge."""
-    out = []
-    for _, (c, d) in np.asarray(flipped, np.int64).reshape(-1, 2, 2):
-        rows = np.nonzero((F1 == c).any(1) & (F1 == d).any(1))[0]
-        if len(rows) == 2:
-            out.append(rows)
-    return np.asarray(out, np.int64).reshape(-1, 2)
+    hold the added edge (flips whose added edge is not held by exactly two faces are left out)."""
+    F1 = np.asarray(F1, np.int64)
+    cd = np.sort(np.asarray(flipped, np.int64).reshape(-1, 2, 2)[:, 1], axis=1)
+    if not len(cd) or not len(F1):
+        return np.zeros((0, 2), np.int64)
+    n = np.int64(max(int(F1.max()), int(cd.max())) + 1)
+    e = np.sort(np.stack([F1, np.roll(F1, -1, 1)], 2).reshape(-1, 2), axis=1)
+    code = e[:, 0] * n + e[:, 1]
+    order = np.argsort(code, kind="stable")
+    sc = code[order]
+    want = cd[:, 0] * n + cd[:, 1]
+    lo, hi = np.searchsorted(sc, want, "left"), np.searchsorted(sc, want, "right")
+    two = hi - lo == 2
+    rows = order[np.stack([lo[two], lo[two] + 1], 1)] // 3
+    return np.sort(rows, axis=1).reshape(-1, 2)
 
 
 # -- the policy ------------------------------------------------------------------------------
@@ -425,18 +482,23 @@ def discretize_flips(solve: Callable, vertices, faces, opts, *, progress=None, c
 
     A warm start from a flipped result keeps its faces: the flips are replayed on the input
     and the solve runs on them.  Otherwise the run without flips comes first; the candidates of
-    the module docstring follow while the iterations they use stay within those of the first
-    run (a run with flips takes about twice the time at most); the first candidate with the
-    fewest classes that passes ``_admissible`` is kept, else the first result is returned with
-    ``stats.flips`` 0.  The iterations decide; the time (``TIME_SHARE`` of the first run's) only
-    guards: a candidate it stops is never kept."""
+    the module docstring follow within ``CANDIDATE_ITERATIONS`` of the first run's iterations;
+    the first candidate with the fewest classes that passes ``_admissible`` is kept, else the
+    first result is returned with ``stats.flips`` 0.  The iterations decide; the time only
+    guards (the whole run within 1 + ``TIME_SHARE`` of the first run's time): a candidate it
+    stops is never kept."""
     off = replace(opts, flips=False)
     t0 = time.perf_counter()
+    if initial is not None and "flips" not in (getattr(initial, "stats", None) or {}):
+        # a result of a run without flips (the Flips toggle turned on): the run with flips, as
+        # from the start; a warm start answers a step of a run with flips (the same faces)
+        initial = None
     if carries_flips(initial):
         return _warm_flipped(solve, vertices, faces, opts, off, progress, cancel, quads,
                              max_faces, initial, t0)
     base = solve(vertices, faces, options=off, progress=progress, cancel=cancel, quads=quads,
                  max_faces=max_faces, initial=initial)
+    t_base = time.perf_counter() - t0
     base.stats["options"] = opts.to_dict()
     none = replace(base, flipped=np.zeros((0, 2, 2), np.int64),
                    stats=dict(base.stats, flips=0))
@@ -449,30 +511,43 @@ def discretize_flips(solve: Callable, vertices, faces, opts, *, progress=None, c
     q = q.subset(q.thickness <= MAX_THICKNESS * eps)
     regular = regular_flips(V0, q)
     fitting = fitting_flips(V0, F0, q, base)
-    # the warm start takes the regular flips; then the solve from the start the flips that fit
-    # the classes when they are more than half as many, else the regular ones (module docstring)
+    # the solve from the start takes the flips that fit the classes when they are more than
+    # half as many as the regular ones, and the warm start on the regular ones gets what it
+    # leaves; else the warm start on the regular ones first, and the solve from the start on
+    # them when that did not pay (module docstring)
     cold = fitting if len(fitting) > len(regular) / 2 else regular
-    plan = [(w, which) for w, which in (("warm", regular), ("cold", cold)) if len(which)]
+    plan = [("cold", cold), ("warm", regular)] if cold is fitting else \
+        [("warm", regular), ("cold", regular)]
+    plan = [(w, which) for w, which in plan if len(which)]
     if not plan:
         return none
     proj = SurfaceProjector(V0, F0)
-    budget = int(base.stats["iterations"])
-    # the candidates together get the iterations and the time of the first run: the iterations
-    # decide; the time only guards (a candidate stopped by it is never kept, so whatever is kept
-    # is what the run gives without the guard)
-    t_end = time.perf_counter() + TIME_SHARE * (time.perf_counter() - t0)
+    budget = max(int(CANDIDATE_ITERATIONS * int(base.stats["iterations"])),
+                 CANDIDATE_MIN_ITERATIONS)
+    t_end = t0 + t_base + max(TIME_SHARE * t_base, GUARD_MIN_SECONDS)
     best, used, tried = None, 0, set()
     for what, which in plan:
+        if what == "cold" and best is not None and np.array_equal(which, regular):
+            break   # the warm start already paid with these flips
         left = min(budget - used, opts.max_iterations)
         limit = min(opts.time_limit - (time.perf_counter() - t0), t_end - time.perf_counter())
         if left < 1 or limit <= 0:
             break
         F1, flipped = apply_flips(F0, q, which)
         tried.update(int(i) for i in which)
+        # the solve from the start without the snapshot restart (measured: the same classes in
+        # fewer iterations, BubbleShell 45 in 150 against 219, spot 17 in 88 against 112), with
+        # more failed removals in its merge pass and at most COLD_MAX_CLASSES times the classes
         cand_opts = replace(off, max_iterations=left, time_limit=limit)
+        if what == "cold":
+            k = int(base.stats["classes"])
+            cand_opts = replace(cand_opts, restarts=0,
+                                merge_trials=COLD_MERGE_TRIALS * off.merge_trials,
+                                max_classes=min(off.max_classes,
+                                                max(COLD_MAX_CLASSES * k, k + 10)))
         t1 = time.perf_counter()
         r = solve(V0, F1, options=cand_opts, cancel=cancel, surface=F0,
-                  progress=_progress_after(progress, budget + used, what),
+                  progress=_progress_after(progress, int(base.stats["iterations"]) + used, what),
                   initial=_warm_from(base, F1) if what == "warm" else None)
         used += int(r.stats["iterations"])
         if time.perf_counter() - t1 >= limit:

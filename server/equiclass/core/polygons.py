@@ -112,6 +112,17 @@ def planar_coords(P: np.ndarray) -> np.ndarray:
     return np.stack([np.einsum("fni,fi->fn", A, u), np.einsum("fni,fi->fn", A, w)], axis=-1)
 
 
+def keep_twist(T: np.ndarray, Xf: np.ndarray, m: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Targets T (f, n, 3) that keep (w - 1) / w of the faces' present non-planarity: the
+    heights of the face vertices Xf (f, n, 3) over their centroid along the face normals m
+    (f, 3), added along each target's own normal (turned to m's side).  A face weight w > 1
+    then matches the in-plane shape only (``faces.MINIMAX_*``); w = 1 leaves T as it is."""
+    h = ((Xf - Xf.mean(1, keepdims=True)) * m[:, None, :]).sum(-1)
+    nT = polygon_normals(T)
+    nT *= np.where((nT * m).sum(1) < 0, -1.0, 1.0)[:, None]
+    return T + ((w - 1) / w)[:, None, None] * h[..., None] * nT[:, None, :]
+
+
 # ---------------------------------------------------------------- canonical polygons
 
 def signed_area_2d(B: np.ndarray) -> np.ndarray:
@@ -271,6 +282,14 @@ def place(A: np.ndarray, normal: np.ndarray, B: np.ndarray, code: np.ndarray, or
     return Q, (N * normal).sum(1) < 0
 
 
+def placed_gap(A: np.ndarray, normal: np.ndarray, B: np.ndarray, code: np.ndarray,
+               oriented: bool = False) -> np.ndarray:
+    """(f,) max vertex distance of ``place`` (the least-squares placement by correspondence
+    code_i): an upper bound of the panel gap of B_i on A_i."""
+    Q, _ = place(A, normal, B, code, oriented)
+    return np.sqrt(((Q - A) ** 2).sum(-1)).max(1)
+
+
 def best_placement(A: np.ndarray, normal: np.ndarray, B: np.ndarray, oriented: bool = False,
                    minmax: bool = True, chunk: int = 8192):
     """Best placement of B_i on A_i over all allowed correspondences: the least-squares placement
@@ -318,18 +337,22 @@ def aligned_members(A: np.ndarray, normal: np.ndarray, B: np.ndarray, code: np.n
 
 
 def fit_canonical(A: np.ndarray, normal: np.ndarray, labels: np.ndarray, B: np.ndarray,
-                  oriented: bool = False, steps: int = 2, weights=None, *,
+                  oriented: bool = False, steps: int = 2, weights=None, codes=None, *,
                   pair_distance=pair_distance, aligned_members=aligned_members) -> np.ndarray:
     """Generalized Procrustes fit of every class to its members: align each member with its best
     correspondence, average the aligned copies in the class plane (the least-squares optimum for
     those alignments, planar by construction), back to the normal form.  Classes without members
-    keep their polygon.  Returns B (k, n, 2) centred.  (``pair_distance`` and
+    keep their polygon.  ``codes``: the members' best correspondences with B, when known (the
+    first step skips their search).  Returns B (k, n, 2) centred.  (``pair_distance`` and
     ``aligned_members``: the kernels of the backend in use, ``polykernels.fit_canonical``.)"""
     k = len(B)
     B = np.array(B, float)
     w = np.ones(len(A)) if weights is None else np.asarray(weights, float)
-    for _ in range(steps):
-        _, code = pair_distance(A, normal, B[labels], oriented)
+    for step in range(steps):
+        if codes is not None and step == 0:   # the best correspondences, already known
+            code = np.asarray(codes, np.int64)
+        else:
+            _, code = pair_distance(A, normal, B[labels], oriented)
         est = aligned_members(A, normal, B[labels], code, oriented)
         wst = est * w[:, None, None]
         acc = np.stack([np.stack([np.bincount(labels, weights=wst[:, v, c], minlength=k)
