@@ -245,8 +245,9 @@ def _outline_polylines(r) -> list:
 
 
 def build_geometry(r) -> dict:
-    """The encoded geometry outputs of a Result (module level: it runs in a solver process):
-    {"Mesh", "Panels": rhino3dm JSON strings, "Outlines": [str], "outline_points": [[x, y, z]]}.
+    """The geometry outputs of a Result (module level: it runs in a solver process): {"items":
+    {"Mesh", "Panels", "Outlines": their Hops items as (JSON text, count)}, "outline_points":
+    [[x, y, z]], "seconds"} (:func:`_as_items`; :func:`_geometry_data` reads the encoded strings).
 
     The archives are written from the arrays (:mod:`equiclass.io.archive`), not through rhino3dm
     objects: the Panels mesh of 50k faces has 150k vertices, each a Python call to build and then
@@ -270,9 +271,36 @@ def build_geometry(r) -> dict:
     flat = _outline_polylines(r)
     outlines = archive.polylines_json(flat)
     t3 = time.perf_counter()
-    return {"Mesh": mesh, "Panels": panels, "Outlines": outlines,
-            "outline_points": [o.tolist() for o in flat],
-            "seconds": {"Mesh": t1 - t0, "Panels": t2 - t1, "Outlines": t3 - t2}}
+    return _as_items({"Mesh": mesh, "Panels": panels, "Outlines": outlines,
+                      "outline_points": [o.tolist() for o in flat],
+                      "seconds": {"Mesh": t1 - t0, "Panels": t2 - t1, "Outlines": t3 - t2}})
+
+
+#: the geometry outputs and their ParamTypes
+_GEOMETRY = (("Mesh", "Mesh"), ("Panels", "Mesh"), ("Outlines", "Curve"))
+
+
+def _as_items(geo: dict) -> dict:
+    """The geometry's Hops items as JSON text (what is sent back from the solver process, in
+    place of the encoded strings: the items are what the answer needs, and the strings are read
+    back from them for ComputeFetch, :func:`_geometry_data`)."""
+    seconds = geo.setdefault("seconds", {})
+    items = {}
+    for name, kind in _GEOMETRY:
+        t = time.perf_counter()
+        data = geo.pop(name)
+        items[name] = hops.raw_items([hops.encode_item(kind, c)
+                                      for c in (data if isinstance(data, list) else [data])])
+        seconds[name] = seconds.get(name, 0.0) + time.perf_counter() - t
+    geo["items"] = {k: (v.text, v.count) for k, v in items.items()}
+    return geo
+
+
+def _geometry_data(geo: dict, name: str):
+    """The encoded string (Mesh, Panels) or strings (Outlines) of a geometry output."""
+    import json as _json
+    data = [it["data"] for it in _json.loads(geo["items"][name][0])]
+    return data if name == "Outlines" else data[0]
 
 
 def _polygon_geometry(r) -> dict:
@@ -285,18 +313,18 @@ def _polygon_geometry(r) -> dict:
     panels = rh.colored_polygons(r.panel_polygons(), np.asarray(r.labels, np.int64),
                                  rh.class_colors(len(r.classes)))
     flat = _outline_polylines(r)
-    return {"Mesh": rh.encode_json(mesh), "Panels": rh.encode_json(panels),
-            "Outlines": archive.polylines_json(flat),
-            "outline_points": [o.tolist() for o in flat]}
+    return _as_items({"Mesh": rh.encode_json(mesh), "Panels": rh.encode_json(panels),
+                      "Outlines": archive.polylines_json(flat),
+                      "outline_points": [o.tolist() for o in flat]})
 
 
 def build_sheets(r, units: str, max_panels: int = HOPS_MAX_NESTED_PANELS) -> dict:
     """The Sheets output of a Result in ``units``, nesting at most ``max_panels`` panels (module
     level: it runs in a solver process): {"runs": the sheets' borders and parts as runs of closed
     polylines of one size ((n, k, 3) arrays in output order, :func:`io.sheets.placed_sheet_runs`),
-    "summary": nesting summary or None, "warnings": [str], "seconds"}.  Arrays, not encoded curves:
-    50k parts are a few arrays to send back from the solver process, encoded at once
-    (:func:`sheet_items`)."""
+    "items": the Sheets output's items as (JSON text, count) (:func:`sheet_items`, made here, in the
+    solver process, while the server builds the other outputs), "summary": nesting summary or None,
+    "warnings": [str], "seconds"}."""
     from ..io.sheets import default_sheet, mm_per_unit, nest_for_model, placed_sheet_runs, sheet_gap
     warnings = []
     if mm_per_unit(units) is None:
@@ -306,13 +334,14 @@ def build_sheets(r, units: str, max_panels: int = HOPS_MAX_NESTED_PANELS) -> dic
     layout, more = nest_for_model(r, None, units, max_panels=max_panels)
     warnings += more
     if layout is None or not layout.n_sheets:
-        return {"runs": [], "summary": None, "warnings": warnings,
+        return {"runs": [], "items": ("[]", 0), "summary": None, "warnings": warnings,
                 "seconds": time.perf_counter() - t0}
     V = np.asarray(r.vertices, float)
     right = [float(V[:, 0].max())] + [float(o[:, 0].max()) for o in _outline_polylines(r)]
     runs = placed_sheet_runs(layout, max(right) + sheet_gap(layout), float(V[:, 1].min()))
-    return {"runs": runs, "summary": layout.summary(), "warnings": warnings,
-            "seconds": time.perf_counter() - t0}
+    items = sheet_items({"runs": runs})
+    return {"runs": runs, "items": (items.text, items.count), "summary": layout.summary(),
+            "warnings": warnings, "seconds": time.perf_counter() - t0}
 
 
 def sheet_items(sheets: dict) -> hops.Raw:
@@ -357,10 +386,10 @@ def _where_solves_run(out: Outcome, fn, *args):
     return ex.call(fn, *args) if ex is not None else fn(*args)
 
 
-def _geometry_outputs(out: Outcome) -> dict:
-    """Encoded geometry of a result, built once per cached result."""
-    return out.entry.extra("hops_geometry",
-                           lambda: _where_solves_run(out, build_geometry, _sent(out.result)))
+def _geometry_outputs(out: Outcome) -> Future:
+    """A Future of the encoded geometry of a result (:func:`build_geometry`), built once per cached
+    result, in another solver process than the Sheets' nesting."""
+    return _extra_later(out, "hops_geometry", build_geometry, _sent(out.result))
 
 
 def _extra_later(out: Outcome, name: str, fn, *args) -> Future:
@@ -500,27 +529,30 @@ def _result_items(out: Outcome, seconds: dict) -> dict:
     """The items of :data:`RESULT_OUTPUTS` (:class:`hops.Raw`: their JSON text, made once), built
     once per cached result; ``seconds`` gets what each output cost when it is built now (nothing
     when it came from the cache)."""
+    done = out.entry.extras.get("hops_items")
+    if done is not None:
+        return done[0]
     new_geometry = "hops_geometry" not in out.entry.extras
-    geo = _geometry_outputs(out)      # not inside build: the entry's lock is held there
+    pending = _geometry_outputs(out)
+    # what needs no geometry, while the geometry is built
+    r = out.result
+    spent: dict = {}
+    t = time.perf_counter()
+    labels = hops.int_items(np.asarray(r.labels).reshape(-1).tolist())
+    spent["Labels"] = time.perf_counter() - t
+    t = time.perf_counter()
+    counts = hops.int_items(int(c.count) for c in r.classes)
+    max_gap = r.stats.get("max_gap")
+    gap = hops.raw_items([hops.encode_item("Number", max_gap)]
+                         if max_gap is not None and math.isfinite(float(max_gap)) else [])
+    spent["Counts"] = spent["MaxGap"] = 0.5 * (time.perf_counter() - t)
+    geo = pending.result()            # not inside the entry's lock: the build holds it
 
     def build():
-        r = out.result
-        spent = dict(geo.get("seconds", {})) if new_geometry else {}
-        t = time.perf_counter()
-        labels = hops.int_items(np.asarray(r.labels).reshape(-1).tolist())
-        spent["Labels"] = time.perf_counter() - t
-        t = time.perf_counter()
-        counts = hops.int_items(int(c.count) for c in r.classes)
-        max_gap = r.stats.get("max_gap")
-        gap = hops.raw_items([hops.encode_item("Number", max_gap)]
-                             if max_gap is not None and math.isfinite(float(max_gap)) else [])
-        spent["Counts"] = spent["MaxGap"] = 0.5 * (time.perf_counter() - t)
         items = {"Labels": labels, "Counts": counts, "MaxGap": gap}
-        for name, kind in (("Mesh", "Mesh"), ("Panels", "Mesh"), ("Outlines", "Curve")):
-            t = time.perf_counter()
-            data = geo[name] if isinstance(geo[name], list) else [geo[name]]
-            items[name] = hops.raw_items([hops.encode_item(kind, c) for c in data])
-            spent[name] = spent.get(name, 0.0) + time.perf_counter() - t
+        items.update({name: hops.Raw(*geo["items"][name]) for name, _ in _GEOMETRY})
+        if new_geometry:
+            spent.update(geo.get("seconds", {}))
         return items, spent
     fresh = []
     items, spent = out.entry.extra("hops_items", lambda: fresh.append(1) or build())
@@ -556,12 +588,11 @@ def answer_for(out: Outcome, req: Optional[SolveRequest], budget: Optional[float
     pending = _sheet_outputs(out, req)   # nested meanwhile, in another solver process
     items = dict(_result_items(out, seconds))
     built = pending.result()
-    t = time.perf_counter()
     fresh = []
     sheets = out.entry.extra(f"hops_sheet_items:{_units_key(req)}",
                              lambda: fresh.append(1) or _sheet_answer(built))
     if fresh:
-        seconds["Sheets"] = built.get("seconds", 0.0) + time.perf_counter() - t
+        seconds["Sheets"] = built.get("seconds", 0.0)
     warnings += [w for w in sheets["warnings"] if w not in warnings]
     items["Sheets"] = sheets["items"]
     t = time.perf_counter()
@@ -577,7 +608,7 @@ def _units_key(req: Optional[SolveRequest]) -> str:
 
 
 def _sheet_answer(sheets: dict) -> dict:
-    return {"items": sheet_items(sheets), "summary": sheets["summary"],
+    return {"items": hops.Raw(*sheets["items"]), "summary": sheets["summary"],
             "warnings": sheets["warnings"]}
 
 
@@ -767,7 +798,7 @@ def fetch_answer(out: Outcome, model_units: Optional[str] = None, layers: tuple 
 
     from ..core.result import _plain, class_to_json
     r = out.result
-    geo = _geometry_outputs(out)
+    geo = _geometry_outputs(out).result()
     req = SolveRequest(pointer="discretize", trees={}, model_units=model_units)
     sheets = _sheet_outputs(out, req).result()
 
@@ -775,12 +806,12 @@ def fetch_answer(out: Outcome, model_units: Optional[str] = None, layers: tuple 
         return _plain({
             "sheets": sheet_encodings(sheets),
             "sheets_summary": sheets["summary"],
-            "mesh": _json.loads(geo["Mesh"]),
+            "mesh": _json.loads(_geometry_data(geo, "Mesh")),
             "labels": np.asarray(r.labels, np.int64),
-            "outlines": [_json.loads(c) for c in geo["Outlines"]],
+            "outlines": [_json.loads(c) for c in _geometry_data(geo, "Outlines")],
             "outline_points": geo["outline_points"],
             "counts": [int(c.count) for c in r.classes],
-            "panels": _json.loads(geo["Panels"]),
+            "panels": _json.loads(_geometry_data(geo, "Panels")),
             "max_gap": r.stats.get("max_gap"),
             "classes": [class_to_json(c, polygons=r.is_polygonal)
                         for c in r.classes],
