@@ -30,17 +30,24 @@ def json_text(obj, depth: int = 3) -> str:
             out.append(compact(o))
             return
         pad = "\n" + " " * (level + 1)
+        last = level + 1 >= depth               # the children are written on one line each
         if isinstance(o, dict):
             out.append("{")
-            for i, (k, v) in enumerate(o.items()):
-                out.append(("," if i else "") + pad + compact(str(k)) + ": ")
-                write(v, level + 1, out)
+            if last:
+                out.append(",".join(pad + compact(str(k)) + ": " + compact(v) for k, v in o.items()))
+            else:
+                for i, (k, v) in enumerate(o.items()):
+                    out.append(("," if i else "") + pad + compact(str(k)) + ": ")
+                    write(v, level + 1, out)
             out.append("\n" + " " * level + "}")
         else:
             out.append("[")
-            for i, v in enumerate(o):
-                out.append(("," if i else "") + pad)
-                write(v, level + 1, out)
+            if last:
+                out.append(",".join(pad + compact(v) for v in o))
+            else:
+                for i, v in enumerate(o):
+                    out.append(("," if i else "") + pad)
+                    write(v, level + 1, out)
             out.append("\n" + " " * level + "]")
     out: list = []
     write(obj, 0, out)
@@ -66,7 +73,7 @@ def fabrication_files(result, sheet=DEFAULT_SHEET, kerf: float = 0.0, margin: fl
                       one_sided=one_sided, labels=labels, method=method)
     files: Dict[str, str] = {
         "cutlist.csv": cutlist_csv(cl["classes"], units),
-        "cutlist.json": json_text(cl),
+        "cutlist.json": json_text(cl, depth=2),
     }
     for s in layout.sheets:
         files[f"sheets/{s.name}.dxf"] = sheet_dxf_text(layout, s.index)
