@@ -260,3 +260,25 @@ def test_connected_grid_mesh(tmp_path):
     check_layout(exact, res)
     assert exact.n_sheets == 4 and exact.yield_ == pytest.approx(1.0)
     assert all(len({exact.parts[i].mirrored for i in s.parts}) == 1 for s in exact.sheets)
+
+
+def test_json_files_hold_the_same_document_indented_down_to_a_depth():
+    """cutlist.json and nesting.json are indented to their parts and one line each below: the same
+    JSON document as json.dumps writes, and json.dumps(indent=1) itself when nothing is deep."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from equiclass.fab.output import json_text
+    leaf = st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=5)
+    doc = st.recursive(leaf, lambda k: st.lists(k, max_size=4) | st.dictionaries(st.text(max_size=3), k,
+                                                                                   max_size=4), max_leaves=25)
+
+    @settings(max_examples=200, deadline=None)
+    @given(doc, st.integers(0, 6))
+    def check(d, depth):
+        text = json_text(d, depth)
+        assert text.endswith("\n") and json.loads(text) == json.loads(json.dumps(d))
+        assert json_text(d, 50) == json.dumps(d, indent=1) + "\n"
+        # below the depth every value is on its own line
+        assert max((len(ln) - len(ln.lstrip(" ")) for ln in text.splitlines()), default=0) <= depth
+    check()
