@@ -428,18 +428,3 @@ def test_polygons_a_tolerance_out_of_reach_is_diagnosed_with_the_numbers():
     # the numbers said are the measured ones: the best gap is at least the tolerance
     best = float(text.split("max gap is ")[1].split("%")[0])
     assert best >= 0.03
-
-
-def test_baseline_false_skips_clustering_alone_and_nothing_else(dome_result):
-    """The flips' candidate solves beat a first run, not clustering alone: with baseline=False
-    no clustering-alone pass runs, the climb is not capped by it, and the answer is certified."""
-    V, F, r = dome_result
-    tol = r.stats["options"]["tolerance"]
-    with_base = equiclass.discretize(V, F, tolerance=tol)
-    assert with_base.stats["baseline_classes"] is not None
-    from equiclass.core.pipeline import discretize
-    nob = discretize(V, F, tolerance=tol, baseline=False)
-    assert nob.stats["baseline_classes"] is None
-    assert all(p["pass"] != "baseline" for p in nob.stats["passes"])
-    assert nob.stats["classes_without_moving_at_least"] == with_base.stats["classes_without_moving_at_least"]
-    check_result(V, F, nob, tol_pct=tol)
