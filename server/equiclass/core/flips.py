@@ -548,8 +548,7 @@ def discretize_flips(solve: Callable, vertices, faces, opts, *, progress=None, c
         t1 = time.perf_counter()
         r = solve(V0, F1, options=cand_opts, cancel=cancel, surface=F0,
                   progress=_progress_after(progress, int(base.stats["iterations"]) + used, what),
-                  initial=_warm_from(base, F1) if what == "warm" else None,
-                  baseline=False)   # (the first run is the answer to beat, not clustering alone)
+                  initial=_warm_from(base, F1) if what == "warm" else None)
         used += int(r.stats["iterations"])
         if time.perf_counter() - t1 >= limit:
             continue   # stopped by the time guard: not kept

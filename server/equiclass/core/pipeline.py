@@ -106,8 +106,7 @@ def _warm_state(eng: Engine, initial, warnings) -> Optional[State]:
 
 def discretize(vertices, faces, *, progress: Optional[Callable] = None, cancel=None,
                quads: str = "split", max_faces: Optional[int] = None, options=None,
-               initial: Optional[Result] = None, surface=None, baseline: bool = True,
-               **kwargs) -> Result:
+               initial: Optional[Result] = None, surface=None, **kwargs) -> Result:
     """Move the vertices so every triangle is congruent to one of a few canonical triangles (with
     ``polygons=True``: every face, 3..8 sides, to one of a few planar canonical polygons with the
     same number of sides).
@@ -125,8 +124,6 @@ def discretize(vertices, faces, *, progress: Optional[Callable] = None, cancel=N
                once with the same certified answer; with ``flips`` a flipped result's faces are kept
     surface  : (m, 3) int, other faces on the same vertices that the result is held to and
                measured against (the input's, when ``faces`` are flipped: flips.py)
-    baseline : False skips clustering alone (``schedule.run``): for a caller with an answer to
-               beat already (the flips' candidate solves)
     Returns a Result; ``stats["converged"]`` is true only when the certified max gap is within the
     tolerance (and the deviation within max_deviation when given).  A polygon Result has
     ``faces`` (m, 8) padded with -1, ``sides`` (m,), ``panels`` (m, 8, 3) padded with NaN and
@@ -165,7 +162,7 @@ def discretize(vertices, faces, *, progress: Optional[Callable] = None, cancel=N
         out = schedule.Outcome(start, eng.reached(start), kept="start")
     else:
         out = schedule.run(eng, start, warm, warm_same_tolerance=warm is not None and
-                           same_request(eng.opts, initial), baseline=baseline)
+                           same_request(eng.opts, initial))
     warnings += out.warnings
     return _result(eng, out, warnings, warm is not None)
 

@@ -175,15 +175,13 @@ class _Passes:
 
 
 def run(eng: Engine, start: State, warm: Optional[State] = None,
-        warm_same_tolerance: bool = False, baseline: bool = True) -> Outcome:
+        warm_same_tolerance: bool = False) -> Outcome:
     """The passes of the module docstring, in order; each takes and returns values (states,
-    candidates), the engine carries the iteration count, the history and the weights.
-    ``baseline=False``: no clustering alone (a caller that has an answer to beat already: the
-    flips' candidate solves)."""
+    candidates), the engine carries the iteration count, the history and the weights."""
     opts = eng.opts
     lo = eng.model.min_classes     # 1, or one per number of sides (polygons)
     log = _Passes(eng)
-    estimate, base = _estimate_and_baseline(eng, warm, baseline)
+    estimate, base = _estimate_and_baseline(eng, warm)
     k_base = len(base[0]) if base is not None else None
 
     st = warm if warm is not None else start
@@ -249,15 +247,14 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
     return out
 
 
-def _estimate_and_baseline(eng: Engine, warm: Optional[State], baseline: bool = True):
+def _estimate_and_baseline(eng: Engine, warm: Optional[State]):
     """estimate: a lower bound of the classes clustering alone needs; baseline: clustering alone
-    at the tolerance, first, when it is cheap (faces x classes bounded), asked for and not a
-    warm start: it caps the climb, and is kept when the climb cannot beat it.  Returns
-    (estimate, (b, labels, gap) or None)."""
+    at the tolerance, first, when it is cheap (faces x classes bounded): it caps the climb, and
+    is kept when the climb cannot beat it.  Returns (estimate, (b, labels, gap) or None)."""
     opts, V0 = eng.opts, eng.V0
     estimate = eng.model.lower_bound(V0, eng.eps, cap=max(4 * opts.max_classes, 50))
     base = None
-    if estimate <= opts.max_classes and warm is None and baseline:
+    if estimate <= opts.max_classes and warm is None:
         base = eng.model.clustering_only(V0, eng.eps, max_classes=opts.max_classes,
                                          deadline=eng.t0 + min(0.25 * opts.time_limit, 30.0),
                                          max_work=BASELINE_MAX_WORK, check=eng.check_cancel)
