@@ -80,22 +80,29 @@ def warm_kernels(quiet: bool = False, nesting: bool = False) -> None:
     other compile of the run (one this warm-up does not cover) is said in one line, or nothing
     is said with ``quiet``."""
     from ..core import kernels  # numba: imported when a command solves, not for --help
-    kernels.compile_notice = (lambda message: None) if quiet else _compile_line
+    quiet_compiles(quiet)
     kernels.warm_up(None if quiet else KernelNote())
     if nesting:
         warm_nesting(quiet)
 
 
+def quiet_compiles(quiet: bool) -> None:
+    """What is said of a compile no warm-up announces: the CLI's one line, or nothing."""
+    from ..core import kernels
+    kernels.compile_notice = (lambda message: None) if quiet else compile_line
+
+
 def warm_nesting(quiet: bool = False) -> None:
     """Load the nesting's compiled packer, or compile it saying so (``equiclass nest``, a batch's
     parent before its workers start, and :func:`warm_kernels` for a run that nests)."""
-    from ..core import kernels
     from ..fab import shelves
-    kernels.compile_notice = (lambda message: None) if quiet else _compile_line
+    quiet_compiles(quiet)
     shelves.warm_up(None if quiet else KernelNote())
 
 
-def _compile_line(message: str) -> None:
+def compile_line(message: str) -> None:
+    """The CLI's line for a compile (``kernels.compile_notice``, the nesting's packer loading
+    in the background)."""
     sys.stderr.write(f"equiclass: {message}\n")
     sys.stderr.flush()
 

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 from typing import Optional
 
-from . import EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_OK, prefetch, warm_kernels
+from . import EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_OK, compile_line, prefetch, quiet_compiles, warm_kernels
 
 MESH_INPUTS = (".obj", ".ply", ".off", ".stl")
 
@@ -182,10 +182,11 @@ def run(args) -> int:
         return EXIT_BAD_INPUT
     quads = "refuse" if args.refuse_quads else "split"
     progress = Progress(not args.quiet)
-    _prefetch_writers(args)
     nests = bool(args.cutlist) or (args.output and Path(args.output).suffix.lower() == ".3dm") \
         or inp.suffix.lower() == ".3dm"
-    warm_kernels(args.quiet, nesting=bool(nests))
+    quiet_compiles(args.quiet)
+    _prefetch_writers(args, bool(nests))
+    warm_kernels(args.quiet)
     suffix = inp.suffix.lower()
     try:
         if suffix == ".3dm":
@@ -230,9 +231,15 @@ def run(args) -> int:
     return EXIT_OK if all(r.converged for _, r in rows) else EXIT_NOT_CONVERGED
 
 
-def _prefetch_writers(args) -> None:
-    """What the writers will load, loaded meanwhile (:func:`equiclass.cli.prefetch`)."""
+def _prefetch_writers(args, nests: bool) -> None:
+    """What the writers will load, loaded meanwhile (:func:`equiclass.cli.prefetch`): the
+    nesting's packer (compiled there on a machine's first run, said in a line), rhino3dm, ezdxf."""
     work = []
+    if nests:
+        def packer():
+            from ..fab import shelves
+            shelves.warm_up(None if args.quiet else compile_line)
+        work.append(packer)
     if args.output and Path(args.output).suffix.lower() == ".3dm":
         work.append("rhino3dm")
     if args.cutlist:
