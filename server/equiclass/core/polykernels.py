@@ -211,6 +211,24 @@ def _place(A, nrm, B, code, oriented):
     return Q, mir
 
 
+@njit_inline
+def _distances(Q, A, i):
+    """The largest vertex distance of a placed polygon Q (n, 3) from face A[i], and the sum of
+    the squared distances."""
+    gap = 0.0
+    d = 0.0
+    for v in range(A.shape[1]):
+        e = 0.0
+        for c in range(3):
+            x = Q[v, c] - A[i, v, c]
+            e += x * x
+        r = np.sqrt(e)
+        d += r * r
+        if r > gap:
+            gap = r
+    return gap, d
+
+
 @njit
 def _placed_gap(A, nrm, B, code, oriented):
     f, n = A.shape[0], A.shape[1]
@@ -219,15 +237,7 @@ def _placed_gap(A, nrm, B, code, oriented):
     Q = np.empty((n, 3))
     for i in range(f):
         _placed(A, i, nrm, B, i, code[i], oriented, fr, Q)
-        gap = 0.0
-        for v in range(n):
-            e = 0.0
-            for c in range(3):
-                x = Q[v, c] - A[i, v, c]
-                e += x * x
-            if e > gap:
-                gap = e
-        g[i] = np.sqrt(gap)
+        g[i] = _distances(Q, A, i)[0]
     return g
 
 
@@ -257,17 +267,7 @@ def _best_placement(A, nrm, B, oriented, minmax):
             if low > best * (1 + 1e-9) + 1e-300:
                 continue
             mi = _placed(A, i, nrm, B, i, s, oriented, fr, Q)
-            gap = 0.0
-            d = 0.0
-            for v in range(n):
-                e = 0.0
-                for c in range(3):
-                    x = Q[v, c] - A[i, v, c]
-                    e += x * x
-                r = np.sqrt(e)
-                d += r * r
-                if r > gap:
-                    gap = r
+            gap, d = _distances(Q, A, i)
             key = gap if minmax else d
             if key < best:
                 best = key
@@ -379,22 +379,30 @@ def _centre(P, i, C):
             C[v, c] = P[i, v, c] - m
 
 
+@njit_inline
+def _newell(P, i, C):
+    """The unit area vector (Newell) of polygon P[i], zero when degenerate (C: scratch (n, 3))."""
+    n = P.shape[1]
+    _centre(P, i, C)
+    sx = sy = sz = 0.0
+    for v in range(n):
+        w = (v + 1) % n
+        sx += C[v, 1] * C[w, 2] - C[v, 2] * C[w, 1]
+        sy += C[v, 2] * C[w, 0] - C[v, 0] * C[w, 2]
+        sz += C[v, 0] * C[w, 1] - C[v, 1] * C[w, 0]
+    ln = np.sqrt(sx * sx + sy * sy + sz * sz)
+    if ln > 0:
+        return sx / ln, sy / ln, sz / ln
+    return 0.0, 0.0, 0.0
+
+
 @njit
 def _polygon_normals(P):
     f, n = P.shape[0], P.shape[1]
     out = np.zeros((f, 3))
     C = np.empty((n, 3))
     for i in range(f):
-        _centre(P, i, C)
-        sx = sy = sz = 0.0
-        for v in range(n):
-            w = (v + 1) % n
-            sx += C[v, 1] * C[w, 2] - C[v, 2] * C[w, 1]
-            sy += C[v, 2] * C[w, 0] - C[v, 0] * C[w, 2]
-            sz += C[v, 0] * C[w, 1] - C[v, 1] * C[w, 0]
-        ln = np.sqrt(sx * sx + sy * sy + sz * sz)
-        if ln > 0:
-            out[i, 0], out[i, 1], out[i, 2] = sx / ln, sy / ln, sz / ln
+        out[i, 0], out[i, 1], out[i, 2] = _newell(P, i, C)
     return out
 
 
@@ -503,16 +511,7 @@ def _keep_twist(T, Xf, m, w):
     for i in range(f):
         if w[i] == 1.0:
             continue
-        _centre(T, i, C)
-        sx = sy = sz = 0.0
-        for v in range(n):
-            u = (v + 1) % n
-            sx += C[v, 1] * C[u, 2] - C[v, 2] * C[u, 1]
-            sy += C[v, 2] * C[u, 0] - C[v, 0] * C[u, 2]
-            sz += C[v, 0] * C[u, 1] - C[v, 1] * C[u, 0]
-        ln = np.sqrt(sx * sx + sy * sy + sz * sz)
-        if ln > 0:
-            sx, sy, sz = sx / ln, sy / ln, sz / ln
+        sx, sy, sz = _newell(T, i, C)
         if sx * m[i, 0] + sy * m[i, 1] + sz * m[i, 2] < 0:
             sx, sy, sz = -sx, -sy, -sz
         _centre(Xf, i, C)
