@@ -75,6 +75,13 @@ def run_case(name: str, tol: float, time_limit: float, triangles: bool, warm: bo
     warm tolerance steps (0.8x, 1.2x) beside a cold solve there."""
     import equiclass.core.pipeline  # noqa: F401  (the engine loaded before the clock starts)
     from equiclass import discretize
+    from equiclass.core import backend, kernels
+    # both face models' compiled kernels loaded from the disk cache before the clock starts (else
+    # the first solve of the process, the polygon one, pays the loading of both: 0.2-0.3 s)
+    kernels.warm_up()
+    if backend.COMPILED:
+        from equiclass.core import polykernels
+        polykernels.warm_up()
     V, F = CASES[name][1]()
     t0 = time.perf_counter()
     r = discretize(V, F, polygons=True, tolerance=tol, time_limit=time_limit)
