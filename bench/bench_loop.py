@@ -46,13 +46,11 @@ ALL = ("roof", "star", "BubbleShell.ply", "Manta.ply", "inspired_mesh.obj", "mou
 
 
 def roof(nx: int = 26, ny: int = 13, span: float = 12.0, rise: float = 1.8):
-    """A wavy barrel-vault roof of nx x ny cells, 2 nx ny triangles (676), in metres."""
-    xs = np.linspace(0.0, span, nx + 1)
-    ys = np.linspace(0.0, span / 2, ny + 1)
-    X, Y = np.meshgrid(xs, ys, indexing="ij")
-    Z = rise * np.sin(np.pi * Y / ys[-1]) * (1.0 + 0.15 * np.cos(2 * np.pi * X / span))
-    V = np.stack([X, Y, Z], -1).reshape(-1, 3)
-    return V, _grid_faces(nx, ny)
+    """A wavy barrel-vault roof of nx x ny cells, 2 nx ny triangles (676), in metres:
+    ``bench_hops.roof`` (in mm there) at 1/1000 of its size."""
+    sys.path.insert(0, HERE)
+    from bench_hops import roof as roof_mm
+    return roof_mm(nx, ny, span, rise)
 
 
 def star(points: int = 5, rings: int = 10, segments: int = 60, r_mast: float = 0.6,
@@ -72,13 +70,6 @@ def star(points: int = 5, rings: int = 10, segments: int = 60, r_mast: float = 0
     F = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3),
                         np.stack([a, c, d], -1).reshape(-1, 3)]).astype(np.int64)
     return V, F
-
-
-def _grid_faces(nx, ny):
-    idx = np.arange((nx + 1) * (ny + 1)).reshape(nx + 1, ny + 1)
-    a, b = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel()
-    c, d = idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
-    return np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]).astype(np.int64)
 
 
 def load(name: str):

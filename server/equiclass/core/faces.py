@@ -17,7 +17,7 @@ A model gives, on positions X (n, 3):
   used / take / outline         dropping and removing classes
   seed, kmeans, clustering_only, lower_bound, second_nearest: the clustering of section 3.1
   certify(X, b, custom)         every face against every class, from the final geometry
-  result_classes, extra_stats   the Result's classes and the face model's own statistics
+  outlines, result_extras       the Result's classes and the face model's own stats and fields
 and the few places the policy asks the face model (``reweigh``: the min-max face weights of a
 triangle, the in-plane ones of a polygon gated by its planarity; ``precheck``: whether the
 polygons can be made planar within the deviation budget at all).
@@ -314,11 +314,9 @@ class Triangles:
     def warm_start_fits(self, X, eps) -> Optional[str]:
         return None
 
-    def extra_stats(self, X, diag) -> dict:
-        return {}
-
-    def result_fields(self, X) -> dict:
-        return {}
+    def result_extras(self, X, diag):
+        """The face model's own stats and Result fields on the final positions X."""
+        return {}, {}
 
     def precheck(self, eng) -> Optional[str]:
         return None
@@ -881,15 +879,14 @@ class Polygons:
                     f"than this tolerance ({eps:.6g}); solved from the start")
         return None
 
-    def extra_stats(self, X, diag) -> dict:
+    def result_extras(self, X, diag):
+        """The planarity stats and the Result's ``sides`` and ``planarity`` (measured once)."""
         planar = self.planarity(X)
-        return {"max_planarity": float(planar.max()),
-                "max_planarity_percent": float(planar.max()) * 100.0 / diag,
-                "mean_planarity": float(planar.mean()), "polygons": True,
-                "faces_by_sides": {str(k): int(len(idx)) for k, idx in self.groups.items()}}
-
-    def result_fields(self, X) -> dict:
-        return {"sides": self.sides, "planarity": self.planarity(X)}
+        stats = {"max_planarity": float(planar.max()),
+                 "max_planarity_percent": float(planar.max()) * 100.0 / diag,
+                 "mean_planarity": float(planar.mean()), "polygons": True,
+                 "faces_by_sides": {str(k): int(len(idx)) for k, idx in self.groups.items()}}
+        return stats, {"sides": self.sides, "planarity": planar}
 
     def precheck(self, eng) -> Optional[str]:
         """Faces further from planar than the tolerance: can they be made planar at all within

@@ -215,7 +215,7 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
             if len(used) < len(b):  # a class lost all its faces
                 remap = -np.ones(len(b), np.int64)
                 remap[used] = np.arange(len(used))
-                b, lk = model.take(b, used), np.maximum(remap[lk], 0)
+                b, lk = model.take(b, used), remap[lk]
             lab = np.zeros(m, np.int64)
             code = np.zeros(m, np.int64)
             lab[keep], code[keep] = lk, ck

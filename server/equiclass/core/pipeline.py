@@ -205,6 +205,7 @@ def _result(eng: Engine, out: "schedule.Outcome", warnings: list, warm: bool) ->
                                       mirrored=0, custom=True))
         final_labels[f] = cid
 
+    model_stats, model_fields = model.result_extras(X, diag)
     measured = measured_stats(eps, dev_limit, diag, gaps, dev, used,
                               normal_change(eng.n0, model.unit_normals(X)))
     n_classes = sum(1 for c_ in classes if not c_.custom)
@@ -245,7 +246,7 @@ def _result(eng: Engine, out: "schedule.Outcome", warnings: list, warm: bool) ->
         "classes_without_moving_at_least": int(out.estimate) if out.estimate is not None else None,
         "oriented": opts.oriented,
         "options": opts.to_dict(),
-        **model.extra_stats(X, diag),
+        **model_stats,
         "baseline_classes": out.baseline_classes,
         "warm_start": bool(warm),
     }
@@ -255,4 +256,4 @@ def _result(eng: Engine, out: "schedule.Outcome", warnings: list, warm: bool) ->
                                                "anchor": eng.alpha * eng.anchor_weight,
                                                "target": eng.dev_target,
                                                "iterations": eng.cold_iterations or eng.iterations},
-                  **model.result_fields(X))
+                  **model_fields)

@@ -473,8 +473,9 @@ def _custom_pass(eng: Engine, st: State) -> State:
     while budget > 0 and st.k > model.min_classes and not eng.out_of_time():
         counts = np.bincount(st.labels[~st.custom], minlength=st.k)
         # (a class the face model must keep, e.g. the last of a polygon group, is not spent)
-        j = int(np.argmin(np.where(model.removable(st.b), counts, np.iinfo(np.int64).max)))
-        if counts[j] > budget or not model.removable(st.b)[j]:
+        removable = model.removable(st.b)
+        j = int(np.argmin(np.where(removable, counts, np.iinfo(np.int64).max)))
+        if counts[j] > budget or not removable[j]:
             break
         custom = st.custom | ((st.labels == j) & ~st.custom)
         keep = np.ones(st.k, bool)
