@@ -564,8 +564,9 @@ class Polygons:
                                      codes=None if codes is None else codes[sel])
         return PolygonClasses(out)
 
-    def _own_panels(self, fr: Frames, custom, T, gap=None, mir=None) -> None:
-        """Custom faces: their own planar projection in T (and their planarity in gap)."""
+    def _own_panels(self, fr: Frames, custom, T=None, gap=None, mir=None) -> None:
+        """Custom faces: their own planar projection in T (and their planarity in gap, not
+        mirrored), in place; each of T, gap, mir when given."""
         if custom is None or not custom.any():
             return
         for k, idx in self.groups.items():
@@ -573,27 +574,23 @@ class Polygons:
             if sel.any():
                 c, A, _ = fr.data[k]
                 Q, d = P.planar_projection(A[sel])
-                T[idx[sel], :k] = Q + c[sel, None, :]
+                if T is not None:
+                    T[idx[sel], :k] = Q + c[sel, None, :]
                 if gap is not None:
                     gap[idx[sel]] = d
                 if mir is not None:
                     mir[idx[sel]] = False
 
-    def _gaps(self, fr: Frames, b: PolygonClasses, lab, custom):
+    def _gaps(self, fr: Frames, b: PolygonClasses, lab, custom) -> np.ndarray:
         """(m,) max vertex gap of the best placement (over the allowed correspondences) of each
-        face's class, the placed polygons (m, 8, 3) (NaN padding) and mirrored (m,)."""
+        face's class (a custom face: its planarity defect)."""
         gap = np.zeros(self.m)
-        T = np.full((self.m, P.MAX_SIDES, 3), np.nan)
-        mir = np.zeros(self.m, bool)
         for k, idx in self.groups.items():
-            c, A, nrm = fr.data[k]
-            Q, _, g, _, mi = P.best_placement(A, nrm, b.groups[k][self._local(b, k, lab[idx])],
-                                              self.oriented, minmax=True)
-            gap[idx] = g
-            T[idx, :k] = Q + c[:, None, :]
-            mir[idx] = mi
-        self._own_panels(fr, custom, T, gap, mir)
-        return gap, T, mir
+            _, A, nrm = fr.data[k]
+            gap[idx] = P.best_placement(A, nrm, b.groups[k][self._local(b, k, lab[idx])],
+                                        self.oriented, minmax=True)[2]
+        self._own_panels(fr, custom, gap=gap)
+        return gap
 
     def evaluate(self, X, b, custom, labels=None, hint=None, eps=None):
         """As ``Triangles.evaluate``: with ``labels`` the gaps of those classes; else the
@@ -602,7 +599,7 @@ class Polygons:
         ``eps`` (the minimax weights read the gaps from there on)."""
         fr = self.frames(X)
         if labels is not None:
-            gap, _, _ = self._gaps(fr, b, labels, custom)
+            gap = self._gaps(fr, b, labels, custom)
             return labels, gap, fr, None
         labels, code = self.assign(fr, b)
         gap = np.zeros(self.m)
@@ -616,9 +613,7 @@ class Polygons:
                 g[over] = P.best_placement(A[over], nrm[over], Bk[over], self.oriented,
                                            minmax=True)[2]
             gap[idx] = g
-        if custom.any():
-            T = np.full((self.m, P.MAX_SIDES, 3), np.nan)
-            self._own_panels(fr, custom, T, gap)
+        self._own_panels(fr, custom, gap=gap)
         return labels, gap, fr, code
 
     def targets(self, fr: Frames, b: PolygonClasses, lab, code, keep, n0, nc, opts, focus, X):
@@ -764,7 +759,7 @@ class Polygons:
         b = self._seed_groups(fr, {})
         while True:
             lab, _ = self.assign(fr, b)
-            gap, _, _ = self._gaps(fr, b, lab, none)
+            gap = self._gaps(fr, b, lab, none)
             if gap.max() <= eps:
                 return b, lab, gap
             if check is not None:
