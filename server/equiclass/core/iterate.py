@@ -90,6 +90,7 @@ class Engine:
     anchor_weight: np.ndarray
     n0: np.ndarray          # (m, 3) original face normals
     diag: float = 1.0       # the bounding-box diagonal of the used vertices
+    used: Optional[np.ndarray] = None   # (n,) bool: the vertices some face uses
     history: list = field(default_factory=list)
     iterations: int = 0
     pass_name: str = "climb"

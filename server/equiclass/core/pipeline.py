@@ -62,7 +62,7 @@ def _setup(V0, model, opts: Options, progress, cancel, t0, warnings, surface=Non
                   proj=proj, solver=model.solver(V0), free=~pinned,
                   boundary=boundary, t0=t0, deadline=t0 + opts.time_limit, progress=progress,
                   cancel=cancel, vertex_weight=np.full(n, VERTEX_CLOSENESS_START),
-                  anchor_weight=np.zeros(n), n0=model.unit_normals(V0), diag=diag)
+                  anchor_weight=np.zeros(n), n0=model.unit_normals(V0), diag=diag, used=used)
 
 
 def _warm_state(eng: Engine, initial, warnings) -> Optional[State]:
@@ -173,9 +173,7 @@ def _result(eng: Engine, out: "schedule.Outcome", warnings: list, warm: bool) ->
     F = model.F
     st = out.state
     n, m = len(V0), model.m
-    used = np.zeros(n, bool)
-    used[F[F >= 0]] = True
-    diag = eng.diag
+    used, diag = eng.used, eng.diag
     eps, dev_limit = eng.eps, eng.dev_limit
     X = st.X
     labels, panels, gaps, mirrored = model.certify(X, st.b, st.custom)
