@@ -2,11 +2,15 @@
 same sheet (fab.dxf.sheet_dxf) holds: the same entities, layers, points, texts, heights and
 alignment, read back with ezdxf; handles unique and below $HANDSEED; ezdxf's audit finds nothing."""
 import io
+import re
+import subprocess
+import sys
+from pathlib import Path
 
 import ezdxf
 import pytest
 
-from equiclass.fab import nest
+from equiclass.fab import dxf, nest
 from equiclass.fab.dxf import sheet_dxf, sheet_dxf_text
 from fab_support import congruent_result
 
@@ -55,3 +59,47 @@ def _written(doc):
     buf = io.StringIO()
     doc.write(buf)
     return buf.getvalue()
+
+
+VOLATILE = re.compile(r"(\$(?:TDCREATE|TDUPDATE|FINGERPRINTGUID|VERSIONGUID)\n *\d+\n)[^\n]*"
+                      r"|(\d+\.\d+\.\d+ @ )[0-9T:.+-]+")
+
+
+def _stable(text):
+    """The text without its dates and GUIDs, and its CLASS records sorted (ezdxf writes them in
+    the order its entity types were first used in the process)."""
+    text = VOLATILE.sub(lambda m: (m.group(1) or m.group(2)) + "*", text)
+    head, rest = text.split("  2\nCLASSES\n", 1)
+    classes, tail = rest.split("  0\nENDSEC\n", 1)
+    records = sorted("  0\nCLASS\n" + c for c in classes.split("  0\nCLASS\n") if c)
+    return head + "  2\nCLASSES\n" + "".join(records) + "  0\nENDSEC\n" + tail
+
+
+@pytest.mark.parametrize("units", sorted(dxf.INSUNITS))
+def test_the_kept_template_is_what_ezdxf_writes(units):
+    """The package's empty sheet document, in every units, is the one the installed ezdxf writes
+    but for its dates and GUIDs (fresh in each file); when ezdxf changes what it writes, write the
+    template again: ``open(dxf.TEMPLATE, "w", newline="").write(dxf.ezdxf_template("mm"))``."""
+    ours = dxf._document_text(units)
+    assert _stable(ours) == _stable(dxf.ezdxf_template(units)), "write the template again"
+    assert ours != dxf._document_text(units)   # new GUIDs per document
+    doc = ezdxf.read(io.StringIO(ours))
+    assert doc.header["$INSUNITS"] == dxf.units_code(units)
+    theirs = ezdxf.read(io.StringIO(dxf.ezdxf_template(units)))
+    assert abs(doc.header["$TDCREATE"] - theirs.header["$TDCREATE"]) < 1.0 / 24   # dated now
+
+
+def test_a_cut_list_sheet_is_written_without_ezdxf(tmp_path):
+    """sheet_dxf_text does not import ezdxf (the CLI's cut list then never loads it)."""
+    code = ("import sys\n"
+            "sys.path.insert(0, %r)\n"
+            "from fab_support import congruent_result\n"
+            "from equiclass.fab import nest\n"
+            "from equiclass.fab.dxf import sheet_dxf_text\n"
+            "lay = nest(congruent_result([(3.0, 4.0, 5.0)], [4], seed=1), sheet=(20.0, 20.0), units='mm')\n"
+            "text = sheet_dxf_text(lay, 0)\n"
+            "assert 'LWPOLYLINE' in text\n"
+            "print('ezdxf' in sys.modules)\n") % str(Path(__file__).parent)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "False"

@@ -3,6 +3,7 @@ boundary, a worker killed mid-solve (a JSON 503 naming it, a replacement, the ne
 succeeds), the bounded queue (a JSON 503 with Retry-After), and the executor seam itself."""
 from __future__ import annotations
 
+import functools
 import json
 import os
 import signal
@@ -10,6 +11,7 @@ import threading
 import time
 import urllib.error
 import urllib.request
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -196,6 +198,36 @@ def test_process_and_inline_executors_give_the_same_result():
     # after shutdown: refused, not hung
     with pytest.raises(Busy):
         ex.submit(V_FAST, F_FAST, opts).result(5)
+
+
+def test_each_worker_process_runs_its_warm_up_before_it_is_ready(tmp_path):
+    """A worker runs ``warm()`` before its first task; a failing warm-up is logged, and the worker
+    serves all the same; the server's workers have the output builders (the packer) loaded before
+    the first answer."""
+    mark = tmp_path / "warm"
+    ex = ProcessExecutor(1, warm=functools.partial(Path.write_text, mark, "warm"))
+    try:
+        ex.start()
+        assert ex.call(os.getpid) != os.getpid()
+        assert mark.read_text() == "warm"
+    finally:
+        ex.shutdown()
+    ex = ProcessExecutor(1, warm=functools.partial(Path.read_text, tmp_path / "missing"))
+    try:
+        ex.start()
+        assert ex.submit(V_FAST, F_FAST, parse_options(FAST).to_dict()).result(60).labels.size
+    finally:
+        ex.shutdown()
+    app = create_app({"EQUICLASS_WORKERS": 1})
+    ex = app.extensions["equiclass"].executor
+    try:
+        ex.start()
+        loaded = "__import__('equiclass.fab.shelves', fromlist=['_WARM'])._WARM or not " \
+                 "__import__('equiclass.fab.shelves', fromlist=['_WARM']).AVAILABLE"
+        assert ex.call(eval, loaded) is True
+        assert ex.call(eval, "'rhino3dm' in __import__('sys').modules") is True
+    finally:
+        app.extensions["equiclass"].shutdown()
 
 
 def test_make_executor_names_its_backends():

@@ -221,19 +221,26 @@ def rebuild_exception(state: tuple) -> BaseException:
     return exc
 
 
-def _worker_main(conn, cancel_flag) -> None:
+def _worker_main(conn, cancel_flag, warm: Optional[Callable[[], Any]] = None) -> None:
     """A worker process: solve what the server sends, answer on the same pipe.
 
     Messages in:  ("solve", vertices, faces, options, initial) | ("call", fn, args) | ("stop",)
     Messages out: ("ready", pid) | ("progress", dict) | ("done", Result)
                   | ("error", pickled exception or None, type name, message, traceback text)
-    ``cancel_flag`` (a multiprocessing Event) is set by the server to stop the current solve."""
+    ``cancel_flag`` (a multiprocessing Event) is set by the server to stop the current solve;
+    ``warm()`` runs before "ready" (the server's output builders, loaded once here rather than in
+    the first answer)."""
     try:
         from ..core import (
             kernels,
             pipeline,  # noqa: F401  (import the engine once, before the first solve)
         )
         kernels.warm_up()  # compiled kernels loaded (or compiled) before "ready", not in a solve
+        if warm is not None:
+            try:
+                warm()
+            except Exception:   # a warm-up is an optimisation: the first call pays instead
+                log.exception("a solver process's warm-up failed")
         conn.send(("ready", os.getpid()))
         while True:
             try:
@@ -314,7 +321,7 @@ class _Slot:
         ctx = self.pool.ctx
         parent, child = ctx.Pipe(duplex=True)
         flag = ctx.Event()
-        proc = ctx.Process(target=_worker_main, args=(child, flag),
+        proc = ctx.Process(target=_worker_main, args=(child, flag, self.pool.warm),
                            name=f"equiclass-worker-{self.index}", daemon=True)
         with _SPAWN_LOCK:  # the child inherits the environment it is started with
             saved = {k: os.environ.get(k) for k in WORKER_THREAD_ENV}
@@ -495,17 +502,20 @@ class _Slot:
 
 class ProcessExecutor(SolveExecutor):
     """A pool of ``workers`` solver processes fed from a queue of at most ``queue_size`` waiting
-    solves (default: 4 per worker).  Processes start at the first solve (or :meth:`start`)."""
+    solves (default: 4 per worker).  Processes start at the first solve (or :meth:`start`), and
+    each runs ``warm()`` (a picklable function, e.g. ``app.runner.warm_outputs``) before its first
+    task."""
     name = "process"
 
     def __init__(self, workers: Optional[int] = None, queue_size: Optional[int] = None,
-                 start_method: str = "spawn"):
+                 start_method: str = "spawn", warm: Optional[Callable[[], Any]] = None):
         import multiprocessing as mp
         self.workers = max(1, int(workers or os.cpu_count() or 1))
         self.queue_size = int(4 * self.workers if queue_size is None else queue_size)
         if self.queue_size < 0:
             raise ValueError(f"queue_size must be >= 0, got {queue_size!r}")
         self.ctx = mp.get_context(start_method)
+        self.warm = warm
         # the slots take tasks as they free up, so the queue holds only waiting solves; the
         # bound is enforced in submit (a Queue of maxsize 0 would be unbounded)
         # (priority, sequence, task): calls (short, they finish an answer) before waiting solves

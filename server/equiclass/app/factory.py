@@ -33,6 +33,7 @@ from werkzeug.exceptions import HTTPException
 from .config import make_config
 from .responses import hops_error, json_response, rest_error
 from .routes import BLUEPRINTS
+from .runner import warm_outputs
 from .service import JobManager, Solver
 
 log = logging.getLogger("equiclass.server")
@@ -45,7 +46,8 @@ class ServerState:
 
     def __init__(self, config: dict):
         self.config = config
-        self.solver = Solver(config)
+        # each solver process loads the output builders before its first answer
+        self.solver = Solver(config, warm=warm_outputs)
         self.jobs = JobManager(self.solver, workers=config["EQUICLASS_JOB_WORKERS"],
                                max_active=config["EQUICLASS_MAX_ACTIVE_JOBS"],
                                max_kept=config["EQUICLASS_MAX_KEPT_JOBS"])

@@ -320,11 +320,12 @@ def _polygon_geometry(r) -> dict:
 
 def build_sheets(r, units: str, max_panels: int = HOPS_MAX_NESTED_PANELS) -> dict:
     """The Sheets output of a Result in ``units``, nesting at most ``max_panels`` panels (module
-    level: it runs in a solver process): {"runs": the sheets' borders and parts as runs of closed
-    polylines of one size ((n, k, 3) arrays in output order, :func:`io.sheets.placed_sheet_runs`),
-    "items": the Sheets output's items as (JSON text, count) (:func:`sheet_items`, made here, in the
-    solver process, while the server builds the other outputs), "summary": nesting summary or None,
-    "warnings": [str], "seconds"}."""
+    level: it runs in a solver process): {"items": the Sheets output's items as (JSON text, count),
+    one closed PolylineCurve each, per sheet its border then its parts (made here with array
+    operations, :func:`io.sheets.placed_sheet_runs`, while the server builds the other outputs;
+    only the text is sent back), "summary": nesting summary or None, "warnings": [str],
+    "seconds"}."""
+    from ..io import archive
     from ..io.sheets import default_sheet, mm_per_unit, nest_for_model, placed_sheet_runs, sheet_gap
     warnings = []
     if mm_per_unit(units) is None:
@@ -334,34 +335,37 @@ def build_sheets(r, units: str, max_panels: int = HOPS_MAX_NESTED_PANELS) -> dic
     layout, more = nest_for_model(r, None, units, max_panels=max_panels)
     warnings += more
     if layout is None or not layout.n_sheets:
-        return {"runs": [], "items": ("[]", 0), "summary": None, "warnings": warnings,
+        return {"items": ("[]", 0), "summary": None, "warnings": warnings,
                 "seconds": time.perf_counter() - t0}
     V = np.asarray(r.vertices, float)
     right = [float(V[:, 0].max())] + [float(o[:, 0].max()) for o in _outline_polylines(r)]
     runs = placed_sheet_runs(layout, max(right) + sheet_gap(layout), float(V[:, 1].min()))
-    items = sheet_items({"runs": runs})
-    return {"runs": runs, "items": (items.text, items.count), "summary": layout.summary(),
+    items = hops.archive_items("Curve", archive.polyline_runs_b64(runs), *archive.json_parts())
+    return {"items": (items.text, items.count), "summary": layout.summary(),
             "warnings": warnings, "seconds": time.perf_counter() - t0}
 
 
-def sheet_items(sheets: dict) -> hops.Raw:
-    """The Sheets output's items (one PolylineCurve each: per sheet its border, then its parts)
-    from :func:`build_sheets`' runs, as JSON text made with array operations."""
-    from ..io import archive
-    return hops.archive_items("Curve", archive.polyline_runs_b64(sheets["runs"]),
-                              *archive.json_parts())
-
-
 def sheet_encodings(sheets: dict) -> list:
-    """The Sheets output's curves as ``Encode()`` dicts (ComputeFetch's ``sheets``)."""
-    from ..io import archive
-    head = dict(archive._header())
-    out = []
-    for B in archive.polyline_runs_b64(sheets["runs"]):
-        text = B.tobytes().decode("ascii")
-        w = B.shape[1]
-        out.extend(dict(head, data=text[i * w:(i + 1) * w]) for i in range(len(B)))
-    return out
+    """The Sheets output's curves as ``Encode()`` dicts (ComputeFetch's ``sheets``), read back
+    from its Hops items."""
+    import json as _json
+    return [_json.loads(it["data"]) for it in _json.loads(sheets["items"][0])]
+
+
+def warm_outputs() -> None:
+    """Build the outputs of a tiny result once (a solver process's warm-up, before it is ready):
+    the output builders' imports (rhino3dm, the nesting), the compiled packer and their first
+    calls are paid at server start, not in the first answer (0.2 s of a 50k-face one)."""
+    from ..core.pipeline import discretize
+    from ..fab import shelves
+    shelves.warm_up()
+    x, y = np.meshgrid(np.arange(4.0), np.arange(3.0))
+    V = np.stack([x.ravel(), y.ravel(), 0.1 * x.ravel() ** 2], -1)
+    i = np.arange(12).reshape(3, 4)[:-1, :-1].ravel()
+    F = np.concatenate([np.stack([i, i + 1, i + 5], -1), np.stack([i, i + 5, i + 4], -1)])
+    r = discretize(V, F, tolerance=5.0, max_classes=4, time_limit=5.0)
+    build_geometry(_sent(r))
+    build_sheets(_sent(r, panels=False), "Millimeters")
 
 
 #: what the outputs never read of a Result (left out of what is sent to a solver process)

@@ -156,7 +156,8 @@ class Outcome:
 class Solver:
     """Validates meshes with the server's limits and runs the engine through the result cache."""
 
-    def __init__(self, config: dict, executor: Optional[SolveExecutor] = None):
+    def __init__(self, config: dict, executor: Optional[SolveExecutor] = None,
+                 warm: Optional[Callable[[], Any]] = None):
         self.max_faces = int(config["EQUICLASS_MAX_FACES"])
         self.quads = config["EQUICLASS_QUADS"]
         self.max_time_limit = float(config["EQUICLASS_MAX_TIME_LIMIT"])
@@ -165,7 +166,7 @@ class Solver:
         if executor is None:
             executor = make_executor(int(config["EQUICLASS_WORKERS"]),
                                      config["EQUICLASS_SCHEDULER"],
-                                     queue_size=config["EQUICLASS_QUEUE_SIZE"])
+                                     queue_size=config["EQUICLASS_QUEUE_SIZE"], warm=warm)
         self.executor = executor
         self.warm_starts = 0
         self._decoded: OrderedDict = OrderedDict()

@@ -109,9 +109,8 @@ def compile_line(message: str) -> None:
 
 def prefetch(*work) -> None:
     """Run ``work`` (callables, or module names to import) in a background thread while the mesh is
-    read and solved: the libraries the writers need (rhino3dm for a .3dm file, ezdxf for the DXF
-    sheets, half a second of import) load on the second core, as the engine's kernels do not hold
-    the interpreter.  Failures are left for the writer to meet and report."""
+    read and solved: what the writers need (rhino3dm for a .3dm file, the nesting's packer) loads
+    on the second core, as the engine's kernels do not hold the interpreter.  Failures are left for the writer to meet and report."""
     import importlib
     import threading
 

@@ -233,7 +233,8 @@ def run(args) -> int:
 
 def _prefetch_writers(args, nests: bool) -> None:
     """What the writers will load, loaded meanwhile (:func:`equiclass.cli.prefetch`): the
-    nesting's packer (compiled there on a machine's first run, said in a line), rhino3dm, ezdxf."""
+    nesting's packer (compiled there on a machine's first run, said in a line), rhino3dm (the DXF
+    sheets need no library: fab.dxf writes them from its kept template)."""
     work = []
     if nests:
         def packer():
@@ -242,14 +243,6 @@ def _prefetch_writers(args, nests: bool) -> None:
         work.append(packer)
     if args.output and Path(args.output).suffix.lower() == ".3dm":
         work.append("rhino3dm")
-    if args.cutlist:
-        from .nest_cmd import fabrication_options
-        units = fabrication_options(args)["units"]
-
-        def dxf():
-            from ..fab import dxf
-            dxf.prepare(units)
-        work.append(dxf)
     if work:
         prefetch(*work)
 

@@ -94,9 +94,7 @@ def run(args) -> int:
         return EXIT_BAD_INPUT
     opts = fabrication_options(args)
     reports = []
-    from ..fab import dxf
-    from . import prefetch, warm_nesting
-    prefetch(lambda: dxf.prepare(opts["units"]))   # ezdxf, while the packer loads and nests
+    from . import warm_nesting
     warm_nesting(args.quiet)
     try:
         # compute every layout before writing anything, so a panel too big for the sheet in one object

@@ -3,15 +3,18 @@ orientation mark "A" at corner A), SHEET (the sheet border).  The drawing units 
 (``$INSUNITS``), coordinates are model units with the sheet's corner at the origin.
 
 :func:`sheet_dxf_text` writes the file ezdxf writes for :func:`sheet_dxf`, without ezdxf's
-object per entity: the sections around the entities come from one empty ezdxf document per
-units, the LWPOLYLINE and TEXT entities are written as text with the group codes ezdxf writes
+object per entity: the sections around the entities come from the empty document ezdxf writes (kept in the
+package, :data:`TEMPLATE`), the LWPOLYLINE and TEXT entities are written as text with the group codes ezdxf writes
 (handles after the document's, ``$HANDSEED`` moved past them).  BubbleShell's 2861 parts took
 16 s through ezdxf's entities (most of ``--cutlist``), 0.9 s as text (a loaded machine)."""
 from __future__ import annotations
 
 import io
 import re
+import uuid
+from datetime import datetime, timezone
 from functools import lru_cache
+from pathlib import Path
 
 from .labels import text_layout, text_spots
 from .layout import Layout
@@ -59,10 +62,20 @@ def sheet_dxf(layout: Layout, index: int):
     return doc
 
 
-@lru_cache(maxsize=8)
-def _empty_document(units: str) -> tuple:
-    """(text before the entities, text after them, first free handle, model space owner handle)
-    of the empty sheet document in ``units``."""
+#: the empty sheet document as ezdxf writes it (``ezdxf_template("mm")``), kept in the package so
+#: that a cut list needs no ezdxf import (half a second of CPU, taken from the solve when it was
+#: loaded in the background); ``tests/test_fab_dxf_text.py`` checks it is what the installed ezdxf
+#: writes, and says how to write it again
+TEMPLATE = Path(__file__).resolve().parent.parent / "data" / "sheet_template.dxf"
+
+# the header values of one document (its units, dates and GUIDs): group code, then value
+_HEADER = re.compile(r"(  9\n\$(INSUNITS|MEASUREMENT|TDCREATE|TDUPDATE|FINGERPRINTGUID|VERSIONGUID)"
+                     r"\n *\d+\n)([^\n]*)")
+_WRITTEN_AT = re.compile(r"( 1\n\d+\.\d+\.\d+ @ )([0-9T:.+-]+)")
+
+
+def ezdxf_template(units: str) -> str:
+    """The empty sheet document in ``units`` (layers CUT, TEXT, SHEET) written by ezdxf."""
     import ezdxf
     doc = ezdxf.new("R2010", setup=False)
     doc.header["$INSUNITS"] = units_code(units)
@@ -70,21 +83,37 @@ def _empty_document(units: str) -> tuple:
     doc.header["$LUNITS"] = 2
     for name, colour in LAYERS.items():
         doc.layers.add(name, color=colour)
-    owner = doc.modelspace().layout_key
     buf = io.StringIO()
     doc.write(buf)
-    text = buf.getvalue()
+    return buf.getvalue()
+
+
+def _document_text(units: str) -> str:
+    """The empty sheet document in ``units`` from :data:`TEMPLATE`, dated now with fresh GUIDs
+    (what :func:`ezdxf_template` writes, without ezdxf)."""
+    code = units_code(units)
+    now = datetime.now(timezone.utc).astimezone()   # local time, as DXF dates are
+    julian = now.toordinal() + 1721425 + (now.hour * 3600 + now.minute * 60 + now.second
+                                          + now.microsecond * 1e-6) / 86400.0
+    values = {"INSUNITS": str(code), "MEASUREMENT": "1" if units in METRIC else "0",
+              "TDCREATE": repr(julian), "TDUPDATE": repr(julian)}
+    text = TEMPLATE.read_text(encoding="ascii")
+    text = _HEADER.sub(lambda m: m.group(1) + values.get(
+        m.group(2), "{" + str(uuid.uuid4()).upper() + "}"), text)
+    return _WRITTEN_AT.sub(lambda m: m.group(1) + now.astimezone(timezone.utc).isoformat(), text)
+
+
+@lru_cache(maxsize=8)
+def _empty_document(units: str) -> tuple:
+    """(text before the entities, text after them, first free handle, model space owner handle,
+    span of the $HANDSEED value) of the empty sheet document in ``units``."""
+    text = _document_text(units)
     mark = "  0\nSECTION\n  2\nENTITIES\n"
     i = text.index(mark) + len(mark)
     seed = re.search(r"  9\n\$HANDSEED\n  5\n([0-9A-Fa-f]+)\n", text)
+    owner = re.search(r"  0\nBLOCK_RECORD\n  5\n([0-9A-Fa-f]+)\n(?:.*\n){0,12}?  2\n\*Model_Space\n",
+                      text).group(1)
     return text[:i], text[i:], int(seed.group(1), 16), owner, seed.span(1)
-
-
-def prepare(units: str) -> None:
-    """Load ezdxf and make the empty sheet document in ``units`` now (what the first
-    :func:`sheet_dxf_text` would do: half a second, ezdxf's import): the CLI does it in the
-    background while the mesh is solved."""
-    _empty_document(units)
 
 
 def _lwpolyline(handle: int, owner: str, layer: str, pts) -> str:
