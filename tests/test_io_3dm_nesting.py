@@ -74,6 +74,7 @@ def check_nesting_layer(f, name, res, sheet_size):
     assert per_class == {f"C{c.id:02d}": c.count for c in res.classes}
     assert sorted(int(o.Attributes.GetUserString("face")) for o in parts) == list(range(len(res.faces)))
     labels = {lab.face: lab for lab in panel_labels(res)}
+    mirrored = {p.face: p.mirrored for p in nest(res, sheet=sheet_size).parts}
     boxes = {}
     for o in borders:
         g = o.Geometry
@@ -90,6 +91,8 @@ def check_nesting_layer(f, name, res, sheet_size):
         face = int(o.Attributes.GetUserString("face"))
         lab = labels[face]
         assert o.Attributes.Name == lab.text == o.Attributes.GetUserString("label")
+        assert o.Attributes.GetUserString("class") == f"C{lab.class_id:02d}"
+        assert o.Attributes.GetUserString("mirrored") == ("1" if mirrored[face] else "0")
         # the part's user strings live on its attributes only (half the bytes of a part)
         assert g.UserStringCount == 0
         # the part is its class's triangle, on its own sheet

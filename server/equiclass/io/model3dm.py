@@ -477,6 +477,7 @@ def _add_nesting(f, layout, parent_id: str, added: dict, x0: float, y0: float) -
     mir = ["1" if m else "0" for m in mir]
     a = _attrs(nesting_i, "")
     set_user = a.SetUserString
+    last_cls = last_mir = None
     r = 0                                     # the runs: per sheet its border, then its parts
     for s in layout.sheets:
         user = {"sheet": s.name, "width": repr(_fmt(s.width)), "height": repr(_fmt(s.height)),
@@ -491,13 +492,17 @@ def _add_nesting(f, layout, parent_id: str, added: dict, x0: float, y0: float) -
             lists += _point_lists(runs[r])
             r += 1
         out = []
+        set_user("sheet", s.name)
         for i, pts in zip(s.parts, lists):
             a.Name = text[i]
             set_user("label", text[i])
             set_user("face", face[i])
-            set_user("class", cls[i])
-            set_user("mirrored", mir[i])
-            set_user("sheet", s.name)
+            if cls[i] != last_cls:    # the attributes keep their strings from part to part
+                set_user("class", cls[i])
+                last_cls = cls[i]
+            if mir[i] != last_mir:
+                set_user("mirrored", mir[i])
+                last_mir = mir[i]
             out.append(add_polyline(pts, a))
         ids.extend(str(i) for i in out)
     # a dot's text is its label: named "<text> label", no user string needed
