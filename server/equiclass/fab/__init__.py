@@ -12,10 +12,10 @@ labels, cut list rows and box nesting), ``nesting`` (strip nesting and the one `
 """
 from .cutlist import cut_list, cutlist_csv, cutlist_json, labels_of
 from .labels import PanelLabel, panel_labels
-from .layout import DEFAULT_SHEET, Layout, NestingError, is_polygonal, parse_sheet
+from .layout import DEFAULT_SHEET, Layout, NestingError, parse_sheet
 from .nesting import StripPattern, best_strip, nest, nesting_labels, nesting_polyline_runs, nesting_polylines
 from .output import fabrication_files, write_fabrication
 
 __all__ = ["write_fabrication", "fabrication_files", "nest", "Layout", "NestingError", "parse_sheet",
            "nesting_polylines", "nesting_polyline_runs", "nesting_labels", "panel_labels", "labels_of",
-           "PanelLabel", "cut_list", "cutlist_csv", "cutlist_json", "StripPattern", "best_strip", "DEFAULT_SHEET", "is_polygonal"]
+           "PanelLabel", "cut_list", "cutlist_csv", "cutlist_json", "StripPattern", "best_strip", "DEFAULT_SHEET"]

@@ -15,7 +15,6 @@ from typing import List, Optional
 import numpy as np
 
 from .labels import PanelLabel, class_tag, label_widths, panel_labels
-from .layout import is_polygonal
 from .polygons import polygon_cutlist_csv, polygon_cutlist_json, polygon_labels
 
 
@@ -74,12 +73,12 @@ def check_counts(result, rows: List[dict]) -> List[str]:
 def labels_of(result) -> list:
     """The panel labels of either face model: :func:`panel_labels` or, for polygon panels,
     :func:`equiclass.fab.polygons.polygon_labels`."""
-    return polygon_labels(result) if is_polygonal(result) else panel_labels(result)
+    return polygon_labels(result) if result.is_polygonal else panel_labels(result)
 
 
 def cutlist_json(result, units: str = "mm", labels: Optional[List[PanelLabel]] = None) -> dict:
     """The cut list of either face model: classes, panels, totals and warnings."""
-    if is_polygonal(result):
+    if result.is_polygonal:
         return polygon_cutlist_json(result, units, labels)
     if labels is None:
         labels = panel_labels(result)

@@ -50,10 +50,6 @@ def class_tag(class_id: int, width: int = 2) -> str:
     return f"C{int(class_id):0{width}d}"
 
 
-def format_label(class_id: int, instance: int, widths: Tuple[int, int] = (2, 3)) -> str:
-    return f"{class_tag(class_id, widths[0])}-{int(instance):0{widths[1]}d}"
-
-
 def incenter(tri: np.ndarray) -> np.ndarray:
     t = np.asarray(tri, float)
     w = np.linalg.norm(t[[1, 2, 0]] - t[[2, 0, 1]], axis=1)   # side opposite each corner

@@ -12,7 +12,7 @@ from typing import List, Optional, Tuple
 
 import numpy as np
 
-from ..core.result import POLYGONS, _plain  # the one numpy -> plain JSON converter
+from ..core.result import _plain  # the one numpy -> plain JSON converter
 
 DEFAULT_SHEET = (3210.0, 6000.0)
 
@@ -54,11 +54,6 @@ def _check_length(name: str, v) -> float:
     if not math.isfinite(f) or f < 0:
         raise NestingError(f"{name} must be a finite number >= 0, got {v!r}")
     return f
-
-
-def is_polygonal(result) -> bool:
-    """Whether ``result`` has planar polygon panels (``polygons=True``) rather than triangles."""
-    return getattr(result, "face_model", None) == POLYGONS
 
 
 def signed_area(tri) -> float:

@@ -39,7 +39,6 @@ from .layout import (
     PlacedStrip,
     SheetLayout,
     _check_length,
-    is_polygonal,
     parse_sheet,
     signed_area,
 )
@@ -292,13 +291,6 @@ class _StripTable:
         self.widths = [[w[g, s, :, :keep[g, s]].tolist() for s in range(3)] for g in range(len(groups))]
         self.height = P["height"].tolist()
         self.counts = counts.tolist()
-        self._pats = {}
-
-    def pattern(self, g: int, side: int) -> StripPattern:
-        key = (g, side)
-        if key not in self._pats:
-            self._pats[key] = StripPattern.of(self.P, g, side)
-        return self._pats[key]
 
     def fits_somehow(self, g: int, grid: _Grid) -> bool:
         """Whether one copy fits the sheet standing on some side, either way round."""
@@ -721,7 +713,7 @@ def nest(result, sheet=DEFAULT_SHEET, kerf: float = 0.0, margin: float = 0.0, sp
     """
     if method not in ("best", "shelves", "rectpack"):
         raise NestingError(f"unknown nesting method {method!r}: use best, shelves or rectpack")
-    if is_polygonal(result):                           # planar polygon panels: box nesting
+    if result.is_polygonal:                           # planar polygon panels: box nesting
         layout = nest_polygons(result, sheet=sheet, kerf=kerf, margin=margin, spacing=spacing,
                                units=units, one_sided=one_sided, labels=labels, method=method)
     else:

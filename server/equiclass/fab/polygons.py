@@ -28,10 +28,10 @@ import numpy as np
 import rectpack
 
 from .labels import label_spot  # noqa: F401  (where a polygon part's label goes, for the writers)
-from .layout import DEFAULT_SHEET, Layout, NestingError, PlacedPart, SheetLayout, is_polygonal, parse_sheet
+from .layout import DEFAULT_SHEET, Layout, NestingError, PlacedPart, SheetLayout, parse_sheet
 
 __all__ = ["PolygonLabel", "polygon_labels", "polygon_cut_list", "polygon_cutlist_json",
-           "polygon_cutlist_csv", "nest_polygons", "parts_overlap", "is_polygonal", "label_spot"]
+           "polygon_cutlist_csv", "nest_polygons", "parts_overlap", "label_spot"]
 
 
 def _area(o: np.ndarray) -> float:
