@@ -1,5 +1,5 @@
-"""The sheet DXF written as text (fab.dxf.sheet_dxf_text) is the drawing ezdxf's document of the
-same sheet (fab.dxf.sheet_dxf) holds: the same entities, layers, points, texts, heights and
+"""The sheet DXF written as text (fab.dxf.sheet_dxf_text) is the drawing of the same sheet built
+with ezdxf's entities (sheet_dxf below): the same entities, layers, points, texts, heights and
 alignment, read back with ezdxf; handles unique and below $HANDSEED; ezdxf's audit finds nothing."""
 import io
 import re
@@ -9,12 +9,39 @@ from pathlib import Path
 
 import ezdxf
 import pytest
+from ezdxf.enums import TextEntityAlignment
 
 from equiclass.fab import dxf, nest
-from equiclass.fab.dxf import sheet_dxf, sheet_dxf_text
+from equiclass.fab.dxf import sheet_dxf_text
+from equiclass.fab.labels import text_layout
 from fab_support import congruent_result
 
 SIDES = [(3.0, 4.0, 5.0), (2.0, 2.5, 3.5), (1.0, 1.0, 1.2)]
+
+
+def sheet_dxf(layout, index: int):
+    """The ezdxf document of sheet ``index``, built with ezdxf's entities (the reference)."""
+    doc = ezdxf.new("R2010", setup=False)
+    doc.header["$INSUNITS"] = dxf.units_code(layout.units)
+    doc.header["$MEASUREMENT"] = 1 if layout.units in dxf.METRIC else 0
+    doc.header["$LUNITS"] = 2
+    for name, colour in dxf.LAYERS.items():
+        doc.layers.add(name, color=colour)
+    msp = doc.modelspace()
+    s = layout.sheets[index]
+    msp.add_lwpolyline([(0, 0), (s.width, 0), (s.width, s.height), (0, s.height)], close=True,
+                       dxfattribs={"layer": "SHEET"})
+    for i in s.parts:
+        p = layout.parts[i]
+        msp.add_lwpolyline([tuple(map(float, v)) for v in p.outline], close=True,
+                           dxfattribs={"layer": "CUT"})
+        t = text_layout(p.outline, p.label)
+        if t["height"] > 0:
+            msp.add_text(p.label, height=t["height"], dxfattribs={"layer": "TEXT"}).set_placement(
+                tuple(map(float, t["center"])), align=TextEntityAlignment.MIDDLE_CENTER)
+            msp.add_text("A", height=t["mark_height"], dxfattribs={"layer": "TEXT"}).set_placement(
+                tuple(map(float, t["mark"])), align=TextEntityAlignment.MIDDLE_CENTER)
+    return doc
 
 
 def _r(x):

@@ -66,14 +66,14 @@ def test_a_built_wheel_installs_with_the_definitions_and_the_example(tmp_path):
                                 capture_output=True, text=True, check=True).stdout.strip()
     Path(fresh_site, "zz_deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     probe = ("import equiclass, os; from equiclass.cli.serve_cmd import definition_path; "
-             "from equiclass.cli.demo_cmd import example_path; "
-             "print(equiclass.__file__); print(definition_path()); print(example_path())")
+             "from equiclass.cli.demo_cmd import example_path; from equiclass.fab.dxf import TEMPLATE; "
+             "print(equiclass.__file__); print(definition_path()); print(example_path()); print(TEMPLATE)")
     r = subprocess.run([str(py), "-c", probe], capture_output=True, text=True, timeout=120,
                        cwd=str(tmp_path), env={k: v for k, v in os.environ.items()
                                                if k not in ("PYTHONPATH", "PYTHONHOME")})
     assert r.returncode == 0, r.stderr
-    pkg, ghx, example = r.stdout.split()
+    pkg, ghx, example, template = r.stdout.split()
     assert Path(pkg).resolve().is_relative_to(venv.resolve()), pkg
-    for f in (ghx, example):
+    for f in (ghx, example, template):
         assert Path(f).resolve().is_relative_to(venv.resolve()) and Path(f).is_file(), f
     assert (bindir / ("equiclass.exe" if os.name == "nt" else "equiclass")).exists()

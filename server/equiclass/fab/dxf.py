@@ -2,7 +2,7 @@
 orientation mark "A" at corner A), SHEET (the sheet border).  The drawing units are stated in the header
 (``$INSUNITS``), coordinates are model units with the sheet's corner at the origin.
 
-:func:`sheet_dxf_text` writes the file ezdxf writes for :func:`sheet_dxf`, without ezdxf's
+:func:`sheet_dxf_text` writes the file ezdxf writes for the sheet's document, without ezdxf's
 object per entity: the sections around the entities come from the empty document ezdxf writes (kept in the
 package, :data:`TEMPLATE`), the LWPOLYLINE and TEXT entities are written as text with the group codes ezdxf writes
 (handles after the document's, ``$HANDSEED`` moved past them).  BubbleShell's 2861 parts took
@@ -16,7 +16,7 @@ from datetime import datetime, timezone
 from functools import lru_cache
 from pathlib import Path
 
-from .labels import text_layout, text_spots
+from .labels import text_spots
 from .layout import Layout
 
 # $INSUNITS codes (AutoCAD)
@@ -32,34 +32,6 @@ def units_code(units: str) -> int:
         return INSUNITS[units]
     except KeyError:
         raise ValueError(f"unknown units {units!r}; use one of {', '.join(sorted(INSUNITS))}") from None
-
-
-def sheet_dxf(layout: Layout, index: int):
-    """The ezdxf document of sheet ``index``."""
-    import ezdxf  # heavy: loaded when a sheet is drawn, not with fab
-    from ezdxf.enums import TextEntityAlignment
-
-    doc = ezdxf.new("R2010", setup=False)
-    doc.header["$INSUNITS"] = units_code(layout.units)
-    doc.header["$MEASUREMENT"] = 1 if layout.units in METRIC else 0
-    doc.header["$LUNITS"] = 2
-    for name, colour in LAYERS.items():
-        doc.layers.add(name, color=colour)
-    msp = doc.modelspace()
-    s = layout.sheets[index]
-    msp.add_lwpolyline([(0, 0), (s.width, 0), (s.width, s.height), (0, s.height)], close=True,
-                       dxfattribs={"layer": "SHEET"})
-    for i in s.parts:
-        p = layout.parts[i]
-        msp.add_lwpolyline([tuple(map(float, v)) for v in p.outline], close=True,
-                           dxfattribs={"layer": "CUT"})
-        t = text_layout(p.outline, p.label)
-        if t["height"] > 0:
-            msp.add_text(p.label, height=t["height"], dxfattribs={"layer": "TEXT"}).set_placement(
-                tuple(map(float, t["center"])), align=TextEntityAlignment.MIDDLE_CENTER)
-            msp.add_text("A", height=t["mark_height"], dxfattribs={"layer": "TEXT"}).set_placement(
-                tuple(map(float, t["mark"])), align=TextEntityAlignment.MIDDLE_CENTER)
-    return doc
 
 
 #: the empty sheet document as ezdxf writes it (``ezdxf_template("mm")``), kept in the package so
@@ -130,7 +102,7 @@ def _text(handle: int, owner: str, text: str, height: float, x: float, y: float)
 
 
 def sheet_dxf_text(layout: Layout, index: int) -> str:
-    """The DXF text of sheet ``index`` (the document :func:`sheet_dxf` builds)."""
+    """The DXF text of sheet ``index``."""
     head, tail, handle, owner, (a, b) = _empty_document(layout.units)
     s = layout.sheets[index]
     w, h = float(s.width), float(s.height)
