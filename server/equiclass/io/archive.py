@@ -157,7 +157,8 @@ def _mesh_archive(V: np.ndarray, F: np.ndarray, N: Optional[np.ndarray], C: Opti
     return _object(_MESH_UUID, parts)
 
 
-def _check_mesh(vertices, faces, normals, colors) -> tuple:
+def checked_arrays(vertices, faces) -> tuple:
+    """(V float64 (n, 3) finite, F int64 (m, 3) or (m, 4) indexing V), or ValueError saying why."""
     V = np.asarray(vertices, dtype=np.float64)
     if V.ndim != 2 or V.shape[1] != 3:
         raise ValueError(f"vertices must have shape (n, 3), got {V.shape}")
@@ -173,6 +174,11 @@ def _check_mesh(vertices, faces, normals, colors) -> tuple:
     F = F.astype(np.int64)
     if F.size and (F.min() < 0 or F.max() >= len(V)):
         raise ValueError(f"face indices must be in 0..{len(V) - 1}")
+    return V, F
+
+
+def _check_mesh(vertices, faces, normals, colors) -> tuple:
+    V, F = checked_arrays(vertices, faces)
     N = None if normals is None else np.asarray(normals, dtype=np.float64)
     if N is not None and N.shape != V.shape:
         raise ValueError(f"normals must have shape {V.shape}, got {N.shape}")

@@ -111,6 +111,16 @@ def _layer_paths(f: "rhino3dm.File3dm") -> dict:
     return {i: (lay.FullPath or lay.Name) for i, lay in enumerate(f.Layers)}
 
 
+def _on_layer(path: str, layer: Optional[str]) -> bool:
+    """Whether a layer of full path ``path`` is ``layer`` (its full path or its own name, any
+    case) or below it; always when ``layer`` is None."""
+    if layer is None:
+        return True
+    want = layer.strip().lower()
+    full = path.lower()
+    return full == want or full.rsplit("::", 1)[-1] == want or full.startswith(want + "::")
+
+
 def mesh_objects(f: "rhino3dm.File3dm", *, layer: Optional[str] = None,
                  name: Optional[str] = None) -> list:
     """Mesh objects of a model as (object, name-or-'' , layer path), optionally filtered.
@@ -129,12 +139,8 @@ def mesh_objects(f: "rhino3dm.File3dm", *, layer: Optional[str] = None,
         if g.GetUserString("equiclass.class"):  # a per-class copy written by an earlier run
             continue
         lp = paths.get(a.LayerIndex, "")
-        if layer is not None:
-            want = layer.strip().lower()
-            full = lp.lower()
-            short = full.rsplit("::", 1)[-1]
-            if not (full == want or short == want or full.startswith(want + "::")):
-                continue
+        if not _on_layer(lp, layer):
+            continue
         if name is not None and (a.Name or "").strip().lower() != name.strip().lower():
             continue
         out.append((o, a.Name or "", lp))
@@ -190,12 +196,8 @@ def polyline_sets(f: "rhino3dm.File3dm", *, layer: Optional[str] = None,
         if not (g.IsClosed and g.IsPolyline()):
             continue
         lp = paths.get(a.LayerIndex, "")
-        if layer is not None:
-            want = layer.strip().lower()
-            full = lp.lower()
-            short = full.rsplit("::", 1)[-1]
-            if not (full == want or short == want or full.startswith(want + "::")):
-                continue
+        if not _on_layer(lp, layer):
+            continue
         groups = list(a.GetGroupList() or ())
         if groups:
             key = ("group", int(groups[0]))

@@ -20,7 +20,7 @@ import numpy as np
 import rhino3dm
 
 from ..core.mesh import MeshError, validate_mesh
-from .archive import checked_polyline
+from .archive import checked_arrays, checked_polyline
 
 __all__ = ["mesh_to_arrays", "mesh_to_validated", "arrays_to_mesh", "colored_mesh", "class_colors",
            "polyline_curve", "encode", "encode_json", "decode", "decode_mesh", "mesh_face_tuples",
@@ -167,33 +167,13 @@ def colored_polygons(panels: Sequence, labels: Any, colors: Optional[Sequence] =
 # ---------------------------------------------------------------------------------------------
 # Arrays -> Mesh
 
-def _check_arrays(vertices: Any, faces: Any) -> tuple:
-    V = np.asarray(vertices, dtype=np.float64)
-    if V.ndim != 2 or V.shape[1] != 3:
-        raise ValueError(f"vertices must have shape (n, 3), got {V.shape}")
-    if not np.all(np.isfinite(V)):
-        raise ValueError("vertices must be finite (no NaN or infinity)")
-    F = np.asarray(faces)
-    if F.size == 0:
-        F = F.reshape(0, 3)
-    if F.ndim != 2 or F.shape[1] not in (3, 4):
-        raise ValueError(f"faces must have shape (m, 3) or (m, 4), got {F.shape}")
-    if F.dtype.kind not in "iu":
-        if F.dtype.kind != "f" or not np.all(F == np.round(F)):
-            raise ValueError("face indices must be integers")
-    F = F.astype(np.int64)
-    if F.size and (F.min() < 0 or F.max() >= len(V)):
-        raise ValueError(f"face indices must be in 0..{len(V) - 1}")
-    return V, F
-
-
 def arrays_to_mesh(vertices: Any, faces: Any, normals: bool = True) -> "rhino3dm.Mesh":
     """(vertices (n, 3), faces (m, 3) or (m, 4)) -> rhino3dm.Mesh with double-precision vertices.
 
     Vertex order and face order are kept (no compaction, so unused vertices keep their index);
     vertex normals are computed when ``normals`` is true.
     """
-    V, F = _check_arrays(vertices, faces)
+    V, F = checked_arrays(vertices, faces)
     m = rhino3dm.Mesh()
     add = m.Vertices.AddPoint3d
     for x, y, z in V.tolist():
@@ -256,7 +236,7 @@ def colored_mesh(vertices: Any, faces: Any, labels: Any,
 
     Vertex 3i + k of the result is corner k of face i.
     """
-    V, F = _check_arrays(vertices, faces)
+    V, F = checked_arrays(vertices, faces)
     if F.shape[1] != 3:
         raise ValueError(f"faces must have shape (m, 3), got {F.shape}")
     L = np.asarray(labels)
