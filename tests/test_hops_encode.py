@@ -82,12 +82,8 @@ def test_curve_items_made_from_arrays_are_the_items_of_each_curve(sizes, seed):
     import rhino3dm
 
     from equiclass.io import archive
-    rng = np.random.default_rng(seed)
-    runs = []
-    for k, count in sizes:
-        R = rng.normal(scale=50.0, size=(count, k, 3))
-        R[:, -1] = R[:, 0]
-        runs.append(R)
+    from test_io_archive import closed_runs
+    runs = closed_runs(sizes, seed, 50.0)
     raw = hops.archive_items("Curve", archive.polyline_runs_b64(runs), *archive.json_parts())
     polys = [p for R in runs for p in R]
     want = [hops.encode_item("Curve", archive.polyline_json(p)) for p in polys]

@@ -109,17 +109,24 @@ def test_polylines_refuse_what_polyline_curve_refuses():
         A.polyline_json(np.zeros((2, 3)))
 
 
+def closed_runs(sizes, seed: int, scale: float) -> list:
+    """Random runs of closed polylines: for each (points k, count) an (count, k, 3) array whose
+    last point is its first."""
+    rng = np.random.default_rng(seed)
+    runs = []
+    for k, count in sizes:
+        R = rng.normal(scale=scale, size=(count, k, 3))
+        R[:, -1] = R[:, 0]
+        runs.append(R)
+    return runs
+
+
 @settings(max_examples=30, deadline=None)
 @given(sizes=st.lists(st.tuples(st.integers(4, 9), st.integers(0, 6)), min_size=1, max_size=6),
        seed=st.integers(0, 2**31))
 def test_runs_of_polylines_are_each_polylines_archive(sizes, seed):
     # runs of closed polylines of several sizes, in order (a sheet's border, then its parts, ...)
-    rng = np.random.default_rng(seed)
-    runs = []
-    for k, count in sizes:
-        R_ = rng.normal(scale=1e3, size=(count, k, 3))
-        R_[:, -1] = R_[:, 0]
-        runs.append(R_)
+    runs = closed_runs(sizes, seed, 1e3)
     rows = A.polyline_runs_b64(runs)
     assert [len(r) for r in rows] == [len(r) for r in runs]
     lead, end = A.json_parts()
