@@ -9,6 +9,7 @@ package, :data:`TEMPLATE`), the LWPOLYLINE and TEXT entities are written as text
 16 s through ezdxf's entities (most of ``--cutlist``), 0.9 s as text (a loaded machine)."""
 from __future__ import annotations
 
+import gzip
 import io
 import re
 import uuid
@@ -34,11 +35,11 @@ def units_code(units: str) -> int:
         raise ValueError(f"unknown units {units!r}; use one of {', '.join(sorted(INSUNITS))}") from None
 
 
-#: the empty sheet document as ezdxf writes it (``ezdxf_template("mm")``), kept in the package so
+#: the empty sheet document as ezdxf writes it (``ezdxf_template("mm")``, gzipped), kept in the package so
 #: that a cut list needs no ezdxf import (half a second of CPU, taken from the solve when it was
 #: loaded in the background); ``tests/test_fab_dxf_text.py`` checks it is what the installed ezdxf
 #: writes, and says how to write it again
-TEMPLATE = Path(__file__).resolve().parent.parent / "data" / "sheet_template.dxf"
+TEMPLATE = Path(__file__).resolve().parent.parent / "data" / "sheet_template.dxf.gz"
 
 # the header values of one document (its units, dates and GUIDs): group code, then value
 _HEADER = re.compile(r"(  9\n\$(INSUNITS|MEASUREMENT|TDCREATE|TDUPDATE|FINGERPRINTGUID|VERSIONGUID)"
@@ -69,7 +70,7 @@ def _document_text(units: str) -> str:
                                           + now.microsecond * 1e-6) / 86400.0
     values = {"INSUNITS": str(code), "MEASUREMENT": "1" if units in METRIC else "0",
               "TDCREATE": repr(julian), "TDUPDATE": repr(julian)}
-    text = TEMPLATE.read_text(encoding="ascii")
+    text = gzip.decompress(TEMPLATE.read_bytes()).decode("ascii")
     text = _HEADER.sub(lambda m: m.group(1) + values.get(
         m.group(2), "{" + str(uuid.uuid4()).upper() + "}"), text)
     return _WRITTEN_AT.sub(lambda m: m.group(1) + now.astimezone(timezone.utc).isoformat(), text)
