@@ -245,8 +245,9 @@ def _outline_polylines(r) -> list:
 
 
 def build_geometry(r) -> dict:
-    """The geometry outputs of a Result (module level: it runs in a solver process): {"items":
-    {"Mesh", "Panels", "Outlines": their Hops items as (JSON text, count)}, "outline_points":
+    """The geometry outputs of a Result and its labels (module level: it runs in a solver
+    process): {"items": {"Mesh", "Panels", "Outlines", "Labels": their Hops items as (JSON text,
+    count)}, "outline_points":
     [[x, y, z]], "seconds"} (:func:`_as_items`; :func:`_geometry_data` reads the encoded strings).
 
     The archives are written from the arrays (:mod:`equiclass.io.archive`), not through rhino3dm
@@ -271,7 +272,7 @@ def build_geometry(r) -> dict:
     flat = _outline_polylines(r)
     outlines = archive.polylines_json(flat)
     t3 = time.perf_counter()
-    return _as_items({"Mesh": mesh, "Panels": panels, "Outlines": outlines,
+    return _as_items({"Mesh": mesh, "Panels": panels, "Outlines": outlines, "labels": labels,
                       "outline_points": [o.tolist() for o in flat],
                       "seconds": {"Mesh": t1 - t0, "Panels": t2 - t1, "Outlines": t3 - t2}})
 
@@ -292,6 +293,9 @@ def _as_items(geo: dict) -> dict:
         items[name] = hops.raw_items([hops.encode_item(kind, c)
                                       for c in (data if isinstance(data, list) else [data])])
         seconds[name] = seconds.get(name, 0.0) + time.perf_counter() - t
+    t = time.perf_counter()   # the labels too: the server's own thread then has nothing to encode
+    items["Labels"] = hops.int_items(np.asarray(geo.pop("labels")).reshape(-1).tolist())
+    seconds["Labels"] = time.perf_counter() - t
     geo["items"] = {k: (v.text, v.count) for k, v in items.items()}
     return geo
 
@@ -314,7 +318,7 @@ def _polygon_geometry(r) -> dict:
                                  rh.class_colors(len(r.classes)))
     flat = _outline_polylines(r)
     return _as_items({"Mesh": rh.encode_json(mesh), "Panels": rh.encode_json(panels),
-                      "Outlines": archive.polylines_json(flat),
+                      "Outlines": archive.polylines_json(flat), "labels": r.labels,
                       "outline_points": [o.tolist() for o in flat]})
 
 
@@ -542,9 +546,6 @@ def _result_items(out: Outcome, seconds: dict) -> dict:
     r = out.result
     spent: dict = {}
     t = time.perf_counter()
-    labels = hops.int_items(np.asarray(r.labels).reshape(-1).tolist())
-    spent["Labels"] = time.perf_counter() - t
-    t = time.perf_counter()
     counts = hops.int_items(int(c.count) for c in r.classes)
     max_gap = r.stats.get("max_gap")
     gap = hops.raw_items([hops.encode_item("Number", max_gap)]
@@ -553,8 +554,8 @@ def _result_items(out: Outcome, seconds: dict) -> dict:
     geo = pending.result()            # not inside the entry's lock: the build holds it
 
     def build():
-        items = {"Labels": labels, "Counts": counts, "MaxGap": gap}
-        items.update({name: hops.Raw(*geo["items"][name]) for name, _ in _GEOMETRY})
+        items = {"Counts": counts, "MaxGap": gap}
+        items.update({name: hops.Raw(*text) for name, text in geo["items"].items()})
         if new_geometry:
             spent.update(geo.get("seconds", {}))
         return items, spent
