@@ -296,3 +296,23 @@ def test_max_custom_buys_fewer_classes_with_certified_planar_one_off_panels(budg
     js = json.loads(json.dumps(result_to_json(r)))
     back = result_from_json(js)
     assert sum(c.custom for c in back.classes) == len(custom)
+
+
+@pytest.mark.parametrize("faces", [
+    [[0, 1, 4, 3], [1, 2, 5, 4]], [[0, 1, 4, 3], [1, 2, 5, 4, -1, -1]], [[0, 1, 4], [1, 2, 5, 4, 4]],
+    [[0, 1, 4, 3], [1, 2, 4, 5]], [[0, 1, 4, 3], [1, 2, 5, 4, 1]], [[0, 1, 4, 3], [0, 1]],
+    [[0, 1, 4, 3], list(range(7)) + [0, 1, 2]], [[0, 1, 2], [0, 1, 4, 3]], [[0, 1, 4, 3], [1, 2, 5, 9]],
+    [[0, 1, 4, 3], [1, 2, -1, 5]], [[0, 1, 4, 3], [0, 2, 5, 3, 6, 1]],
+])
+def test_integer_polygon_lists_validate_as_the_generic_lists(faces):
+    """Lists of integers take the vectorized path; whole floats the per-face one: the same
+    faces, sides and refusals."""
+    V = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [1, 1, 0], [2, 1, 0], [0.5, 0.5, 0]], float)
+    got = []
+    for fs in (faces, [[float(i) for i in f] for f in faces]):
+        try:
+            vp = validate_mesh(V, fs, polygons=True)
+            got.append((vp.faces.tolist(), vp.sides.tolist(), vp.warnings))
+        except MeshError as e:
+            got.append((e.problem, e.indices, str(e)))
+    assert got[0] == got[1]

@@ -484,6 +484,12 @@ def _polygon_faces(V, faces, max_faces):
     n = len(V)
     if n == 0:
         raise MeshError("empty", "the mesh has no vertices")
+    lens = np.fromiter(map(len, polys), np.int64, len(polys))
+    flat = np.asarray([i for p in polys for i in p])
+    if lens.min() >= 3 and flat.dtype.kind in "iu":   # integers: the same rules, vectorized
+        arr = np.full((len(polys), lens.max()), -1, np.int64)
+        arr[np.arange(lens.max()) < lens[:, None]] = flat
+        return _polygon_array(V, arr, max_faces)
     clean, small, large, oob = [], [], [], []
     for fi, poly in enumerate(polys):
         try:
