@@ -497,10 +497,12 @@ class Polygons:
             out[idx] = P.polygon_normals(X[self.F[idx, :k]])
         return out
 
-    def planarity(self, X) -> np.ndarray:
+    def planarity(self, X, where=None) -> np.ndarray:
+        """(m,) planarity defects (of the faces ``where`` (m,) bool when given, else 0)."""
         out = np.zeros(self.m)
         for k, idx in self.groups.items():
-            if k > 3:
+            idx = idx if where is None else idx[where[idx]]
+            if k > 3 and len(idx):
                 out[idx] = P.planarity(X[self.F[idx, :k]])
         return out
 
@@ -653,7 +655,8 @@ class Polygons:
         """The minimax face weights, in-plane and gated by planarity (``MINIMAX_*``), in every
         pass and in warm starts too (the bench's 0.8x steps: dome 35 -> 27 classes, saddle
         25 -> 20, against the triangle rule in the warm starts; mixed 16 -> 19)."""
-        return minimax_weights(focus, gap, eps, self.planarity(X))
+        # the planarity gate reads only faces past MINIMAX_FROM (the others weigh 1 anyway)
+        return minimax_weights(focus, gap, eps, self.planarity(X, gap > MINIMAX_FROM * eps))
 
     def add_classes(self, fr: Frames, b: PolygonClasses, gap, n_add, eps, custom):
         """Up to n_add classes shaped like the worst faces (each in its own group), skipping faces
