@@ -316,3 +316,21 @@ def test_integer_polygon_lists_validate_as_the_generic_lists(faces):
         except MeshError as e:
             got.append((e.problem, e.indices, str(e)))
     assert got[0] == got[1]
+
+
+def test_validating_a_polygon_mesh_again_gives_the_same_independent_answer():
+    """The last polygon mesh's answer is kept (warm steps validate it again): the same faces,
+    sides and warnings, in arrays of its own; another mesh is checked anew."""
+    V = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [1, 1, 0], [2, 1, 0]], float)
+    faces = [[0, 1, 4, 3], [4, 5, 2, 1], [0, 1, 4, 3]]   # a duplicate, a reversed winding
+    a = validate_mesh(V, faces, polygons=True)
+    a.faces[:] = 0
+    a.warnings.append("x")
+    b = validate_mesh(V, faces, polygons=True)
+    assert b.faces[:, :4].tolist() == [[0, 1, 4, 3], [1, 2, 5, 4]] and b.sides.tolist() == [4, 4]
+    assert len(b.warnings) == 2 and b.flipped.tolist() == [False, True]
+    with pytest.raises(MeshError) as e:
+        validate_mesh(V, [[0, 1, 4, 3], [1, 2, 4, 5]], polygons=True)
+    assert e.value.problem == "non_simple"
+    with pytest.raises(MeshError):
+        validate_mesh(V, [[0, 1, 4, 3], [1, 2, 4, 5]], polygons=True)

@@ -276,18 +276,22 @@ def validate_mesh(vertices: Any, faces: Any, *, polygons: bool = False, quads: s
     """
     if quads not in ("split", "refuse"):
         raise ValueError(f"quads must be 'split' or 'refuse', got {quads!r}")
+    global _LAST_POLYGONS
     warnings: list = []
     V = _checked_vertices(vertices)
     if polygons:
         F, sides = _polygon_faces(V, faces, max_faces)
-        src = np.arange(len(F), dtype=np.int64)
-    else:
-        F, src = _triangle_faces(V, faces, quads, max_faces, warnings)
-        sides = np.full(len(F), 3, np.int64)
-    F, sides, src, flip, n_parts = _repair_topology(V, F, sides, src, warnings)
-    if polygons:
-        return ValidatedPolygons(vertices=V, faces=F, sides=sides, warnings=warnings,
-                                 face_source=src, flipped=flip, n_parts=n_parts)
+        last = _LAST_POLYGONS
+        if last is None or not all(np.array_equal(a, b) for a, b in zip(last[:3], (V, F, sides))):
+            _checked_polygons(V, F, sides)
+            F1, s1, src, flip, n_parts = _repair_topology(
+                V, F, sides, np.arange(len(F), dtype=np.int64), warnings)
+            last = _LAST_POLYGONS = (V.copy(), F, sides, F1, s1, src, flip, n_parts, warnings)
+        F1, s1, src, flip, n_parts, warnings = last[3:]
+        return ValidatedPolygons(vertices=V, faces=F1.copy(), sides=s1.copy(), warnings=list(warnings),
+                                 face_source=src.copy(), flipped=flip.copy(), n_parts=n_parts)
+    F, src = _triangle_faces(V, faces, quads, max_faces, warnings)
+    F, sides, src, flip, n_parts = _repair_topology(V, F, np.full(len(F), 3, np.int64), src, warnings)
     return ValidatedMesh(vertices=V, faces=F.astype(np.int64), warnings=warnings, face_source=src,
                          flipped=flip, n_parts=n_parts)
 
@@ -414,6 +418,10 @@ def _repair_topology(V, F, sides, src, warnings):
 
 MAX_POLYGON_SIDES = 8
 
+#: the last polygon mesh validated (vertices, padded faces, sides) and its answer: a warm tolerance
+#: step validates its previous solve's mesh again (the checks cost ~15 ms for 1600 quads)
+_LAST_POLYGONS = None
+
 
 @dataclass
 class ValidatedPolygons(ValidatedMesh):
@@ -467,7 +475,7 @@ def _segments_cross(p1, p2, p3, p4):
 
 def _polygon_faces(V, faces, max_faces):
     """The polygons of the input as (m, 8) padded with -1 and their sides (m,); refuses bad sizes
-    and indices, degenerate, non-simple and self-overlapping polygons."""
+    and indices (``_checked_polygons`` the shapes)."""
     if isinstance(faces, np.ndarray) and faces.ndim == 2 and faces.shape[1] >= 3:
         arr, _ = _as_polygons(faces)
         if len(arr) and len(V):
@@ -523,7 +531,7 @@ def _polygon_faces(V, faces, max_faces):
     F = -np.ones((m, MAX_POLYGON_SIDES), np.int64)
     for fi, p in enumerate(clean):
         F[fi, :len(p)] = p
-    return _checked_polygons(V, F, sides)
+    return F, sides
 
 
 def _polygon_array(V, arr: np.ndarray, max_faces):
@@ -551,10 +559,10 @@ def _polygon_array(V, arr: np.ndarray, max_faces):
     F = -np.ones((m, MAX_POLYGON_SIDES), np.int64)
     w = min(k, MAX_POLYGON_SIDES)
     F[:, :w] = np.where(real[:, :w], arr[:, :w], -1)
-    return _checked_polygons(V, F, sides.astype(np.int64))
+    return F, sides.astype(np.int64)
 
 
-def _checked_polygons(V, F: np.ndarray, sides: np.ndarray):
+def _checked_polygons(V, F: np.ndarray, sides: np.ndarray) -> None:
     """Refuse degenerate, non-simple and self-overlapping polygons (F (m, 8) padded with -1)."""
     m = len(F)
     # degenerate: a repeated vertex, a zero-length edge or zero area
@@ -618,7 +626,6 @@ def _checked_polygons(V, F: np.ndarray, sides: np.ndarray):
         touching = sorted(touching)
         raise MeshError("self_overlapping", f"{len(touching)} polygons overlap themselves: edges touch "
                                             f"or fold back (faces {_listed(touching)})", touching, "face")
-    return F, sides
 
 
 def fan_triangles(faces: np.ndarray, sides: np.ndarray):
