@@ -804,10 +804,8 @@ class Polygons:
             if len(bk) < 2 or not len(sel):
                 continue
             _, A, nrm = fr.data[k]
-            Dm, _ = P.distance_matrix(A[s], nrm[s], bk, self.oriented)
-            lab = labels[sel] - b.offset[k]
-            Dm[np.arange(len(lab)), lab] = np.inf
-            out[sel] = np.sqrt(Dm.min(1) / k)
+            D = P.nearest_class(A[s], nrm[s], bk, self.oriented, skip=labels[sel] - b.offset[k])[1]
+            out[sel] = np.sqrt(D / k)
         return out[keep]
 
     # -- the result

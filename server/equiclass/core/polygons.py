@@ -376,10 +376,11 @@ def pair_distances_sorted(P: np.ndarray) -> np.ndarray:
 
 
 def nearest_class(A: np.ndarray, normal: np.ndarray, B: np.ndarray, oriented: bool = False,
-                  keys_a=None, keys_b=None, return_stats: bool = False):
+                  keys_a=None, keys_b=None, return_stats: bool = False, skip=None):
     """Nearest class of every face, equal to the brute-force argmin of ``distance_matrix`` (ties to
     the lowest class index), computing the exact D only where the bound
-    |P(A) - P(B)|^2 / n <= D allows a class to beat the best one found.
+    |P(A) - P(B)|^2 / n <= D allows a class to beat the best one found; ``skip`` (f,): a class
+    each face may not take (its own: the second nearest), -1 for none.
 
     Returns labels (f,), D (f,), code (f,) [, number of exact evaluations]."""
     f, n = A.shape[:2]
@@ -391,10 +392,13 @@ def nearest_class(A: np.ndarray, normal: np.ndarray, B: np.ndarray, oriented: bo
     step = max(1, 4_000_000 // max(1, k * ka.shape[1]))
     if f > step:  # bounded memory: the (f, k, pairs) differences in chunks of faces
         parts = [nearest_class(A[s:s + step], normal[s:s + step], B, oriented, ka[s:s + step], kb,
-                               return_stats=True) for s in range(0, f, step)]
+                               return_stats=True, skip=None if skip is None else skip[s:s + step])
+                 for s in range(0, f, step)]
         out = tuple(np.concatenate([p_[i] for p_ in parts]) for i in range(3))
         return out + (sum(p_[3] for p_ in parts),) if return_stats else out
     lb = ((ka[:, None, :] - kb[None, :, :]) ** 2).sum(-1) / n           # (f, k) lower bounds of D
+    if skip is not None:
+        lb[np.flatnonzero(skip >= 0), skip[skip >= 0]] = np.inf
     j0 = np.argmin(lb, axis=1)
     d0, _ = pair_distance(A, normal, B[j0], oriented)
     cand = lb <= d0[:, None] * (1 + 1e-9) + 1e-12 * (ka[:, -1:] ** 2 + 1e-300)

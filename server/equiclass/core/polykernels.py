@@ -320,9 +320,10 @@ def _pair_distances_sorted(P):
 
 
 @njit
-def _nearest_class(A, nrm, B, ka, kb, oriented):
+def _nearest_class(A, nrm, B, ka, kb, oriented, skip):
     """The pruned search of ``polygons.nearest_class`` one face at a time: the class of smallest
-    lower bound first, then every class whose bound does not exceed the best D found so far."""
+    lower bound first, then every class whose bound does not exceed the best D found so far
+    (never the class ``skip[i]``)."""
     f, n = A.shape[0], A.shape[1]
     k, npair = kb.shape
     lab = np.empty(f, np.int64)
@@ -342,7 +343,7 @@ def _nearest_class(A, nrm, B, ka, kb, oriented):
             for t in range(npair):
                 x = ka[i, t] - kb[j, t]
                 s += x * x
-            lb[j] = s / n
+            lb[j] = s / n if j != skip[i] else np.inf
             if lb[j] < lb[j0]:
                 j0 = j
         a2 = _norm2(A, i)
@@ -583,13 +584,14 @@ def pair_distances_sorted(P):
 
 
 def nearest_class(A, normal, B, oriented: bool = False, keys_a=None, keys_b=None,
-                  return_stats: bool = False):
+                  return_stats: bool = False, skip=None):
     if len(B) == 0:
         raise ValueError("no classes with this number of sides")
     A, B = _f(A), _f(B)
     ka = _pair_distances_sorted(A) if keys_a is None else _f(keys_a)
     kb = _pair_distances_sorted(B) if keys_b is None else _f(keys_b)
-    lab, D, code, evals = _nearest_class(A, _f(normal), B, ka, kb, bool(oriented))
+    skip = np.full(len(A), -1, np.int64) if skip is None else np.ascontiguousarray(skip, np.int64)
+    lab, D, code, evals = _nearest_class(A, _f(normal), B, ka, kb, bool(oriented), skip)
     return (lab, D, code, int(evals)) if return_stats else (lab, D, code)
 
 
