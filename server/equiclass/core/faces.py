@@ -663,19 +663,25 @@ class Polygons:
         congruent within the tolerance to a class just added, and faces not planar enough yet (a
         class of their own shape would not fit them either).  May add none."""
         gap = np.where(custom, 0.0, gap)
-        pos = np.zeros(self.m, np.int64)
+        top = np.argsort(-gap, kind="stable")[: max(50, 20 * n_add)]
+        top = top[gap[top] > eps]
+        # the outlines of the candidates, and whether each fits its own face, per group at once
+        outline, fits = {}, np.ones(self.m, bool)
         for k, idx in self.groups.items():
-            pos[idx] = np.arange(len(idx))
+            f = top[self.sides[top] == k]
+            if len(f):
+                _, A, nrm = fr.data[k]
+                i = np.searchsorted(idx, f)
+                out = P.face_outline(A[i], self.oriented)
+                outline.update(zip(f.tolist(), out[:, None]))
+                if k > 3:
+                    fits[f] = P.best_placement(A[i], nrm[i], out, self.oriented)[2] <= eps
         added = 0
         new: dict = {}
-        for f in np.argsort(-gap, kind="stable")[: max(50, 20 * n_add)]:
-            if gap[f] <= eps or added >= n_add:
+        for f in top[fits[top]].tolist():
+            if added >= n_add:
                 break
-            k, i = int(self.sides[f]), int(pos[f])
-            _, A, nrm = fr.data[k]
-            cand = P.face_outline(A[i:i + 1], self.oriented)
-            if k > 3 and P.best_placement(A[i:i + 1], nrm[i:i + 1], cand, self.oriented)[2][0] > eps:
-                continue
+            k, cand = int(self.sides[f]), outline[f]
             if k in new:
                 nb = np.concatenate(new[k])
                 Dm, _ = P.distance_matrix(_lift(cand), np.array([[0, 0, 1.0]]), nb, self.oriented)
