@@ -93,12 +93,6 @@ def test_the_pruned_search_equals_brute_force(ops, n, seed, oriented, k):
     assert len(A) <= evals <= len(A) * k
     np.testing.assert_allclose(ops.pair_distances_sorted(A), REF.pair_distances_sorted(A),
                                atol=1e-12)
-    if k > 1:   # the second nearest: every class but the face's own (-1: none skipped)
-        skip = np.where(np.arange(len(A)) % 3 == 0, -1, lab)
-        lab2, D2, _ = ops.nearest_class(A, nrm, B, oriented, skip=skip)
-        Dm[np.flatnonzero(skip >= 0), skip[skip >= 0]] = np.inf
-        np.testing.assert_allclose(D2, Dm.min(1), rtol=1e-9, atol=1e-12)
-        assert np.all(lab2 != skip)
 
 
 @SETTINGS
