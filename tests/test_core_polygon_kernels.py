@@ -8,7 +8,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from equiclass.core import backend
-
 from test_core_polykernels import case
 
 SETTINGS = settings(max_examples=25, deadline=None,

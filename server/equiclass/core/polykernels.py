@@ -259,17 +259,23 @@ def _best_placement(A, nrm, B, oriented, minmax):
         sg = _side(B, i)
         nx, ny, nz = nrm[i, 0] * sg, nrm[i, 1] * sg, nrm[i, 2] * sg
         a2 = _norm2(A, i) + _norm2(B, i)
+        s0 = 0
         for s in range(ns):
             Ds[s] = max(a2 - 2 * _trace_one(A, i, B, i, s, nx, ny, nz, oriented), 0.0)
+            if Ds[s] < Ds[s0]:
+                s0 = s
+        # the least-squares best first (most often the best), then the others in order: the
+        # smallest gap wins, the first correspondence among equal ones
         best = np.inf
-        for s in range(ns):
+        for r in range(-1, ns):
+            s = s0 if r < 0 else r
             low = np.sqrt(Ds[s] / n) if minmax else Ds[s]
-            if low > best * (1 + 1e-9) + 1e-300:
+            if (r == s0) or low > best * (1 + 1e-9) + 1e-300:
                 continue
             mi = _placed(A, i, nrm, B, i, s, oriented, fr, Q)
             gap, d = _distances(Q, A, i)
             key = gap if minmax else d
-            if key < best:
+            if key < best or (key == best and s < c0[i]):
                 best = key
                 Q0[i] = Q
                 c0[i] = s
