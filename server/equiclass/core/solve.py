@@ -214,7 +214,9 @@ class GlobalSolver:
         k = faces.shape[1]
         valid = np.arange(k)[None, :] < sides[:, None]
         self.corner = np.broadcast_to(np.arange(k), faces.shape)[valid]
-        self.next_corner = (self.corner + 1) % sides[self.hf]
+        # the rows of the target corners (m * k, 3) each half-edge runs from and to
+        self._t_from = self.hf * k + self.corner
+        self._t_to = self.hf * k + (self.corner + 1) % sides[self.hf]
 
     def _setup(self, n_vertices: int, faces: np.ndarray, sides: np.ndarray, he: np.ndarray,
                hf: np.ndarray, original_areas: np.ndarray) -> None:
@@ -288,7 +290,7 @@ class GlobalSolver:
         self._fc = (invc, coef[fc], src[fc], len(ukc))
         self._plan_key = free.tobytes()
         self._nf, self._nn = nf, nn_
-        self._ldl = None
+        self._ldl = self._up = self._Afc = self._skey = None   # all values anew
 
     def _factor(self, terms: SolveTerms):
         """Factor the system of ``terms`` unless it is the one already factored.
@@ -314,9 +316,11 @@ class GlobalSolver:
             inv, coef, src, nnz = self._ff
             self._sdata = np.bincount(inv, weights=coef * w_all[src], minlength=nnz)
             inv, coef, src, nnz = self._fc
-            self._Afc = sp.csr_matrix((np.bincount(inv, weights=coef * w_all[src], minlength=nnz),
-                                       self._fc_indices, self._fc_indptr),
-                                      shape=(self._nf, self._nn))
+            fc = np.bincount(inv, weights=coef * w_all[src], minlength=nnz)
+            if self._Afc is None:
+                self._Afc = sp.csr_matrix((fc, self._fc_indices, self._fc_indptr),
+                                          shape=(self._nf, self._nn))
+            self._Afc.data = fc     # the pattern is the plan's: new values only
             self._wf, self._wc = wf, wc
             self._skey = skey
         wv = terms.alpha * terms.vertex_weight
@@ -338,12 +342,13 @@ class GlobalSolver:
         is a numeric update only) when it is installed, else SuperLU in symmetric mode."""
         nf = self._nf
         if _qdldl is not None and nf > 0 and not self.use_superlu:
-            up = sp.csc_matrix((data[self._upper], self._up_indices, self._up_indptr),
-                               shape=(nf, nf))
             if self._ldl is None:
-                self._ldl = _LDL(up)
+                self._up = sp.csc_matrix((data[self._upper], self._up_indices, self._up_indptr),
+                                         shape=(nf, nf))
+                self._ldl = _LDL(self._up)
             else:
-                self._ldl.update(up)
+                self._up.data = data[self._upper]     # the same pattern, new values
+                self._ldl.update(self._up)
             return self._ldl
         A = sp.csc_matrix((data, self._ff_indices, self._ff_indptr), shape=(nf, nf))
         return spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
@@ -365,7 +370,8 @@ class GlobalSolver:
         if self.corner is None:
             t_edges = (np.roll(targets, -1, axis=1) - targets).reshape(-1, 3)
         else:
-            t_edges = targets[self.hf, self.next_corner] - targets[self.hf, self.corner]
+            flat = targets.reshape(-1, 3)
+            t_edges = np.take(flat, self._t_to, axis=0) - np.take(flat, self._t_from, axis=0)
         rhs = self.G.T @ (self._wf[:, None] * t_edges)
         rhs += self._wv[:, None] * target_v
         if terms.anchor is not None:
