@@ -334,3 +334,20 @@ def test_validating_a_polygon_mesh_again_gives_the_same_independent_answer():
     assert e.value.problem == "non_simple"
     with pytest.raises(MeshError):
         validate_mesh(V, [[0, 1, 4, 3], [1, 2, 4, 5]], polygons=True)
+
+
+def test_a_mesh_solved_again_gives_the_same_answer_from_the_kept_set_up():
+    """The last mesh's validation, surface trees, operators and sparsity plan are kept for the
+    next solve of the same mesh (warm tolerance steps): the same vertices, cold and warm, with
+    another mesh solved in between or not."""
+    V, F = E.quad_grid(8, 8, "saddle", angle=25)
+    V2, F2 = E.quad_grid(6, 7, "dome", angle=10)
+    a = equiclass.discretize(V, F, polygons=True, tolerance=0.05)
+    b = equiclass.discretize(V, F, polygons=True, tolerance=0.05)
+    equiclass.discretize(V2, F2, polygons=True, tolerance=0.05)
+    c = equiclass.discretize(V, F, polygons=True, tolerance=0.05)
+    assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.vertices, c.vertices)
+    w1 = equiclass.discretize(V, F, polygons=True, tolerance=0.04, initial=a)
+    equiclass.discretize(V2, F2, polygons=True, tolerance=0.05)
+    w2 = equiclass.discretize(V, F, polygons=True, tolerance=0.04, initial=a)
+    assert np.array_equal(w1.vertices, w2.vertices) and w1.labels.tolist() == w2.labels.tolist()

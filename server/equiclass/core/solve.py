@@ -63,30 +63,57 @@ class _LDL:
 _WALK = K.compiled_or(None)(lambda *args: K.closest_walk_k(*args))
 
 
+#: the last surface trees, solver operators and sparsity plan built (one of each kind), by the
+#: bytes they were built from: a warm tolerance step builds them again for the same mesh (~10 ms
+#: of a 0.06 s step on 1600 quads).  What they hold is never written (its arrays are read only).
+_LAST: dict = {}
+
+
+def _last(kind: str, key: bytes, build):
+    hit = _LAST.get(kind)
+    if hit is None or hit[0] != key:
+        hit = _LAST[kind] = (key, build())
+        for a in (hit[1].values() if isinstance(hit[1], dict) else hit[1]):
+            if isinstance(a, np.ndarray):
+                a.flags.writeable = False
+    return hit[1]
+
+
+def _key(*arrays) -> bytes:
+    return repr([(a.shape, a.dtype.str) for a in arrays]).encode() + b"".join(a.tobytes() for a in arrays)
+
+
+def _surface_trees(V, F):
+    """The AABB trees of the surface (V, F) and of its boundary (libigl), the face normals, the
+    boundary loops and their segments."""
+    import igl  # libigl: AABB tree with exact point-triangle and point-segment distances
+    tree = igl.AABB()
+    tree.init(V, F)
+    loops = boundary_loops(F, len(V))
+    segs = []
+    for lp in loops:
+        if len(lp) >= 2:
+            segs += [[lp[i], lp[(i + 1) % len(lp)]] for i in range(len(lp))]
+    segments = np.asarray(segs, np.int64).reshape(-1, 2)
+    btree = None
+    if len(segments):
+        btree = igl.AABB()
+        btree.init(V, segments)
+    return tree, face_normals(V, F), loops, segments, btree
+
+
 class SurfaceProjector:
     """Closest points and normals on the original surface and on its boundary polylines.
     The AABB trees are built once (libigl)."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
-        import igl  # libigl: AABB tree with exact point-triangle and point-segment distances
         self.V = np.ascontiguousarray(vertices, dtype=np.float64)
         self.F = np.ascontiguousarray(faces, dtype=np.int64)
-        self.tree = igl.AABB()
-        self.tree.init(self.V, self.F)
-        self.fn = face_normals(self.V, self.F)
-        loops = boundary_loops(self.F, len(self.V))
-        segs = []
-        for lp in loops:
-            if len(lp) >= 2:
-                segs += [[lp[i], lp[(i + 1) % len(lp)]] for i in range(len(lp))]
-        self.loops = loops
-        self.segments = np.asarray(segs, np.int64).reshape(-1, 2)
+        self._mesh = _key(self.V, self.F)
+        self.tree, self.fn, self.loops, self.segments, self.btree = _last(
+            "surface", self._mesh, lambda: _surface_trees(self.V, self.F))
         self._tracks: dict = {}
         self._adj = None
-        self.btree = None
-        if len(self.segments):
-            self.btree = igl.AABB()
-            self.btree.init(self.V, self.segments)
 
     #: a tracked query's walk gives up after this many face steps (the AABB tree answers)
     WALK_STEPS = 32
@@ -107,7 +134,8 @@ class SurfaceProjector:
         if _WALK is not None and prev is not None and len(prev) == len(P) and not exact:
             if self._adj is None:
                 n = len(self.V)
-                self._adj = vertex_faces(self.F, n) + (faces_across_edges(self.F, n),)
+                self._adj = _last("adjacency", self._mesh, lambda: vertex_faces(self.F, n) + (
+                    faces_across_edges(self.F, n),))
             vf_ptr, vf_idx, TT = self._adj
             d2, C, fi, ok = _WALK(self.V, self.F, vf_ptr, vf_idx, TT, P, prev, self.WALK_STEPS)
             if not ok.all():
@@ -226,14 +254,8 @@ class GlobalSolver:
         self.faces = faces
         self.sides = sides
         self.he, self.hf = he, hf
-        h = len(he)
-        m = len(faces)
-        rows = np.repeat(np.arange(h), 2)
-        vals = np.tile([-1.0, 1.0], h)
-        self.G = sp.csr_matrix((vals, (rows, he.reshape(-1))), shape=(h, n_vertices))
-        valid = np.arange(faces.shape[1])[None, :] < sides[:, None]
-        cf = np.broadcast_to(np.arange(m)[:, None], faces.shape)[valid]
-        self.Cavg = sp.csr_matrix((1.0 / sides[cf], (cf, faces[valid])), shape=(m, n_vertices))
+        self._mesh = _key(np.int64(n_vertices), faces, sides, he)
+        self.G, self.Cavg = _last("operators", self._mesh, self._operators)
         self.area_w = original_areas / max(float(original_areas.mean()), 1e-300)
         #: factor with SuperLU even where qdldl is installed (the tests compare the two)
         self.use_superlu = False
@@ -244,7 +266,23 @@ class GlobalSolver:
         self._ldl = None
         self.factorizations = 0
 
+    def _operators(self):
+        """G (h, n): the edge vector of every half-edge; Cavg (m, n): every face's vertex mean."""
+        n, faces, sides, he = self.n, self.faces, self.sides, self.he
+        h, m = len(he), len(faces)
+        rows = np.repeat(np.arange(h), 2)
+        vals = np.tile([-1.0, 1.0], h)
+        G = sp.csr_matrix((vals, (rows, he.reshape(-1))), shape=(h, n))
+        valid = np.arange(faces.shape[1])[None, :] < sides[:, None]
+        cf = np.broadcast_to(np.arange(m)[:, None], faces.shape)[valid]
+        return G, sp.csr_matrix((1.0 / sides[cf], (cf, faces[valid])), shape=(m, n))
+
     def _plan(self, free: np.ndarray) -> None:
+        self.__dict__.update(_last("plan", self._mesh + free.tobytes(), lambda: self._pattern(free)))
+        self._plan_key = free.tobytes()
+        self._ldl = self._up = self._Afc = self._skey = None   # all values anew
+
+    def _pattern(self, free: np.ndarray) -> dict:
         """The sparsity pattern of the system restricted to the free vertices, and where every
         term lands in it, so that new weights are assembled by one weighted ``bincount``.
 
@@ -275,22 +313,18 @@ class GlobalSolver:
         ff = free[rows] & free[cols]
         fc = free[rows] & ~free[cols]
         # free x free by columns (CSC, for the factorization), free x pinned by rows (CSR)
-        inv, self._ff_indices, self._ff_indptr, ukeys = _compressed(
-            fidx[cols[ff]], fidx[rows[ff]], nf, nf)
-        self._ff = (inv, coef[ff], src[ff], len(ukeys))
+        inv, ff_indices, ff_indptr, ukeys = _compressed(fidx[cols[ff]], fidx[rows[ff]], nf, nf)
         d = np.arange(nf, dtype=np.int64)
-        self._diag_pos = np.searchsorted(ukeys, d * nf + d)
-        colof = np.repeat(np.arange(nf), np.diff(self._ff_indptr))
-        self._upper = self._ff_indices <= colof
-        self._up_indices = self._ff_indices[self._upper]
-        self._up_indptr = np.zeros(nf + 1, np.int32)
-        np.cumsum(np.bincount(colof[self._upper], minlength=nf), out=self._up_indptr[1:])
-        invc, self._fc_indices, self._fc_indptr, ukc = _compressed(
-            fidx[rows[fc]], nidx[cols[fc]], nf, nn_)
-        self._fc = (invc, coef[fc], src[fc], len(ukc))
-        self._plan_key = free.tobytes()
-        self._nf, self._nn = nf, nn_
-        self._ldl = self._up = self._Afc = self._skey = None   # all values anew
+        colof = np.repeat(np.arange(nf), np.diff(ff_indptr))
+        upper = ff_indices <= colof
+        up_indptr = np.zeros(nf + 1, np.int32)
+        np.cumsum(np.bincount(colof[upper], minlength=nf), out=up_indptr[1:])
+        invc, fc_indices, fc_indptr, ukc = _compressed(fidx[rows[fc]], nidx[cols[fc]], nf, nn_)
+        return dict(_ff=(inv, coef[ff], src[ff], len(ukeys)), _ff_indices=ff_indices,
+                    _ff_indptr=ff_indptr, _diag_pos=np.searchsorted(ukeys, d * nf + d),
+                    _upper=upper, _up_indices=ff_indices[upper], _up_indptr=up_indptr,
+                    _fc=(invc, coef[fc], src[fc], len(ukc)), _fc_indices=fc_indices,
+                    _fc_indptr=fc_indptr, _nf=nf, _nn=nn_)
 
     def _factor(self, terms: SolveTerms):
         """Factor the system of ``terms`` unless it is the one already factored.
