@@ -494,49 +494,24 @@ def _polygon_faces(V, faces, max_faces):
         raise MeshError("empty", "the mesh has no vertices")
     lens = np.fromiter(map(len, polys), np.int64, len(polys))
     flat = np.asarray([i for p in polys for i in p])
-    if lens.min() >= 3 and flat.dtype.kind in "iu":   # integers: the same rules, vectorized
-        arr = np.full((len(polys), lens.max()), -1, np.int64)
-        arr[np.arange(lens.max()) < lens[:, None]] = flat
-        return _polygon_array(V, arr, max_faces)
-    clean, small, large, oob = [], [], [], []
-    for fi, poly in enumerate(polys):
-        try:
-            p = [int(i) for i in poly]
-            if any(float(i) != int(i) for i in poly):
-                raise ValueError
-        except (TypeError, ValueError, OverflowError):
-            raise MeshError("index", f"face {fi} has indices that are not whole numbers: {poly!r}",
-                            [fi], "face") from None
-        while len(p) > 3 and (p[-1] < 0 or p[-1] == p[-2]):  # -1 padding, rhino3dm (a, b, c, c)
-            p.pop()
-        if len(p) < 3:
-            small.append(fi)
-        elif len(p) > MAX_POLYGON_SIDES:
-            large.append(fi)
-        elif any(i < 0 or i >= n for i in p):
-            oob.append(fi)
-        clean.append(p)
-    if small or large:
-        s = small + large
-        raise MeshError("polygon_size", f"{len(s)} faces have fewer than 3 or more than "
-                                        f"{MAX_POLYGON_SIDES} vertices (faces {_listed(sorted(s))})",
-                        sorted(s), "face")
-    if oob:
-        raise MeshError("index", f"{len(oob)} faces index vertices outside 0..{n - 1} "
-                                 f"(faces {_listed(oob)})", oob, "face")
-    m = len(clean)
-    if max_faces is not None and m > max_faces:
-        raise MeshError("too_large", f"the mesh has {m} faces; the limit is {max_faces}")
-    sides = np.asarray([len(p) for p in clean], np.int64)
-    F = -np.ones((m, MAX_POLYGON_SIDES), np.int64)
-    for fi, p in enumerate(clean):
-        F[fi, :len(p)] = p
-    return F, sides
+    if flat.dtype.kind not in "iu":   # other whole numbers (floats, strings, big ints) or refused
+        for fi, poly in enumerate(polys):
+            try:
+                if any(float(i) != int(i) for i in poly):
+                    raise ValueError
+            except (TypeError, ValueError, OverflowError):
+                raise MeshError("index", f"face {fi} has indices that are not whole numbers: "
+                                         f"{poly!r}", [fi], "face") from None
+        flat = np.asarray([min(max(int(i), -2 ** 62), 2 ** 62) for p in polys for i in p], np.int64)
+    arr = np.full((len(polys), max(int(lens.max()), 3)), -1, np.int64)
+    arr[np.arange(arr.shape[1]) < lens[:, None]] = flat
+    return _polygon_array(V, arr, max_faces, small=np.flatnonzero(lens < 3).tolist())
 
 
-def _polygon_array(V, arr: np.ndarray, max_faces):
+def _polygon_array(V, arr: np.ndarray, max_faces, small=()):
     """``_polygon_faces`` for an integer array (m, k): the same rules and refusals, vectorized
-    (trailing -1 or repeated indices are padding, down to 3 sides)."""
+    (trailing -1 or repeated indices are padding, down to 3 sides; ``small``: the faces given
+    with fewer than 3 indices)."""
     m, k = arr.shape
     pad = np.zeros((m, k), bool)
     tail = np.ones(m, bool)
@@ -544,7 +519,7 @@ def _polygon_array(V, arr: np.ndarray, max_faces):
         tail &= (arr[:, j] < 0) | (arr[:, j] == arr[:, j - 1])
         pad[:, j] = tail
     sides = (~pad).sum(1)
-    large = np.flatnonzero(sides > MAX_POLYGON_SIDES).tolist()
+    large = sorted(set(small) | set(np.flatnonzero(sides > MAX_POLYGON_SIDES).tolist()))
     if large:
         raise MeshError("polygon_size", f"{len(large)} faces have fewer than 3 or more than "
                                         f"{MAX_POLYGON_SIDES} vertices (faces {_listed(large)})",
