@@ -34,3 +34,13 @@ def test_the_second_nearest_class_equals_brute_force(ops, n, seed, oriented, k):
     Dm[np.flatnonzero(skip >= 0), skip[skip >= 0]] = np.inf
     np.testing.assert_allclose(D2, Dm.min(1), rtol=1e-9, atol=1e-12)
     assert np.all(lab2 != skip)
+
+
+@SETTINGS
+@given(n=st.integers(3, 8), seed=st.integers(0, 2 ** 31 - 1))
+def test_the_face_frames_equal_the_reference(ops, n, seed):
+    """``face_frames``: vertex means, centred vertices and unit normals, in one pass compiled."""
+    A, _, _ = case(n, seed)
+    P = A + np.random.default_rng(seed).normal(size=(len(A), 1, 3))
+    for got, want in zip(ops.face_frames(P), REF.face_frames(P)):
+        np.testing.assert_allclose(got, want, atol=1e-12)

@@ -414,6 +414,26 @@ def _polygon_normals(P):
 
 
 @njit
+def _face_frames(P):
+    """``polygons.face_frames`` one polygon at a time: vertex means, centred vertices, normals."""
+    f, n = P.shape[0], P.shape[1]
+    c = np.empty((f, 3))
+    A = np.empty_like(P)
+    nrm = np.empty((f, 3))
+    C = np.empty((n, 3))
+    for i in range(f):
+        for d in range(3):
+            s = 0.0
+            for v in range(n):
+                s += P[i, v, d]
+            c[i, d] = s / n
+            for v in range(n):
+                A[i, v, d] = P[i, v, d] - c[i, d]
+        nrm[i, 0], nrm[i, 1], nrm[i, 2] = _newell(P, i, C)
+    return c, A, nrm
+
+
+@njit
 def _planarity(P):
     """Max distance of each polygon's vertices to its least-squares plane: the plane's normal is
     the eigenvector of the smallest eigenvalue of the vertex covariance, found by cyclic Jacobi
@@ -555,9 +575,7 @@ def polygon_normals(P):
 
 
 def face_frames(P):
-    P = _f(P)
-    c = P.mean(axis=1)
-    return c, P - c[:, None, :], _polygon_normals(P)
+    return _face_frames(_f(P))
 
 
 def pair_distance(A, normal, B, oriented: bool = False, chunk: int = 0):
