@@ -296,3 +296,58 @@ def test_max_custom_buys_fewer_classes_with_certified_planar_one_off_panels(budg
     js = json.loads(json.dumps(result_to_json(r)))
     back = result_from_json(js)
     assert sum(c.custom for c in back.classes) == len(custom)
+
+
+@pytest.mark.parametrize("faces", [
+    [[0, 1, 4, 3], [1, 2, 5, 4]], [[0, 1, 4, 3], [1, 2, 5, 4, -1, -1]], [[0, 1, 4], [1, 2, 5, 4, 4]],
+    [[0, 1, 4, 3], [1, 2, 4, 5]], [[0, 1, 4, 3], [1, 2, 5, 4, 1]], [[0, 1, 4, 3], [0, 1]],
+    [[0, 1, 4, 3], list(range(7)) + [0, 1, 2]], [[0, 1, 2], [0, 1, 4, 3]], [[0, 1, 4, 3], [1, 2, 5, 9]],
+    [[0, 1, 4, 3], [1, 2, -1, 5]], [[0, 1, 4, 3], [0, 2, 5, 3, 6, 1]],
+])
+def test_integer_polygon_lists_validate_as_the_generic_lists(faces):
+    """Lists of integers take the vectorized path; whole floats the per-face one: the same
+    faces, sides and refusals."""
+    V = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [1, 1, 0], [2, 1, 0], [0.5, 0.5, 0]], float)
+    got = []
+    for fs in (faces, [[float(i) for i in f] for f in faces]):
+        try:
+            vp = validate_mesh(V, fs, polygons=True)
+            got.append((vp.faces.tolist(), vp.sides.tolist(), vp.warnings))
+        except MeshError as e:
+            got.append((e.problem, e.indices, str(e)))
+    assert got[0] == got[1]
+
+
+def test_validating_a_polygon_mesh_again_gives_the_same_independent_answer():
+    """The last polygon mesh's answer is kept (warm steps validate it again): the same faces,
+    sides and warnings, in arrays of its own; another mesh is checked anew."""
+    V = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [1, 1, 0], [2, 1, 0]], float)
+    faces = [[0, 1, 4, 3], [4, 5, 2, 1], [0, 1, 4, 3]]   # a duplicate, a reversed winding
+    a = validate_mesh(V, faces, polygons=True)
+    a.faces[:] = 0
+    a.warnings.append("x")
+    b = validate_mesh(V, faces, polygons=True)
+    assert b.faces[:, :4].tolist() == [[0, 1, 4, 3], [1, 2, 5, 4]] and b.sides.tolist() == [4, 4]
+    assert len(b.warnings) == 2 and b.flipped.tolist() == [False, True]
+    with pytest.raises(MeshError) as e:
+        validate_mesh(V, [[0, 1, 4, 3], [1, 2, 4, 5]], polygons=True)
+    assert e.value.problem == "non_simple"
+    with pytest.raises(MeshError):
+        validate_mesh(V, [[0, 1, 4, 3], [1, 2, 4, 5]], polygons=True)
+
+
+def test_a_mesh_solved_again_gives_the_same_answer_from_the_kept_set_up():
+    """The last mesh's validation, surface trees, operators and sparsity plan are kept for the
+    next solve of the same mesh (warm tolerance steps): the same vertices, cold and warm, with
+    another mesh solved in between or not."""
+    V, F = E.quad_grid(8, 8, "saddle", angle=25)
+    V2, F2 = E.quad_grid(6, 7, "dome", angle=10)
+    a = equiclass.discretize(V, F, polygons=True, tolerance=0.05)
+    b = equiclass.discretize(V, F, polygons=True, tolerance=0.05)
+    equiclass.discretize(V2, F2, polygons=True, tolerance=0.05)
+    c = equiclass.discretize(V, F, polygons=True, tolerance=0.05)
+    assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.vertices, c.vertices)
+    w1 = equiclass.discretize(V, F, polygons=True, tolerance=0.04, initial=a)
+    equiclass.discretize(V2, F2, polygons=True, tolerance=0.05)
+    w2 = equiclass.discretize(V, F, polygons=True, tolerance=0.04, initial=a)
+    assert np.array_equal(w1.vertices, w2.vertices) and w1.labels.tolist() == w2.labels.tolist()

@@ -497,10 +497,12 @@ class Polygons:
             out[idx] = P.polygon_normals(X[self.F[idx, :k]])
         return out
 
-    def planarity(self, X) -> np.ndarray:
+    def planarity(self, X, where=None) -> np.ndarray:
+        """(m,) planarity defects (of the faces ``where`` (m,) bool when given, else 0)."""
         out = np.zeros(self.m)
         for k, idx in self.groups.items():
-            if k > 3:
+            idx = idx if where is None else idx[where[idx]]
+            if k > 3 and len(idx):
                 out[idx] = P.planarity(X[self.F[idx, :k]])
         return out
 
@@ -653,26 +655,33 @@ class Polygons:
         """The minimax face weights, in-plane and gated by planarity (``MINIMAX_*``), in every
         pass and in warm starts too (the bench's 0.8x steps: dome 35 -> 27 classes, saddle
         25 -> 20, against the triangle rule in the warm starts; mixed 16 -> 19)."""
-        return minimax_weights(focus, gap, eps, self.planarity(X))
+        # the planarity gate reads only faces past MINIMAX_FROM (the others weigh 1 anyway)
+        return minimax_weights(focus, gap, eps, self.planarity(X, gap > MINIMAX_FROM * eps))
 
     def add_classes(self, fr: Frames, b: PolygonClasses, gap, n_add, eps, custom):
         """Up to n_add classes shaped like the worst faces (each in its own group), skipping faces
         congruent within the tolerance to a class just added, and faces not planar enough yet (a
         class of their own shape would not fit them either).  May add none."""
         gap = np.where(custom, 0.0, gap)
-        pos = np.zeros(self.m, np.int64)
+        top = np.argsort(-gap, kind="stable")[: max(50, 20 * n_add)]
+        top = top[gap[top] > eps]
+        # the outlines of the candidates, and whether each fits its own face, per group at once
+        outline, fits = {}, np.ones(self.m, bool)
         for k, idx in self.groups.items():
-            pos[idx] = np.arange(len(idx))
+            f = top[self.sides[top] == k]
+            if len(f):
+                _, A, nrm = fr.data[k]
+                i = np.searchsorted(idx, f)
+                out = P.face_outline(A[i], self.oriented)
+                outline.update(zip(f.tolist(), out[:, None]))
+                if k > 3:
+                    fits[f] = P.best_placement(A[i], nrm[i], out, self.oriented)[2] <= eps
         added = 0
         new: dict = {}
-        for f in np.argsort(-gap, kind="stable")[: max(50, 20 * n_add)]:
-            if gap[f] <= eps or added >= n_add:
+        for f in top[fits[top]].tolist():
+            if added >= n_add:
                 break
-            k, i = int(self.sides[f]), int(pos[f])
-            _, A, nrm = fr.data[k]
-            cand = P.face_outline(A[i:i + 1], self.oriented)
-            if k > 3 and P.best_placement(A[i:i + 1], nrm[i:i + 1], cand, self.oriented)[2][0] > eps:
-                continue
+            k, cand = int(self.sides[f]), outline[f]
             if k in new:
                 nb = np.concatenate(new[k])
                 Dm, _ = P.distance_matrix(_lift(cand), np.array([[0, 0, 1.0]]), nb, self.oriented)
@@ -801,10 +810,8 @@ class Polygons:
             if len(bk) < 2 or not len(sel):
                 continue
             _, A, nrm = fr.data[k]
-            Dm, _ = P.distance_matrix(A[s], nrm[s], bk, self.oriented)
-            lab = labels[sel] - b.offset[k]
-            Dm[np.arange(len(lab)), lab] = np.inf
-            out[sel] = np.sqrt(Dm.min(1) / k)
+            D = P.nearest_class(A[s], nrm[s], bk, self.oriented, skip=labels[sel] - b.offset[k])[1]
+            out[sel] = np.sqrt(D / k)
         return out[keep]
 
     # -- the result

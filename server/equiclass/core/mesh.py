@@ -276,18 +276,22 @@ def validate_mesh(vertices: Any, faces: Any, *, polygons: bool = False, quads: s
     """
     if quads not in ("split", "refuse"):
         raise ValueError(f"quads must be 'split' or 'refuse', got {quads!r}")
+    global _LAST_POLYGONS
     warnings: list = []
     V = _checked_vertices(vertices)
     if polygons:
         F, sides = _polygon_faces(V, faces, max_faces)
-        src = np.arange(len(F), dtype=np.int64)
-    else:
-        F, src = _triangle_faces(V, faces, quads, max_faces, warnings)
-        sides = np.full(len(F), 3, np.int64)
-    F, sides, src, flip, n_parts = _repair_topology(V, F, sides, src, warnings)
-    if polygons:
-        return ValidatedPolygons(vertices=V, faces=F, sides=sides, warnings=warnings,
-                                 face_source=src, flipped=flip, n_parts=n_parts)
+        last = _LAST_POLYGONS
+        if last is None or not all(np.array_equal(a, b) for a, b in zip(last[:3], (V, F, sides))):
+            _checked_polygons(V, F, sides)
+            F1, s1, src, flip, n_parts = _repair_topology(
+                V, F, sides, np.arange(len(F), dtype=np.int64), warnings)
+            last = _LAST_POLYGONS = (V.copy(), F, sides, F1, s1, src, flip, n_parts, warnings)
+        F1, s1, src, flip, n_parts, warnings = last[3:]
+        return ValidatedPolygons(vertices=V, faces=F1.copy(), sides=s1.copy(), warnings=list(warnings),
+                                 face_source=src.copy(), flipped=flip.copy(), n_parts=n_parts)
+    F, src = _triangle_faces(V, faces, quads, max_faces, warnings)
+    F, sides, src, flip, n_parts = _repair_topology(V, F, np.full(len(F), 3, np.int64), src, warnings)
     return ValidatedMesh(vertices=V, faces=F.astype(np.int64), warnings=warnings, face_source=src,
                          flipped=flip, n_parts=n_parts)
 
@@ -414,6 +418,10 @@ def _repair_topology(V, F, sides, src, warnings):
 
 MAX_POLYGON_SIDES = 8
 
+#: the last polygon mesh validated (vertices, padded faces, sides) and its answer: a warm tolerance
+#: step validates its previous solve's mesh again (the checks cost ~15 ms for 1600 quads)
+_LAST_POLYGONS = None
+
 
 @dataclass
 class ValidatedPolygons(ValidatedMesh):
@@ -467,7 +475,7 @@ def _segments_cross(p1, p2, p3, p4):
 
 def _polygon_faces(V, faces, max_faces):
     """The polygons of the input as (m, 8) padded with -1 and their sides (m,); refuses bad sizes
-    and indices, degenerate, non-simple and self-overlapping polygons."""
+    and indices (``_checked_polygons`` the shapes)."""
     if isinstance(faces, np.ndarray) and faces.ndim == 2 and faces.shape[1] >= 3:
         arr, _ = _as_polygons(faces)
         if len(arr) and len(V):
@@ -484,45 +492,26 @@ def _polygon_faces(V, faces, max_faces):
     n = len(V)
     if n == 0:
         raise MeshError("empty", "the mesh has no vertices")
-    clean, small, large, oob = [], [], [], []
-    for fi, poly in enumerate(polys):
-        try:
-            p = [int(i) for i in poly]
-            if any(float(i) != int(i) for i in poly):
-                raise ValueError
-        except (TypeError, ValueError, OverflowError):
-            raise MeshError("index", f"face {fi} has indices that are not whole numbers: {poly!r}",
-                            [fi], "face") from None
-        while len(p) > 3 and (p[-1] < 0 or p[-1] == p[-2]):  # -1 padding, rhino3dm (a, b, c, c)
-            p.pop()
-        if len(p) < 3:
-            small.append(fi)
-        elif len(p) > MAX_POLYGON_SIDES:
-            large.append(fi)
-        elif any(i < 0 or i >= n for i in p):
-            oob.append(fi)
-        clean.append(p)
-    if small or large:
-        s = small + large
-        raise MeshError("polygon_size", f"{len(s)} faces have fewer than 3 or more than "
-                                        f"{MAX_POLYGON_SIDES} vertices (faces {_listed(sorted(s))})",
-                        sorted(s), "face")
-    if oob:
-        raise MeshError("index", f"{len(oob)} faces index vertices outside 0..{n - 1} "
-                                 f"(faces {_listed(oob)})", oob, "face")
-    m = len(clean)
-    if max_faces is not None and m > max_faces:
-        raise MeshError("too_large", f"the mesh has {m} faces; the limit is {max_faces}")
-    sides = np.asarray([len(p) for p in clean], np.int64)
-    F = -np.ones((m, MAX_POLYGON_SIDES), np.int64)
-    for fi, p in enumerate(clean):
-        F[fi, :len(p)] = p
-    return _checked_polygons(V, F, sides)
+    lens = np.fromiter(map(len, polys), np.int64, len(polys))
+    flat = np.asarray([i for p in polys for i in p])
+    if flat.dtype.kind not in "iu":   # other whole numbers (floats, strings, big ints) or refused
+        for fi, poly in enumerate(polys):
+            try:
+                if any(float(i) != int(i) for i in poly):
+                    raise ValueError
+            except (TypeError, ValueError, OverflowError):
+                raise MeshError("index", f"face {fi} has indices that are not whole numbers: "
+                                         f"{poly!r}", [fi], "face") from None
+        flat = np.asarray([min(max(int(i), -2 ** 62), 2 ** 62) for p in polys for i in p], np.int64)
+    arr = np.full((len(polys), max(int(lens.max()), 3)), -1, np.int64)
+    arr[np.arange(arr.shape[1]) < lens[:, None]] = flat
+    return _polygon_array(V, arr, max_faces, small=np.flatnonzero(lens < 3).tolist())
 
 
-def _polygon_array(V, arr: np.ndarray, max_faces):
+def _polygon_array(V, arr: np.ndarray, max_faces, small=()):
     """``_polygon_faces`` for an integer array (m, k): the same rules and refusals, vectorized
-    (trailing -1 or repeated indices are padding, down to 3 sides)."""
+    (trailing -1 or repeated indices are padding, down to 3 sides; ``small``: the faces given
+    with fewer than 3 indices)."""
     m, k = arr.shape
     pad = np.zeros((m, k), bool)
     tail = np.ones(m, bool)
@@ -530,7 +519,7 @@ def _polygon_array(V, arr: np.ndarray, max_faces):
         tail &= (arr[:, j] < 0) | (arr[:, j] == arr[:, j - 1])
         pad[:, j] = tail
     sides = (~pad).sum(1)
-    large = np.flatnonzero(sides > MAX_POLYGON_SIDES).tolist()
+    large = sorted(set(small) | set(np.flatnonzero(sides > MAX_POLYGON_SIDES).tolist()))
     if large:
         raise MeshError("polygon_size", f"{len(large)} faces have fewer than 3 or more than "
                                         f"{MAX_POLYGON_SIDES} vertices (faces {_listed(large)})",
@@ -545,10 +534,10 @@ def _polygon_array(V, arr: np.ndarray, max_faces):
     F = -np.ones((m, MAX_POLYGON_SIDES), np.int64)
     w = min(k, MAX_POLYGON_SIDES)
     F[:, :w] = np.where(real[:, :w], arr[:, :w], -1)
-    return _checked_polygons(V, F, sides.astype(np.int64))
+    return F, sides.astype(np.int64)
 
 
-def _checked_polygons(V, F: np.ndarray, sides: np.ndarray):
+def _checked_polygons(V, F: np.ndarray, sides: np.ndarray) -> None:
     """Refuse degenerate, non-simple and self-overlapping polygons (F (m, 8) padded with -1)."""
     m = len(F)
     # degenerate: a repeated vertex, a zero-length edge or zero area
@@ -612,7 +601,6 @@ def _checked_polygons(V, F: np.ndarray, sides: np.ndarray):
         touching = sorted(touching)
         raise MeshError("self_overlapping", f"{len(touching)} polygons overlap themselves: edges touch "
                                             f"or fold back (faces {_listed(touching)})", touching, "face")
-    return F, sides
 
 
 def fan_triangles(faces: np.ndarray, sides: np.ndarray):

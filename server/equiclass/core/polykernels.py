@@ -259,17 +259,23 @@ def _best_placement(A, nrm, B, oriented, minmax):
         sg = _side(B, i)
         nx, ny, nz = nrm[i, 0] * sg, nrm[i, 1] * sg, nrm[i, 2] * sg
         a2 = _norm2(A, i) + _norm2(B, i)
+        s0 = 0
         for s in range(ns):
             Ds[s] = max(a2 - 2 * _trace_one(A, i, B, i, s, nx, ny, nz, oriented), 0.0)
+            if Ds[s] < Ds[s0]:
+                s0 = s
+        # the least-squares best first (most often the best), then the others in order: the
+        # smallest gap wins, the first correspondence among equal ones
         best = np.inf
-        for s in range(ns):
+        for r in range(-1, ns):
+            s = s0 if r < 0 else r
             low = np.sqrt(Ds[s] / n) if minmax else Ds[s]
-            if low > best * (1 + 1e-9) + 1e-300:
+            if (r == s0) or low > best * (1 + 1e-9) + 1e-300:
                 continue
             mi = _placed(A, i, nrm, B, i, s, oriented, fr, Q)
             gap, d = _distances(Q, A, i)
             key = gap if minmax else d
-            if key < best:
+            if key < best or (key == best and s < c0[i]):
                 best = key
                 Q0[i] = Q
                 c0[i] = s
@@ -320,9 +326,10 @@ def _pair_distances_sorted(P):
 
 
 @njit
-def _nearest_class(A, nrm, B, ka, kb, oriented):
+def _nearest_class(A, nrm, B, ka, kb, oriented, skip):
     """The pruned search of ``polygons.nearest_class`` one face at a time: the class of smallest
-    lower bound first, then every class whose bound does not exceed the best D found so far."""
+    lower bound first, then every class whose bound does not exceed the best D found so far
+    (never the class ``skip[i]``)."""
     f, n = A.shape[0], A.shape[1]
     k, npair = kb.shape
     lab = np.empty(f, np.int64)
@@ -342,7 +349,7 @@ def _nearest_class(A, nrm, B, ka, kb, oriented):
             for t in range(npair):
                 x = ka[i, t] - kb[j, t]
                 s += x * x
-            lb[j] = s / n
+            lb[j] = s / n if j != skip[i] else np.inf
             if lb[j] < lb[j0]:
                 j0 = j
         a2 = _norm2(A, i)
@@ -404,6 +411,26 @@ def _polygon_normals(P):
     for i in range(f):
         out[i, 0], out[i, 1], out[i, 2] = _newell(P, i, C)
     return out
+
+
+@njit
+def _face_frames(P):
+    """``polygons.face_frames`` one polygon at a time: vertex means, centred vertices, normals."""
+    f, n = P.shape[0], P.shape[1]
+    c = np.empty((f, 3))
+    A = np.empty_like(P)
+    nrm = np.empty((f, 3))
+    C = np.empty((n, 3))
+    for i in range(f):
+        for d in range(3):
+            s = 0.0
+            for v in range(n):
+                s += P[i, v, d]
+            c[i, d] = s / n
+            for v in range(n):
+                A[i, v, d] = P[i, v, d] - c[i, d]
+        nrm[i, 0], nrm[i, 1], nrm[i, 2] = _newell(P, i, C)
+    return c, A, nrm
 
 
 @njit
@@ -548,9 +575,7 @@ def polygon_normals(P):
 
 
 def face_frames(P):
-    P = _f(P)
-    c = P.mean(axis=1)
-    return c, P - c[:, None, :], _polygon_normals(P)
+    return _face_frames(_f(P))
 
 
 def pair_distance(A, normal, B, oriented: bool = False, chunk: int = 0):
@@ -583,13 +608,14 @@ def pair_distances_sorted(P):
 
 
 def nearest_class(A, normal, B, oriented: bool = False, keys_a=None, keys_b=None,
-                  return_stats: bool = False):
+                  return_stats: bool = False, skip=None):
     if len(B) == 0:
         raise ValueError("no classes with this number of sides")
     A, B = _f(A), _f(B)
     ka = _pair_distances_sorted(A) if keys_a is None else _f(keys_a)
     kb = _pair_distances_sorted(B) if keys_b is None else _f(keys_b)
-    lab, D, code, evals = _nearest_class(A, _f(normal), B, ka, kb, bool(oriented))
+    skip = np.full(len(A), -1, np.int64) if skip is None else np.ascontiguousarray(skip, np.int64)
+    lab, D, code, evals = _nearest_class(A, _f(normal), B, ka, kb, bool(oriented), skip)
     return (lab, D, code, int(evals)) if return_stats else (lab, D, code)
 
 

@@ -63,30 +63,57 @@ class _LDL:
 _WALK = K.compiled_or(None)(lambda *args: K.closest_walk_k(*args))
 
 
+#: the last surface trees, solver operators and sparsity plan built (one of each kind), by the
+#: bytes they were built from: a warm tolerance step builds them again for the same mesh (~10 ms
+#: of a 0.06 s step on 1600 quads).  What they hold is never written (its arrays are read only).
+_LAST: dict = {}
+
+
+def _last(kind: str, key: bytes, build):
+    hit = _LAST.get(kind)
+    if hit is None or hit[0] != key:
+        hit = _LAST[kind] = (key, build())
+        for a in (hit[1].values() if isinstance(hit[1], dict) else hit[1]):
+            if isinstance(a, np.ndarray):
+                a.flags.writeable = False
+    return hit[1]
+
+
+def _key(*arrays) -> bytes:
+    return repr([(a.shape, a.dtype.str) for a in arrays]).encode() + b"".join(a.tobytes() for a in arrays)
+
+
+def _surface_trees(V, F):
+    """The AABB trees of the surface (V, F) and of its boundary (libigl), the face normals, the
+    boundary loops and their segments."""
+    import igl  # libigl: AABB tree with exact point-triangle and point-segment distances
+    tree = igl.AABB()
+    tree.init(V, F)
+    loops = boundary_loops(F, len(V))
+    segs = []
+    for lp in loops:
+        if len(lp) >= 2:
+            segs += [[lp[i], lp[(i + 1) % len(lp)]] for i in range(len(lp))]
+    segments = np.asarray(segs, np.int64).reshape(-1, 2)
+    btree = None
+    if len(segments):
+        btree = igl.AABB()
+        btree.init(V, segments)
+    return tree, face_normals(V, F), loops, segments, btree
+
+
 class SurfaceProjector:
     """Closest points and normals on the original surface and on its boundary polylines.
     The AABB trees are built once (libigl)."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
-        import igl  # libigl: AABB tree with exact point-triangle and point-segment distances
         self.V = np.ascontiguousarray(vertices, dtype=np.float64)
         self.F = np.ascontiguousarray(faces, dtype=np.int64)
-        self.tree = igl.AABB()
-        self.tree.init(self.V, self.F)
-        self.fn = face_normals(self.V, self.F)
-        loops = boundary_loops(self.F, len(self.V))
-        segs = []
-        for lp in loops:
-            if len(lp) >= 2:
-                segs += [[lp[i], lp[(i + 1) % len(lp)]] for i in range(len(lp))]
-        self.loops = loops
-        self.segments = np.asarray(segs, np.int64).reshape(-1, 2)
+        self._mesh = _key(self.V, self.F)
+        self.tree, self.fn, self.loops, self.segments, self.btree = _last(
+            "surface", self._mesh, lambda: _surface_trees(self.V, self.F))
         self._tracks: dict = {}
         self._adj = None
-        self.btree = None
-        if len(self.segments):
-            self.btree = igl.AABB()
-            self.btree.init(self.V, self.segments)
 
     #: a tracked query's walk gives up after this many face steps (the AABB tree answers)
     WALK_STEPS = 32
@@ -107,7 +134,8 @@ class SurfaceProjector:
         if _WALK is not None and prev is not None and len(prev) == len(P) and not exact:
             if self._adj is None:
                 n = len(self.V)
-                self._adj = vertex_faces(self.F, n) + (faces_across_edges(self.F, n),)
+                self._adj = _last("adjacency", self._mesh, lambda: vertex_faces(self.F, n) + (
+                    faces_across_edges(self.F, n),))
             vf_ptr, vf_idx, TT = self._adj
             d2, C, fi, ok = _WALK(self.V, self.F, vf_ptr, vf_idx, TT, P, prev, self.WALK_STEPS)
             if not ok.all():
@@ -214,7 +242,9 @@ class GlobalSolver:
         k = faces.shape[1]
         valid = np.arange(k)[None, :] < sides[:, None]
         self.corner = np.broadcast_to(np.arange(k), faces.shape)[valid]
-        self.next_corner = (self.corner + 1) % sides[self.hf]
+        # the rows of the target corners (m * k, 3) each half-edge runs from and to
+        self._t_from = self.hf * k + self.corner
+        self._t_to = self.hf * k + (self.corner + 1) % sides[self.hf]
 
     def _setup(self, n_vertices: int, faces: np.ndarray, sides: np.ndarray, he: np.ndarray,
                hf: np.ndarray, original_areas: np.ndarray) -> None:
@@ -224,14 +254,8 @@ class GlobalSolver:
         self.faces = faces
         self.sides = sides
         self.he, self.hf = he, hf
-        h = len(he)
-        m = len(faces)
-        rows = np.repeat(np.arange(h), 2)
-        vals = np.tile([-1.0, 1.0], h)
-        self.G = sp.csr_matrix((vals, (rows, he.reshape(-1))), shape=(h, n_vertices))
-        valid = np.arange(faces.shape[1])[None, :] < sides[:, None]
-        cf = np.broadcast_to(np.arange(m)[:, None], faces.shape)[valid]
-        self.Cavg = sp.csr_matrix((1.0 / sides[cf], (cf, faces[valid])), shape=(m, n_vertices))
+        self._mesh = _key(np.int64(n_vertices), faces, sides, he)
+        self.G, self.Cavg = _last("operators", self._mesh, self._operators)
         self.area_w = original_areas / max(float(original_areas.mean()), 1e-300)
         #: factor with SuperLU even where qdldl is installed (the tests compare the two)
         self.use_superlu = False
@@ -242,7 +266,23 @@ class GlobalSolver:
         self._ldl = None
         self.factorizations = 0
 
+    def _operators(self):
+        """G (h, n): the edge vector of every half-edge; Cavg (m, n): every face's vertex mean."""
+        n, faces, sides, he = self.n, self.faces, self.sides, self.he
+        h, m = len(he), len(faces)
+        rows = np.repeat(np.arange(h), 2)
+        vals = np.tile([-1.0, 1.0], h)
+        G = sp.csr_matrix((vals, (rows, he.reshape(-1))), shape=(h, n))
+        valid = np.arange(faces.shape[1])[None, :] < sides[:, None]
+        cf = np.broadcast_to(np.arange(m)[:, None], faces.shape)[valid]
+        return G, sp.csr_matrix((1.0 / sides[cf], (cf, faces[valid])), shape=(m, n))
+
     def _plan(self, free: np.ndarray) -> None:
+        self.__dict__.update(_last("plan", self._mesh + free.tobytes(), lambda: self._pattern(free)))
+        self._plan_key = free.tobytes()
+        self._ldl = self._up = self._Afc = self._skey = None   # all values anew
+
+    def _pattern(self, free: np.ndarray) -> dict:
         """The sparsity pattern of the system restricted to the free vertices, and where every
         term lands in it, so that new weights are assembled by one weighted ``bincount``.
 
@@ -273,22 +313,18 @@ class GlobalSolver:
         ff = free[rows] & free[cols]
         fc = free[rows] & ~free[cols]
         # free x free by columns (CSC, for the factorization), free x pinned by rows (CSR)
-        inv, self._ff_indices, self._ff_indptr, ukeys = _compressed(
-            fidx[cols[ff]], fidx[rows[ff]], nf, nf)
-        self._ff = (inv, coef[ff], src[ff], len(ukeys))
+        inv, ff_indices, ff_indptr, ukeys = _compressed(fidx[cols[ff]], fidx[rows[ff]], nf, nf)
         d = np.arange(nf, dtype=np.int64)
-        self._diag_pos = np.searchsorted(ukeys, d * nf + d)
-        colof = np.repeat(np.arange(nf), np.diff(self._ff_indptr))
-        self._upper = self._ff_indices <= colof
-        self._up_indices = self._ff_indices[self._upper]
-        self._up_indptr = np.zeros(nf + 1, np.int32)
-        np.cumsum(np.bincount(colof[self._upper], minlength=nf), out=self._up_indptr[1:])
-        invc, self._fc_indices, self._fc_indptr, ukc = _compressed(
-            fidx[rows[fc]], nidx[cols[fc]], nf, nn_)
-        self._fc = (invc, coef[fc], src[fc], len(ukc))
-        self._plan_key = free.tobytes()
-        self._nf, self._nn = nf, nn_
-        self._ldl = None
+        colof = np.repeat(np.arange(nf), np.diff(ff_indptr))
+        upper = ff_indices <= colof
+        up_indptr = np.zeros(nf + 1, np.int32)
+        np.cumsum(np.bincount(colof[upper], minlength=nf), out=up_indptr[1:])
+        invc, fc_indices, fc_indptr, ukc = _compressed(fidx[rows[fc]], nidx[cols[fc]], nf, nn_)
+        return dict(_ff=(inv, coef[ff], src[ff], len(ukeys)), _ff_indices=ff_indices,
+                    _ff_indptr=ff_indptr, _diag_pos=np.searchsorted(ukeys, d * nf + d),
+                    _upper=upper, _up_indices=ff_indices[upper], _up_indptr=up_indptr,
+                    _fc=(invc, coef[fc], src[fc], len(ukc)), _fc_indices=fc_indices,
+                    _fc_indptr=fc_indptr, _nf=nf, _nn=nn_)
 
     def _factor(self, terms: SolveTerms):
         """Factor the system of ``terms`` unless it is the one already factored.
@@ -314,9 +350,11 @@ class GlobalSolver:
             inv, coef, src, nnz = self._ff
             self._sdata = np.bincount(inv, weights=coef * w_all[src], minlength=nnz)
             inv, coef, src, nnz = self._fc
-            self._Afc = sp.csr_matrix((np.bincount(inv, weights=coef * w_all[src], minlength=nnz),
-                                       self._fc_indices, self._fc_indptr),
-                                      shape=(self._nf, self._nn))
+            fc = np.bincount(inv, weights=coef * w_all[src], minlength=nnz)
+            if self._Afc is None:
+                self._Afc = sp.csr_matrix((fc, self._fc_indices, self._fc_indptr),
+                                          shape=(self._nf, self._nn))
+            self._Afc.data = fc     # the pattern is the plan's: new values only
             self._wf, self._wc = wf, wc
             self._skey = skey
         wv = terms.alpha * terms.vertex_weight
@@ -338,12 +376,13 @@ class GlobalSolver:
         is a numeric update only) when it is installed, else SuperLU in symmetric mode."""
         nf = self._nf
         if _qdldl is not None and nf > 0 and not self.use_superlu:
-            up = sp.csc_matrix((data[self._upper], self._up_indices, self._up_indptr),
-                               shape=(nf, nf))
             if self._ldl is None:
-                self._ldl = _LDL(up)
+                self._up = sp.csc_matrix((data[self._upper], self._up_indices, self._up_indptr),
+                                         shape=(nf, nf))
+                self._ldl = _LDL(self._up)
             else:
-                self._ldl.update(up)
+                self._up.data = data[self._upper]     # the same pattern, new values
+                self._ldl.update(self._up)
             return self._ldl
         A = sp.csc_matrix((data, self._ff_indices, self._ff_indptr), shape=(nf, nf))
         return spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
@@ -365,7 +404,8 @@ class GlobalSolver:
         if self.corner is None:
             t_edges = (np.roll(targets, -1, axis=1) - targets).reshape(-1, 3)
         else:
-            t_edges = targets[self.hf, self.next_corner] - targets[self.hf, self.corner]
+            flat = targets.reshape(-1, 3)
+            t_edges = np.take(flat, self._t_to, axis=0) - np.take(flat, self._t_from, axis=0)
         rhs = self.G.T @ (self._wf[:, None] * t_edges)
         rhs += self._wv[:, None] * target_v
         if terms.anchor is not None:
