@@ -99,15 +99,20 @@ def run_case(name: str, tol: float, time_limit: float, triangles: bool, warm: bo
         out.update(tri_faces=len(T), tri_classes=rt.stats["classes"],
                    tri_seconds=time.perf_counter() - t0)
     if warm:
+        # as a designer meets them: a cold solve is of a mesh not seen before (nothing kept from
+        # the solves before it), a warm step follows a solve of the same mesh (its kept set-up)
+        from equiclass.core import mesh, solve
         for tag, f in (("-", 0.8), ("+", 1.2)):
-            t0 = time.perf_counter()
-            w = discretize(V, F, polygons=True, tolerance=f * tol, time_limit=time_limit, initial=r)
-            out[f"warm{tag}_s"] = time.perf_counter() - t0
-            out[f"warm{tag}_classes"] = w.stats["classes"]
+            for m in (mesh, solve):
+                getattr(m, "forget", lambda: None)()
             t0 = time.perf_counter()
             c = discretize(V, F, polygons=True, tolerance=f * tol, time_limit=time_limit)
             out[f"cold{tag}_s"] = time.perf_counter() - t0
             out[f"cold{tag}_classes"] = c.stats["classes"]
+            t0 = time.perf_counter()
+            w = discretize(V, F, polygons=True, tolerance=f * tol, time_limit=time_limit, initial=r)
+            out[f"warm{tag}_s"] = time.perf_counter() - t0
+            out[f"warm{tag}_classes"] = w.stats["classes"]
     return out
 
 

@@ -423,6 +423,12 @@ MAX_POLYGON_SIDES = 8
 _LAST_POLYGONS = None
 
 
+def forget() -> None:
+    """Forget the last polygon mesh's answer (the next one is checked in full)."""
+    global _LAST_POLYGONS
+    _LAST_POLYGONS = None
+
+
 @dataclass
 class ValidatedPolygons(ValidatedMesh):
     """A polygon mesh that passed ``validate_mesh(..., polygons=True)``.

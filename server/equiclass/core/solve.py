@@ -79,6 +79,11 @@ def _last(kind: str, key: bytes, build):
     return hit[1]
 
 
+def forget() -> None:
+    """Forget the kept set-up (the next solve builds its own, as for a new mesh)."""
+    _LAST.clear()
+
+
 def _key(*arrays) -> bytes:
     return repr([(a.shape, a.dtype.str) for a in arrays]).encode() + b"".join(a.tobytes() for a in arrays)
 
