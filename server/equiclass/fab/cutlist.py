@@ -15,7 +15,8 @@ from typing import List, Optional
 import numpy as np
 
 from .labels import PanelLabel, class_tag, label_widths, panel_labels
-from .polygons import polygon_cutlist_csv, polygon_cutlist_json, polygon_labels
+from .polygons import corner_angles as polygon_angles
+from .polygons import polygon_cutlist_csv, polygon_labels
 
 
 def corner_angles(edges) -> List[float]:
@@ -32,29 +33,37 @@ def corner_angles(edges) -> List[float]:
 
 
 def cut_list(result, labels: Optional[List[PanelLabel]] = None) -> List[dict]:
-    """Rows of the cut list, one per class in id order (classes no face uses have quantity 0)."""
+    """Rows of the cut list of either face model, one per class in id order (classes no face uses
+    have quantity 0): id, tag, sides, edge lengths and corner angles (from corner A on), area,
+    quantity, mirrored and unmirrored counts, custom (a one-off panel), outline, face ids,
+    mirrored face ids and labels."""
     if labels is None:
-        labels = panel_labels(result)
+        labels = labels_of(result)
     width = label_widths(result)[0]
+    mine: dict = {}
+    for lab in labels:
+        mine.setdefault(lab.class_id, []).append(lab)
     rows = []
     for c in result.classes:
-        mine = [lab for lab in labels if lab.class_id == c.id]
-        edges = np.asarray(c.edge_lengths, float)
-        n_mir = sum(1 for lab in mine if lab.mirrored)
+        own = mine.get(c.id, [])
+        outline = np.asarray(c.outline, float)
+        edges = [float(e) for e in np.asarray(c.edge_lengths, float)]
+        mirrored = [lab.face for lab in own if lab.mirrored]
         rows.append({
             "id": int(c.id),
             "tag": class_tag(c.id, width),
-            "edge_lengths": [float(e) for e in edges],
-            "angles": corner_angles(edges),
+            "sides": int(len(outline)),
+            "edge_lengths": edges,
+            "angles": polygon_angles(outline) if result.is_polygonal else corner_angles(edges),
             "area": float(c.area),
-            "quantity": len(mine),
-            "mirrored": n_mir,
-            "unmirrored": len(mine) - n_mir,
+            "quantity": len(own),
+            "mirrored": len(mirrored),
+            "unmirrored": len(own) - len(mirrored),
             "custom": bool(getattr(c, "custom", False)),
-            "outline": np.asarray(c.outline, float).tolist(),
-            "face_ids": [lab.face for lab in mine],
-            "mirrored_face_ids": [lab.face for lab in mine if lab.mirrored],
-            "labels": [lab.text for lab in mine],
+            "outline": outline.tolist(),
+            "face_ids": [lab.face for lab in own],
+            "mirrored_face_ids": mirrored,
+            "labels": [lab.text for lab in own],
         })
     return rows
 
@@ -78,10 +87,8 @@ def labels_of(result) -> list:
 
 def cutlist_json(result, units: str = "mm", labels: Optional[List[PanelLabel]] = None) -> dict:
     """The cut list of either face model: classes, panels, totals and warnings."""
-    if result.is_polygonal:
-        return polygon_cutlist_json(result, units, labels)
     if labels is None:
-        labels = panel_labels(result)
+        labels = labels_of(result)
     rows = cut_list(result, labels)
     return {
         "units": units,
@@ -99,11 +106,12 @@ CSV_COLUMNS = ["id", "tag", "edge_ab", "edge_bc", "edge_ca", "angle_a", "angle_b
                "quantity", "mirrored", "unmirrored", "custom", "face_ids"]
 
 
-def cutlist_csv(rows: List[dict], units: str = "mm") -> str:
+def cutlist_csv(rows: List[dict], units: str = "mm", polygons: Optional[bool] = None) -> str:
     """CSV text: a header (lengths in ``units``, angles in degrees), one line per class; face ids are
-    separated by spaces.  Rows of polygon classes (with ``sides``) get the polygon columns (n edges and
-    n angles, space separated: :func:`equiclass.fab.polygons.polygon_cutlist_csv`)."""
-    if rows and "sides" in rows[0]:
+    separated by spaces.  A polygon result's rows (``polygons``; None: any class with other than 3
+    sides) get the polygon columns (n edges and n angles, space separated:
+    :func:`equiclass.fab.polygons.polygon_cutlist_csv`)."""
+    if polygons if polygons is not None else any(r["sides"] != 3 for r in rows):
         return polygon_cutlist_csv(rows, units)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")

@@ -72,7 +72,7 @@ def fabrication_files(result, sheet=DEFAULT_SHEET, kerf: float = 0.0, margin: fl
         layout = nest(result, sheet=sheet, kerf=kerf, margin=margin, spacing=spacing, units=units,
                       one_sided=one_sided, labels=labels, method=method)
     files: Dict[str, str] = {
-        "cutlist.csv": cutlist_csv(cl["classes"], units),
+        "cutlist.csv": cutlist_csv(cl["classes"], units, result.is_polygonal),
         "cutlist.json": json_text(cl, depth=2),
     }
     for s in layout.sheets:

@@ -30,8 +30,7 @@ import rectpack
 from .labels import label_spot  # noqa: F401  (where a polygon part's label goes, for the writers)
 from .layout import DEFAULT_SHEET, Layout, NestingError, PlacedPart, SheetLayout, parse_sheet
 
-__all__ = ["PolygonLabel", "polygon_labels", "polygon_cut_list", "polygon_cutlist_json",
-           "polygon_cutlist_csv", "nest_polygons", "parts_overlap", "label_spot"]
+__all__ = ["PolygonLabel", "polygon_labels", "polygon_cutlist_csv", "nest_polygons", "parts_overlap", "label_spot"]
 
 
 def _area(o: np.ndarray) -> float:
@@ -111,40 +110,6 @@ def _corner_match(P: np.ndarray, outline: np.ndarray) -> int:
 
 
 # ---------------------------------------------------------------------------------------- cut list
-
-def polygon_cut_list(result, labels: Optional[List[PolygonLabel]] = None) -> List[dict]:
-    if labels is None:
-        labels = polygon_labels(result)
-    width = max(2, len(str(max(len(result.classes), 1) - 1)))
-    rows = []
-    for c in result.classes:
-        mine = [lab for lab in labels if lab.class_id == c.id]
-        o = np.asarray(c.outline, float)
-        n_mir = sum(1 for lab in mine if lab.mirrored)
-        rows.append({
-            "id": int(c.id), "tag": f"C{int(c.id):0{width}d}", "sides": int(len(o)),
-            "edge_lengths": [float(e) for e in c.edge_lengths], "angles": corner_angles(o),
-            "area": float(c.area), "quantity": len(mine), "mirrored": n_mir,
-            "unmirrored": len(mine) - n_mir, "outline": o.tolist(),
-            "face_ids": [lab.face for lab in mine], "labels": [lab.text for lab in mine],
-        })
-    return rows
-
-
-def polygon_cutlist_json(result, units: str = "mm", labels=None) -> dict:
-    if labels is None:
-        labels = polygon_labels(result)
-    rows = polygon_cut_list(result, labels)
-    warnings = [f"class {r['tag']}: stored count {c.count} differs from the {r['quantity']} faces "
-                "labelled with it; the cut list uses the faces"
-                for c, r in zip(result.classes, rows) if int(c.count) != r["quantity"]]
-    return {"units": units, "classes": rows, "panels": [lab.to_json() for lab in labels],
-            "totals": {"classes": sum(1 for r in rows if r["quantity"]),
-                       "quantity": sum(r["quantity"] for r in rows),
-                       "mirrored": sum(r["mirrored"] for r in rows),
-                       "area": float(sum(r["area"] * r["quantity"] for r in rows))},
-            "warnings": warnings}
-
 
 def polygon_cutlist_csv(rows: List[dict], units: str = "mm") -> str:
     """One line per class: id, tag, sides, the n edge lengths and n angles (space separated, edge i
