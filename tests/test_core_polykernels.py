@@ -230,3 +230,28 @@ def test_the_triangle_kernels_are_chosen_once_at_import():
     assert out.returncode == 0, out.stderr
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got[0] is False and all(got[1:]), got
+
+
+@SETTINGS
+@given(n=st.integers(3, 8), seed=st.integers(0, 2 ** 31 - 1), oriented=st.booleans(),
+       k=st.integers(2, 12))
+def test_the_second_nearest_class_equals_brute_force(ops, n, seed, oriented, k):
+    """``nearest_class(..., skip=)``: the nearest class but the one skipped (-1: none)."""
+    A, nrm, B = case(n, seed, f=20, k=k, noise=0.2)
+    lab, _, _ = ops.nearest_class(A, nrm, B, oriented)
+    skip = np.where(np.arange(len(A)) % 3 == 0, -1, lab)
+    lab2, D2, _ = ops.nearest_class(A, nrm, B, oriented, skip=skip)
+    Dm, _ = REF.distance_matrix(A, nrm, B, oriented)
+    Dm[np.flatnonzero(skip >= 0), skip[skip >= 0]] = np.inf
+    np.testing.assert_allclose(D2, Dm.min(1), rtol=1e-9, atol=1e-12)
+    assert np.all(lab2 != skip)
+
+
+@SETTINGS
+@given(n=st.integers(3, 8), seed=st.integers(0, 2 ** 31 - 1))
+def test_the_face_frames_equal_the_reference(ops, n, seed):
+    """``face_frames``: vertex means, centred vertices and unit normals, in one pass compiled."""
+    A, _, _ = case(n, seed)
+    P = A + np.random.default_rng(seed).normal(size=(len(A), 1, 3))
+    for got, want in zip(ops.face_frames(P), REF.face_frames(P)):
+        np.testing.assert_allclose(got, want, atol=1e-12)
