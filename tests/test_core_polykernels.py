@@ -255,3 +255,10 @@ def test_the_face_frames_equal_the_reference(ops, n, seed):
     P = A + np.random.default_rng(seed).normal(size=(len(A), 1, 3))
     for got, want in zip(ops.face_frames(P), REF.face_frames(P)):
         np.testing.assert_allclose(got, want, atol=1e-12)
+
+
+@pytest.mark.skipif(not backend.COMPILED, reason="the compiled kernels need numba")
+def test_the_polygon_kernels_say_when_the_disk_cache_holds_them():
+    from equiclass.core import polykernels
+    polykernels.warm_up()          # compiled into the cache, or loaded from it
+    assert polykernels.on_disk() is True

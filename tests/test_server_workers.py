@@ -218,10 +218,18 @@ def test_each_worker_process_runs_its_warm_up_before_it_is_ready(tmp_path):
         assert ex.submit(V_FAST, F_FAST, parse_options(FAST).to_dict()).result(60).labels.size
     finally:
         ex.shutdown()
+    from equiclass.core import backend
+    polygon_cached = False
+    if backend.COMPILED:
+        from equiclass.core import polykernels
+        polygon_cached = bool(polykernels.on_disk())
     app = create_app({"EQUICLASS_WORKERS": 1})
     ex = app.extensions["equiclass"].executor
     try:
         ex.start()
+        if polygon_cached:   # the polygon kernels loaded too (they only needed loading)
+            assert ex.call(eval, "len(__import__('equiclass.core.polykernels', "
+                                 "fromlist=['x'])._face_frames.signatures) > 0") is True
         loaded = "__import__('equiclass.fab.shelves', fromlist=['_WARM'])._WARM or not " \
                  "__import__('equiclass.fab.shelves', fromlist=['_WARM']).AVAILABLE"
         assert ex.call(eval, loaded) is True

@@ -359,7 +359,9 @@ def sheet_encodings(sheets: dict) -> list:
 def warm_outputs() -> None:
     """Build the outputs of a tiny result once (a solver process's warm-up, before it is ready):
     the output builders' imports (rhino3dm, the nesting), the compiled packer and their first
-    calls are paid at server start, not in the first answer (0.2 s of a 50k-face one)."""
+    calls are paid at server start, not in the first answer (0.2 s of a 50k-face one); the
+    polygon kernels are loaded when the disk cache has them (their first compile, 20-40 s, is
+    left to the first polygon solve, which says so)."""
     from ..core.pipeline import discretize
     from ..fab import shelves
     shelves.warm_up()
@@ -370,6 +372,11 @@ def warm_outputs() -> None:
     r = discretize(V, F, tolerance=5.0, max_classes=4, time_limit=5.0)
     build_geometry(_sent(r))
     build_sheets(_sent(r, panels=False), "Millimeters")
+    from ..core import backend
+    if backend.COMPILED:   # the polygon kernels too, when they only need loading (never compiled here)
+        from ..core import polykernels
+        if polykernels.on_disk():
+            polykernels.warm_up()
 
 
 #: what the outputs never read of a Result (left out of what is sent to a solver process)

@@ -664,6 +664,17 @@ def fit_canonical(A, normal, labels, B, oriented: bool = False, steps: int = 2, 
     return B
 
 
+def on_disk():
+    """Whether numba's disk cache holds every polygon kernel (``kernels.on_disk`` for this file):
+    then :func:`warm_up` only loads them (a third of a second), else it compiles (20-40 s, once
+    on a machine)."""
+    from numba.core.registry import CPUDispatcher
+
+    from .kernels import cached
+    return cached(*(v for v in globals().values() if isinstance(v, CPUDispatcher)
+                    and v.targetoptions.get("inline") != "always"))
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) every polygon kernel."""
     rng = np.random.default_rng(0)
