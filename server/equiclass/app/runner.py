@@ -9,6 +9,9 @@ to one branch per mesh.
 """
 from __future__ import annotations
 
+import copy
+import hashlib
+import json as _json
 import math
 import re
 import threading
@@ -18,9 +21,21 @@ from dataclasses import dataclass, field
 from typing import Any, Optional
 
 import numpy as np
+import rhino3dm
 
-from ..core.mesh import MeshError, bbox_diagonal
+from .. import __version__
+from ..core import backend
+from ..core.mesh import MeshError, ValidatedPolygons, bbox_diagonal
 from ..core.options import OptionsError
+from ..core.pipeline import discretize
+from ..core.result import _plain, class_to_json, describe_passes
+from ..fab import shelves
+from ..io import archive
+from ..io import rhino as rh
+from ..io.model3dm import add_result_to_model
+from ..io.outlines import layout_outlines
+from ..io.polylines import polylines_to_polygons
+from ..io.sheets import default_sheet, mm_per_unit, nest_for_model, placed_sheet_runs, sheet_gap
 from . import hops
 from .hops import HopsError, Item, SolveRequest
 from .service import Outcome, Solver
@@ -73,7 +88,6 @@ def status_of(exc: Exception) -> int:
 
 def _decode_mesh_item(item: Item, solver: Solver, index: int):
     """A Mesh input item -> rhino3dm.Mesh, refusing other geometry with a sentence."""
-    from ..io import rhino as rh
     what = f"Mesh input, item {index}" if index else "Mesh input"
     tname = hops.rhino_type_name(item.type)
     if tname is not None and tname not in ("Mesh", "GH_Mesh", "Object", "GeometryBase"):
@@ -85,7 +99,6 @@ def _decode_mesh_item(item: Item, solver: Solver, index: int):
         obj = rh.decode(enc)
     except ValueError as e:
         raise BadInput(f"{what}: the mesh could not be decoded ({e})", code="undecodable") from None
-    import rhino3dm
     if not isinstance(obj, rhino3dm.Mesh):
         raise BadInput(f"{what}: expected a Mesh, got a {type(obj).__name__}; convert it to a "
                        "mesh first", code="wrong_type")
@@ -95,8 +108,6 @@ def _decode_mesh_item(item: Item, solver: Solver, index: int):
 def _decode_polylines(items: list, solver: Solver, req: SolveRequest):
     """The Polylines input (every branch) -> one ValidatedPolygons, corners within the document's
     absolute tolerance welded (``io.polylines``); other geometry refused with a sentence."""
-    from ..io import rhino as rh
-    from ..io.polylines import polylines_to_polygons
     if not items:
         raise BadInput("Polylines input: no curves given; connect the panels as closed polylines "
                        "(e.g. the output of a panelization, or Face Boundaries of a mesh)",
@@ -118,7 +129,6 @@ def _decode_polylines(items: list, solver: Solver, req: SolveRequest):
         except ValueError as e:
             raise BadInput(f"{what}: the curve could not be decoded ({e})",
                            code="undecodable") from None
-        import rhino3dm
         if not isinstance(obj, rhino3dm.Curve):
             raise BadInput(f"{what}: expected a closed polyline, got a {type(obj).__name__}",
                            code="wrong_type")
@@ -141,8 +151,6 @@ def _mesh_arrays(mesh, solver: Solver, polygons: bool = False):
     """rhino3dm.Mesh -> ValidatedMesh through the one validator, with the server's limits
     (``polygons``: ValidatedPolygons, quads kept).  Already validated polygons (the Polylines
     input) pass through."""
-    from ..core.mesh import ValidatedPolygons
-    from ..io import rhino as rh
     if isinstance(mesh, ValidatedPolygons):
         return mesh
     solver.check_face_count(len(mesh.Faces))  # before reading: quads only add triangles
@@ -172,7 +180,6 @@ def _item_key(item: Item, polygons: bool, solver: Solver) -> Optional[tuple]:
     type that is not a string (any JSON may arrive there)."""
     if not isinstance(item.data, str) or not (item.type is None or isinstance(item.type, str)):
         return None              # other shapes are decoded (and refused) as they come
-    import hashlib
     digest = hashlib.sha256(item.data.encode("utf-8", "surrogatepass")).hexdigest()
     return (digest, item.type, polygons, solver.quads, solver.max_faces)
 
@@ -238,7 +245,6 @@ class MeshAnswer:
 def _outline_polylines(r) -> list:
     """The class outlines laid flat beside the result's vertices (the Outlines output), as (k, 3)
     arrays."""
-    from ..io.outlines import layout_outlines
     V = np.asarray(r.vertices, float)
     bbox = (V.min(0), V.max(0)) if len(V) else None
     return [np.asarray(o, float) for o in layout_outlines(r.classes, bbox=bbox)]
@@ -253,8 +259,6 @@ def build_geometry(r) -> dict:
     The archives are written from the arrays (:mod:`equiclass.io.archive`), not through rhino3dm
     objects: the Panels mesh of 50k faces has 150k vertices, each a Python call to build and then
     compressed at zlib's slowest level by ``Encode``."""
-    from ..io import archive
-    from ..io import rhino as rh
     if r.is_polygonal:
         return _polygon_geometry(r)
     V = np.asarray(r.vertices, float)
@@ -302,7 +306,6 @@ def _as_items(geo: dict) -> dict:
 
 def _geometry_data(geo: dict, name: str):
     """The encoded string (Mesh, Panels) or strings (Outlines) of a geometry output."""
-    import json as _json
     data = [it["data"] for it in _json.loads(geo["items"][name][0])]
     return data if name == "Outlines" else data[0]
 
@@ -311,8 +314,6 @@ def _polygon_geometry(r) -> dict:
     """build_geometry for polygon results: the mesh keeps its quads (n-gons as triangle fans with
     the polygons recorded), Panels are the placed planar polygons, Outlines closed n-point
     polylines."""
-    from ..io import archive
-    from ..io import rhino as rh
     mesh = rh.polygons_to_mesh(r.vertices, r.polygons())
     panels = rh.colored_polygons(r.panel_polygons(), np.asarray(r.labels, np.int64),
                                  rh.class_colors(len(r.classes)))
@@ -329,8 +330,6 @@ def build_sheets(r, units: str, max_panels: int = HOPS_MAX_NESTED_PANELS) -> dic
     operations, :func:`io.sheets.placed_sheet_runs`, while the server builds the other outputs;
     only the text is sent back), "summary": nesting summary or None, "warnings": [str],
     "seconds"}."""
-    from ..io import archive
-    from ..io.sheets import default_sheet, mm_per_unit, nest_for_model, placed_sheet_runs, sheet_gap
     warnings = []
     if mm_per_unit(units) is None:
         warnings.append(f"the document units {units!r} are not known here: the Sheets output "
@@ -352,7 +351,6 @@ def build_sheets(r, units: str, max_panels: int = HOPS_MAX_NESTED_PANELS) -> dic
 def sheet_encodings(sheets: dict) -> list:
     """The Sheets output's curves as ``Encode()`` dicts (ComputeFetch's ``sheets``), read back
     from its Hops items."""
-    import json as _json
     return [_json.loads(it["data"]) for it in _json.loads(sheets["items"][0])]
 
 
@@ -362,8 +360,6 @@ def warm_outputs() -> None:
     calls are paid at server start, not in the first answer (0.2 s of a 50k-face one); the
     polygon kernels are loaded when the disk cache has them (their first compile, 20-40 s, is
     left to the first polygon solve, which says so)."""
-    from ..core.pipeline import discretize
-    from ..fab import shelves
     shelves.warm_up()
     x, y = np.meshgrid(np.arange(4.0), np.arange(3.0))
     V = np.stack([x.ravel(), y.ravel(), 0.1 * x.ravel() ** 2], -1)
@@ -372,7 +368,6 @@ def warm_outputs() -> None:
     r = discretize(V, F, tolerance=5.0, max_classes=4, time_limit=5.0)
     build_geometry(_sent(r))
     build_sheets(_sent(r, panels=False), "Millimeters")
-    from ..core import backend
     if backend.COMPILED:   # the polygon kernels too, when they only need loading (never compiled here)
         from ..core import polykernels
         if polykernels.on_disk():
@@ -387,7 +382,6 @@ def _sent(r, panels: bool = True):
     """A shallow copy of Result ``r`` without what the outputs never read (and without its
     panels unless ``panels``): what is pickled to a solver process for building outputs, a third
     of the result at 50k faces."""
-    import copy
     s = copy.copy(r)
     for name in _NOT_SENT + (() if panels else ("panels",)):
         if hasattr(s, name):
@@ -475,7 +469,6 @@ def report_text(out: Outcome, req: Optional[SolveRequest], warnings: list,
                 time_budget_hit: bool, sheets: Optional[dict] = None) -> str:
     """The Report output: plain ASCII lines, in the document's units (``sheets``: the nesting
     summary of the Sheets output, when there is one)."""
-    from .. import __version__
     r = out.result
     st = r.stats or {}
     diag = st.get("bbox_diagonal")
@@ -515,7 +508,6 @@ def report_text(out: Outcome, req: Optional[SolveRequest], warnings: list,
         line += f", solve time: {float(st['seconds']):.1f} s"
     lines.append(line)
     if st.get("passes"):
-        from ..core.result import describe_passes
         lines.append(describe_passes(st))
     if out.cached:
         lines.append("answered from the server's cache (identical mesh and options)")
@@ -756,9 +748,7 @@ def fetch_layers(out: Outcome, units: Optional[str], layers: tuple) -> dict:
     "points": [[x, y, z], ...], ...}`` with ``"name"``, ``"user"`` (attribute user strings) and
     ``"geometry_user"`` (user strings on the geometry).  ``units``: the document's unit system name
     (``RhinoDoc.ModelUnitSystem``), which sizes the default sheet."""
-    import rhino3dm
 
-    from ..io.model3dm import add_result_to_model
 
     def build():
         warnings = []
@@ -806,9 +796,7 @@ def fetch_answer(out: Outcome, model_units: Optional[str] = None, layers: tuple 
     geometry as ``Encode()`` dicts, and plain lists.  ``sheets`` are the Hops Sheets output (sheet
     borders and nested outlines, in ``model_units``; built once per cached result), with
     ``sheets_summary`` the nesting summary (None when nothing was nested)."""
-    import json as _json
 
-    from ..core.result import _plain, class_to_json
     r = out.result
     geo = _geometry_outputs(out).result()
     req = SolveRequest(pointer="discretize", trees={}, model_units=model_units)
