@@ -46,6 +46,7 @@ input file.
 """
 from __future__ import annotations
 
+import base64
 import json
 import math
 import re
@@ -59,7 +60,11 @@ import rhino3dm
 from ..core.mesh import MeshError
 from ..core.options import Options, parse_options
 from ..core.result import Result, _plain, class_to_json
+from ..fab import nesting_labels, panel_labels
+from ..fab.layout import PartList
+from ..fab.polygons import polygon_labels
 from . import rhino as R
+from .archive import mesh_dict, vertex_normals
 from .meshfile import atomic_write, same_file
 from .outlines import label_point, layout_outlines
 from .polylines import polylines_to_polygons
@@ -260,7 +265,6 @@ def _attrs(layer_index: int, name: str, color=None, user: Optional[Mapping[str, 
 def _mesh(V: np.ndarray, F: np.ndarray) -> "rhino3dm.Mesh":
     """A rhino3dm.Mesh of double-precision vertices, faces and vertex normals, decoded from the
     archive written from the arrays (one call, not one per vertex and face)."""
-    from .archive import mesh_dict, vertex_normals
     return rhino3dm.CommonObject.Decode(mesh_dict(V, F, vertex_normals(V, F)))
 
 
@@ -401,8 +405,6 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
 
     # a text dot with its panel label on every face
     if labels and len(Fc):
-        from ..fab import panel_labels
-        from ..fab.polygons import polygon_labels
         labels_i, _ = _ensure_layer(f, "labels", parent_id, LABELS_COLOR)
         labs = polygon_labels(result) if is_poly else panel_labels(result)
         # every string made before the objects: the loop below is the rhino3dm calls alone
@@ -457,8 +459,6 @@ def _point_lists(run: np.ndarray) -> list:
 def _add_nesting(f, layout, parent_id: str, added: dict, x0: float, y0: float) -> None:
     """Sheet borders (user strings on the attributes and the curve), parts (on the attributes:
     label, face, class, mirrored, sheet) and the text dots of part labels and sheet names."""
-    from ..fab import nesting_labels
-    from ..fab.layout import PartList
     nesting_i, _ = _ensure_layer(f, "nesting", parent_id, NESTING_COLOR)
     gap = sheet_gap(layout)
     runs = placed_sheet_runs(layout, x0, y0, gap)
@@ -532,7 +532,6 @@ def _write_model(f, path: Any, version: int, inputs: Sequence = ()) -> Path:
     written at once: ``File3dm.Write`` writes a file chunk by chunk, seeking back for each chunk's
     length (420k system calls for BubbleShell's 8700 objects: half of its time); the objects are
     the same, and no temporary file's path is recorded in the model."""
-    import base64
 
     def write(tmp: str) -> None:
         opts = rhino3dm.File3dmWriteOptions()

@@ -15,6 +15,10 @@ from typing import Any, List, Mapping, Optional, Tuple
 
 import numpy as np
 
+from ..fab import DEFAULT_SHEET, NestingError, nest, nesting_labels, nesting_polyline_runs, parse_sheet
+from ..fab.nesting import _check_length
+from ..fab.polygons import nest_polygons
+
 __all__ = ["MM_PER_UNIT", "mm_per_unit", "dxf_units", "default_sheet", "nest_options",
            "nest_for_model", "placed_sheets", "placed_sheet_runs", "sheet_gap", "NESTING_KEYS", "DEFAULT_MAX_PANELS"]
 
@@ -68,7 +72,6 @@ def dxf_units(units: Any) -> str:
 
 def default_sheet(units: Any) -> Tuple[float, float]:
     """The default sheet (3210 x 6000 mm, a jumbo glass sheet) in model units."""
-    from ..fab import DEFAULT_SHEET
     s = mm_per_unit(units) or 1.0
     return (float(f"{DEFAULT_SHEET[0] / s:.12g}"), float(f"{DEFAULT_SHEET[1] / s:.12g}"))
 
@@ -78,8 +81,6 @@ def nest_options(nesting: Optional[Mapping[str, Any]], units: Any = None) -> dic
 
     Missing ``sheet``: the default sheet in the model's units; missing ``units``: the model's.  Raises
     ``equiclass.fab.NestingError`` (a ValueError) for unknown keys or bad values, before any work."""
-    from ..fab import NestingError, parse_sheet
-    from ..fab.nesting import _check_length
     given = dict(nesting or {})
     unknown = sorted(set(given) - set(NESTING_KEYS))
     if unknown:
@@ -111,7 +112,6 @@ def nest_for_model(result, nesting: Optional[Mapping[str, Any]] = None, units: A
     A panel larger than the sheet (or any other reason the panels cannot be nested) gives None and a
     warning saying why, never an error; so do more than ``max_panels`` panels (``nesting``'s own
     ``max_panels``, when it has one, wins; None: no limit).  Bad options raise."""
-    from ..fab import NestingError, nest
     opts = nest_options(nesting, units)
     if nesting and "max_panels" in nesting:
         max_panels = nesting["max_panels"]
@@ -124,7 +124,6 @@ def nest_for_model(result, nesting: Optional[Mapping[str, Any]] = None, units: A
                       "use 'equiclass nest' on the saved result"]
     try:
         if result.is_polygonal:   # planar polygon panels
-            from ..fab.polygons import nest_polygons
             layout = nest_polygons(result, **opts)
         else:
             layout = nest(result, **opts)
@@ -143,7 +142,6 @@ def placed_sheet_runs(layout, x0: float, y0: float = 0.0, gap: Optional[float] =
                       parts: bool = True) -> List[np.ndarray]:
     """The polylines of :func:`placed_sheets` as runs of one size ((n_i, k_i, 3) arrays in order:
     :func:`equiclass.fab.nesting_polyline_runs`), moved as :func:`placed_sheets` moves them."""
-    from ..fab import nesting_polyline_runs
     g = sheet_gap(layout) if gap is None else float(gap)
     if not (math.isfinite(x0) and math.isfinite(y0)):
         raise ValueError("the sheets' position must be finite")
@@ -158,7 +156,6 @@ def placed_sheets(layout, x0: float, y0: float = 0.0, gap: Optional[float] = Non
     :func:`equiclass.fab.nesting_polylines`) and their labels ((text, (3,) point) pairs, as
     :func:`equiclass.fab.nesting_labels`; none without ``labels``), moved so that the first
     sheet's lower-left corner is at (x0, y0, 0).  Sheet names sit just below their sheets."""
-    from ..fab import nesting_labels
     g = sheet_gap(layout) if gap is None else float(gap)
     polys = [p for run in placed_sheet_runs(layout, x0, y0, g, parts) for p in run]
     if not labels:
