@@ -121,6 +121,9 @@ def test_labels_layer_has_one_dot_per_face(model):
             assert o.Attributes.GetUserString("face") == str(lab.face)
             assert o.Attributes.GetUserString("class") == f"C{lab.class_id:02d}"
             assert o.Attributes.GetUserString("corner_a") == str(lab.corner_a)
+            assert o.Attributes.GetUserString("label") == lab.text
+            assert o.Attributes.GetUserString("instance") == str(lab.instance)
+            assert o.Attributes.GetUserString("mirrored") == ("1" if lab.mirrored else "0")
             p = o.Geometry.Point
             # on its own panel: the dot sits inside the triangle placed on the face
             tri = np.asarray(res.panels[lab.face], float)

@@ -435,10 +435,13 @@ def _add_dots(f, layer_index: int, texts: Sequence[str], names: Sequence[str], p
     keys = [k for k, _ in columns]
     values = [v for _, v in columns]
     ids = []
+    last = [None] * len(keys)      # the attributes keep their strings from dot to dot
     for j, (text, name, (x, y, z)) in enumerate(zip(texts, names, points)):
         a.Name = name
-        for k, v in zip(keys, values):
-            set_user(k, v[j])
+        for c, (k, v) in enumerate(zip(keys, values)):
+            if v[j] != last[c]:
+                set_user(k, v[j])
+                last[c] = v[j]
         ids.append(add(text, point(x, y, z), a))
     return [str(i) for i in ids]
 
