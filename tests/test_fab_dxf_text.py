@@ -105,7 +105,7 @@ def _stable(text):
 @pytest.mark.parametrize("units", sorted(dxf.INSUNITS))
 def test_the_kept_template_is_what_ezdxf_writes(units):
     """The package's empty sheet document, in every units, is the one the installed ezdxf writes
-    but for its dates and GUIDs (fresh in each file); when ezdxf changes what it writes, write the
+    but for its dates and GUIDs (fresh in each run); when ezdxf changes what it writes, write the
     template again: ``dxf.TEMPLATE.write_bytes(gzip.compress(dxf.ezdxf_template("mm").encode(), 9, mtime=0))``."""
     ours = dxf._document_text(units)
     assert _stable(ours) == _stable(dxf.ezdxf_template(units)), "write the template again"
