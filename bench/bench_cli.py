@@ -12,8 +12,9 @@ Rows (each a fresh ``python -m equiclass`` process, the best of --runs):
   batch of N      equiclass batch IN/ -o OUT/ --workers 1 on N .3dm files (wavy roofs of 676
                   faces, each its own shape), per file ("solve s": the summary's seconds)
 
-Columns: seconds, the ratio to the --json row (issue 18: .3dm and --cutlist <= 1.3x), the
-engine's own solve seconds as the run reports it ("seconds" of the result JSON or the batch
+Columns: seconds (the best run), the ratio of the best runs to the best --json run, the median
+of the ratios to the --json run of the same round ("paired": steadier on a noisy machine; issue
+18: .3dm and --cutlist <= 1.3x), the engine's own solve seconds as the run reports it ("seconds" of the result JSON or the batch
 summary), the file's size.  ``--compare PYTHON`` runs every row under another interpreter too
 (e.g. the venv of an older checkout), alternating new and old, and prints the ratios new/old.
 The mesh defaults to BubbleShell from ``../shared/reference/meshes`` beside the repository
@@ -25,6 +26,7 @@ import argparse
 import json
 import os
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -152,6 +154,7 @@ def main(argv=None) -> int:
             timed([py, "-m", "equiclass", "discretize", small, "--tolerance", "1", "-q",
                    "--json", os.path.join(w, "s.json")], env)
         results = {py: {} for py in pythons}
+        times = {py: {} for py in pythons}      # every run's seconds, in order: paired ratios
         for _ in range(a.runs):
             for name in rows_for(sys.executable, mesh, work_root, batch_dir, a.batch, a.tolerance):
                 for k, py in enumerate(pythons):     # new and old alternate
@@ -163,6 +166,7 @@ def main(argv=None) -> int:
                     if os.path.exists(os.path.join(work, "r.json")):
                         os.remove(os.path.join(work, "r.json"))   # rows without --json: no solve s
                     dt = timed(cmd, env)
+                    times[py].setdefault(name, []).append(dt)
                     prev = results[py].get(name)
                     if prev is None or dt < prev[0]:
                         results[py][name] = (dt, solve_seconds(name, out), size(out))
@@ -170,11 +174,15 @@ def main(argv=None) -> int:
             r = results[py]
             ref = r["--json"][0]
             print(f"\n{py}")
-            print(f"{'run':<14}{'seconds':>9}{'x --json':>9}{'solve s':>9}{'MB':>8}")
+            print(f"{'run':<14}{'seconds':>9}{'x --json':>9}{'paired':>8}{'solve s':>9}{'MB':>8}")
             for name, (dt, solve, sz) in r.items():
                 per = f"  ({dt / a.batch:.2f} s a file, solve {solve / a.batch:.2f} s a file)" \
                     if name.startswith("batch") else ""
-                print(f"{name:<14}{dt:>9.2f}{dt / ref:>9.2f}{solve:>9.2f}{sz / 1e6:>8.2f}{per}")
+                # the median of this row's ratio to the --json run of the same round (the rows
+                # of a round run one after the other: the machine's drift cancels)
+                paired = statistics.median(t / j for t, j in zip(times[py][name], times[py]["--json"]))
+                print(f"{name:<14}{dt:>9.2f}{dt / ref:>9.2f}{paired:>8.2f}{solve:>9.2f}"
+                      f"{sz / 1e6:>8.2f}{per}")
         if a.compare:
             new, old = results[pythons[0]], results[pythons[1]]
             print(f"\n{'run':<14}{'new s':>8}{'old s':>8}{'new/old':>8}{'new MB':>8}{'old MB':>8}")
