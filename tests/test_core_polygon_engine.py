@@ -318,9 +318,9 @@ def test_integer_polygon_lists_validate_as_the_generic_lists(faces):
     assert got[0] == got[1]
 
 
-def test_validating_a_polygon_mesh_again_gives_the_same_independent_answer():
-    """The last polygon mesh's answer is kept (warm steps validate it again): the same faces,
-    sides and warnings, in arrays of its own; another mesh is checked anew."""
+def test_validating_a_mesh_again_gives_the_same_independent_answer():
+    """The last mesh's answer is kept (warm steps validate it again), for either face model: the
+    same faces, sides and warnings, in arrays of its own; another mesh is checked anew."""
     V = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [1, 1, 0], [2, 1, 0]], float)
     faces = [[0, 1, 4, 3], [4, 5, 2, 1], [0, 1, 4, 3]]   # a duplicate, a reversed winding
     a = validate_mesh(V, faces, polygons=True)
@@ -334,6 +334,16 @@ def test_validating_a_polygon_mesh_again_gives_the_same_independent_answer():
     assert e.value.problem == "non_simple"
     with pytest.raises(MeshError):
         validate_mesh(V, [[0, 1, 4, 3], [1, 2, 4, 5]], polygons=True)
+    # triangles: the repair kept the same way, the quad split said before it each time
+    tris = [[0, 1, 4], [0, 4, 3], [0, 1, 4], [1, 2, 5, 4]]
+    t = validate_mesh(V, tris)
+    t.faces[:] = 0
+    u = validate_mesh(V, tris)
+    assert u.faces.tolist() == [[0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4]]
+    assert u.warnings == validate_mesh(np.array(V), list(tris)).warnings and len(u.warnings) == 2
+    assert not np.shares_memory(u.faces, validate_mesh(V, tris).faces)
+    with pytest.raises(MeshError):
+        validate_mesh(V, [[0, 1, 4], [0, 1, 4, 3], [1, 4, 0, 2]], quads="refuse")
 
 
 def test_a_mesh_solved_again_gives_the_same_answer_from_the_kept_set_up():

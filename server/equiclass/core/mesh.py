@@ -276,22 +276,19 @@ def validate_mesh(vertices: Any, faces: Any, *, polygons: bool = False, quads: s
     """
     if quads not in ("split", "refuse"):
         raise ValueError(f"quads must be 'split' or 'refuse', got {quads!r}")
-    global _LAST_POLYGONS
     warnings: list = []
     V = _checked_vertices(vertices)
     if polygons:
         F, sides = _polygon_faces(V, faces, max_faces)
-        last = _LAST_POLYGONS
-        if last is None or not all(np.array_equal(a, b) for a, b in zip(last[:3], (V, F, sides))):
-            _checked_polygons(V, F, sides)
-            F1, s1, src, flip, n_parts = _repair_topology(
-                V, F, sides, np.arange(len(F), dtype=np.int64), warnings)
-            last = _LAST_POLYGONS = (V.copy(), F, sides, F1, s1, src, flip, n_parts, warnings)
-        F1, s1, src, flip, n_parts, warnings = last[3:]
-        return ValidatedPolygons(vertices=V, faces=F1.copy(), sides=s1.copy(), warnings=list(warnings),
-                                 face_source=src.copy(), flipped=flip.copy(), n_parts=n_parts)
-    F, src = _triangle_faces(V, faces, quads, max_faces, warnings)
-    F, sides, src, flip, n_parts = _repair_topology(V, F, np.full(len(F), 3, np.int64), src, warnings)
+        src = np.arange(len(F), dtype=np.int64)
+    else:
+        F, src = _triangle_faces(V, faces, quads, max_faces, warnings)
+        sides = np.full(len(F), 3, np.int64)
+    F, sides, src, flip, n_parts, more = _checked_and_repaired(V, F, sides, src, polygons)
+    warnings += more
+    if polygons:
+        return ValidatedPolygons(vertices=V, faces=F, sides=sides, warnings=warnings,
+                                 face_source=src, flipped=flip, n_parts=n_parts)
     return ValidatedMesh(vertices=V, faces=F.astype(np.int64), warnings=warnings, face_source=src,
                          flipped=flip, n_parts=n_parts)
 
@@ -418,15 +415,34 @@ def _repair_topology(V, F, sides, src, warnings):
 
 MAX_POLYGON_SIDES = 8
 
-#: the last polygon mesh validated (vertices, padded faces, sides) and its answer: a warm tolerance
-#: step validates its previous solve's mesh again (the checks cost ~15 ms for 1600 quads)
-_LAST_POLYGONS = None
+#: the last mesh checked and repaired (its vertices, faces, sides, sources) and the answer: a warm
+#: tolerance step validates its previous solve's mesh again (the polygon checks cost ~15 ms for
+#: 1600 quads, the repair 0.1 s at 50k triangles)
+_LAST = None
+
+
+def _checked_and_repaired(V, F, sides, src, polygons: bool) -> tuple:
+    """The shape checks (polygons: ``_checked_polygons``) and ``_repair_topology`` of a mesh:
+    (faces, sides, face sources, flipped, parts, warnings), in arrays of their own; the last
+    mesh's answer is given again when the same mesh comes back (a refusal is never kept)."""
+    global _LAST
+    last = _LAST
+    key = (V, F, sides, src)
+    if last is None or last[0] != polygons or \
+            not all(a.shape == b.shape and np.array_equal(a, b) for a, b in zip(last[1], key)):
+        if polygons:
+            _checked_polygons(V, F, sides)
+        w: list = []
+        answer = _repair_topology(V, F, sides, src, w) + (w,)
+        last = _LAST = (polygons, tuple(a.copy() for a in key), answer)
+    *arrays, n_parts, w = last[2]
+    return tuple(a.copy() for a in arrays) + (n_parts, list(w))
 
 
 def forget() -> None:
-    """Forget the last polygon mesh's answer (the next one is checked in full)."""
-    global _LAST_POLYGONS
-    _LAST_POLYGONS = None
+    """Forget the last mesh's answer (the next one is checked in full)."""
+    global _LAST
+    _LAST = None
 
 
 @dataclass
