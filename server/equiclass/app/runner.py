@@ -25,6 +25,7 @@ import rhino3dm
 
 from .. import __version__
 from ..core import backend
+from ..core.examples import paraboloid_dome
 from ..core.mesh import MeshError, ValidatedPolygons, bbox_diagonal
 from ..core.options import OptionsError
 from ..core.pipeline import discretize
@@ -361,11 +362,7 @@ def warm_outputs() -> None:
     polygon kernels are loaded when the disk cache has them (their first compile, 20-40 s, is
     left to the first polygon solve, which says so)."""
     shelves.warm_up()
-    x, y = np.meshgrid(np.arange(4.0), np.arange(3.0))
-    V = np.stack([x.ravel(), y.ravel(), 0.1 * x.ravel() ** 2], -1)
-    i = np.arange(12).reshape(3, 4)[:-1, :-1].ravel()
-    F = np.concatenate([np.stack([i, i + 1, i + 5], -1), np.stack([i, i + 5, i + 4], -1)])
-    r = discretize(V, F, tolerance=5.0, max_classes=4, time_limit=5.0)
+    r = discretize(*paraboloid_dome(3), tolerance=5.0, max_classes=4, time_limit=5.0)
     build_geometry(_sent(r))
     build_sheets(_sent(r, panels=False), "Millimeters")
     if backend.COMPILED:   # the polygon kernels too, when they only need loading (never compiled here)
