@@ -60,9 +60,8 @@ import rhino3dm
 from ..core.mesh import MeshError
 from ..core.options import Options, parse_options
 from ..core.result import Result, _plain, class_to_json
-from ..fab import nesting_labels, panel_labels
+from ..fab import labels_of, nesting_labels
 from ..fab.layout import PartList
-from ..fab.polygons import polygon_labels
 from . import rhino as R
 from .archive import mesh_dict, vertex_normals
 from .meshfile import atomic_write, same_file
@@ -406,7 +405,7 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
     # a text dot with its panel label on every face
     if labels and len(Fc):
         labels_i, _ = _ensure_layer(f, "labels", parent_id, LABELS_COLOR)
-        labs = polygon_labels(result) if is_poly else panel_labels(result)
+        labs = labels_of(result)
         # every string made before the objects: the loop below is the rhino3dm calls alone
         texts = [lab.text for lab in labs]
         columns = (("label", texts), ("face", [str(int(lab.face)) for lab in labs]),
@@ -426,22 +425,31 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
     return added
 
 
+def _user_setter(attrs) -> Callable[[str, str], None]:
+    """``attrs.SetUserString`` for attributes reused from object to object (each added object
+    copies them): a value the attributes hold already is not set again."""
+    held: dict = {}
+
+    def set_user(key: str, value: str) -> None:
+        if held.get(key) != value:
+            attrs.SetUserString(key, value)
+            held[key] = value
+    return set_user
+
+
 def _add_dots(f, layer_index: int, texts: Sequence[str], names: Sequence[str], points: Sequence,
               columns: Sequence = ()) -> list:
     """Text dots on a layer, ``columns`` the user strings as (key, [value per dot]); their ids.
     (``AddTextDot``: a third less than making each TextDot and adding it.)"""
     a = _attrs(layer_index, "")
-    add, point, set_user = f.Objects.AddTextDot, rhino3dm.Point3d, a.SetUserString
+    add, point, set_user = f.Objects.AddTextDot, rhino3dm.Point3d, _user_setter(a)
     keys = [k for k, _ in columns]
     values = [v for _, v in columns]
     ids = []
-    last = [None] * len(keys)      # the attributes keep their strings from dot to dot
     for j, (text, name, (x, y, z)) in enumerate(zip(texts, names, points)):
         a.Name = name
-        for c, (k, v) in enumerate(zip(keys, values)):
-            if v[j] != last[c]:
-                set_user(k, v[j])
-                last[c] = v[j]
+        for k, v in zip(keys, values):
+            set_user(k, v[j])
         ids.append(add(text, point(x, y, z), a))
     return [str(i) for i in ids]
 
@@ -481,8 +489,7 @@ def _add_nesting(f, layout, parent_id: str, added: dict, x0: float, y0: float) -
     cls = [class_name(c) for c in cls]
     mir = ["1" if m else "0" for m in mir]
     a = _attrs(nesting_i, "")
-    set_user = a.SetUserString
-    last_cls = last_mir = None
+    set_user = _user_setter(a)
     r = 0                                     # the runs: per sheet its border, then its parts
     for s in layout.sheets:
         user = {"sheet": s.name, "width": repr(_fmt(s.width)), "height": repr(_fmt(s.height)),
@@ -497,17 +504,13 @@ def _add_nesting(f, layout, parent_id: str, added: dict, x0: float, y0: float) -
             lists += _point_lists(runs[r])
             r += 1
         out = []
-        set_user("sheet", s.name)
         for i, pts in zip(s.parts, lists):
             a.Name = text[i]
             set_user("label", text[i])
             set_user("face", face[i])
-            if cls[i] != last_cls:    # the attributes keep their strings from part to part
-                set_user("class", cls[i])
-                last_cls = cls[i]
-            if mir[i] != last_mir:
-                set_user("mirrored", mir[i])
-                last_mir = mir[i]
+            set_user("class", cls[i])
+            set_user("mirrored", mir[i])
+            set_user("sheet", s.name)
             out.append(add_polyline(pts, a))
         ids.extend(str(i) for i in out)
     # a dot's text is its label: named "<text> label", no user string needed
