@@ -62,11 +62,13 @@ from ..core.options import Options, parse_options
 from ..core.result import Result, _plain, class_to_json
 from ..fab import labels_of, nesting_labels
 from ..fab.layout import PartList
+from . import records
 from . import rhino as R
 from .archive import mesh_dict, vertex_normals
 from .meshfile import atomic_write, same_file
 from .outlines import label_point, layout_outlines
 from .polylines import polylines_to_polygons
+from .records import Bulk
 from .sheets import nest_for_model, nest_options, placed_sheet_runs, sheet_gap
 
 __all__ = ["process_3dm", "write_result_3dm", "add_result_to_model", "read_3dm",
@@ -302,7 +304,7 @@ NestingLike = Union[None, bool, Mapping[str, Any]]
 def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
                         source_attributes=None, spacing: Optional[float] = None,
                         beside_x: Optional[float] = None, nesting: NestingLike = None,
-                        labels: bool = True) -> dict:
+                        labels: bool = True, bulk: Optional[Bulk] = None) -> dict:
     """Add the layers and objects of one result to model ``f`` (see the module docstring).
 
     ``source_attributes``: the processed object's attributes; their user strings are copied onto
@@ -311,6 +313,9 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
     default sheet (3210 x 6000 mm in the model's units), a mapping of :func:`equiclass.fab.nest`
     options (``sheet``, ``kerf``, ``margin``, ``spacing``, ``one_sided``, ``method``; lengths in
     model units; and ``max_panels``), or False for no ``nesting`` layer.  ``labels``: add the ``labels`` layer.
+    ``bulk``: an :class:`equiclass.io.records.Bulk` that takes the labels' and the nesting parts'
+    objects instead of ``f`` (the writers of this module splice them into the archive; see
+    :mod:`equiclass.io.records`).
 
     Returns a dict of what was added: {"parent": layer name, "panels": id, "classes": [ids],
     "outlines": [ids], "outlines_xmax": float or None, "labels": [ids], "nesting": [ids],
@@ -404,7 +409,7 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
 
     # a text dot with its panel label on every face
     if labels and len(Fc):
-        labels_i, _ = _ensure_layer(f, "labels", parent_id, LABELS_COLOR)
+        labels_i, labels_id = _ensure_layer(f, "labels", parent_id, LABELS_COLOR)
         labs = labels_of(result)
         # every string made before the objects: the loop below is the rhino3dm calls alone
         texts = [lab.text for lab in labs]
@@ -414,14 +419,15 @@ def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
                    ("mirrored", ["1" if lab.mirrored else "0" for lab in labs]),
                    ("corner_a", [str(int(lab.corner_a)) for lab in labs]))
         where = np.array([lab.position for lab in labs], float).reshape(-1, 3).tolist()
-        added["labels"] = _add_dots(f, labels_i, texts, texts, where, columns)
+        added["labels"] = _add_dots(f, (labels_i, labels_id), texts, texts, where, columns,
+                                    bulk=bulk)
     # the sheet layouts, right of the model, of beside_x and of the outlines
     right = [x for x in (added["outlines_xmax"], beside_x,
                          float(V[:, 0].max()) if len(V) else None) if x is not None]
     added["xmax"] = max(right) if right else None
     if layout is not None and layout.n_sheets:
         _add_nesting(f, layout, parent_id, added, x0=(added["xmax"] or 0.0) + sheet_gap(layout),
-                     y0=float(V[:, 1].min()) if len(V) else 0.0)
+                     y0=float(V[:, 1].min()) if len(V) else 0.0, bulk=bulk)
     return added
 
 
@@ -437,11 +443,14 @@ def _user_setter(attrs) -> Callable[[str, str], None]:
     return set_user
 
 
-def _add_dots(f, layer_index: int, texts: Sequence[str], names: Sequence[str], points: Sequence,
-              columns: Sequence = ()) -> list:
-    """Text dots on a layer, ``columns`` the user strings as (key, [value per dot]); their ids.
-    (``AddTextDot``: a third less than making each TextDot and adding it.)"""
-    a = _attrs(layer_index, "")
+def _add_dots(f, layer: tuple, texts: Sequence[str], names: Sequence[str], points: Sequence,
+              columns: Sequence = (), bulk: Optional[Bulk] = None) -> list:
+    """Text dots on a layer ((index, id)), ``columns`` the user strings as (key, [value per
+    dot]); their ids.  Into ``bulk`` when given.  (``AddTextDot``: a third less than making each
+    TextDot and adding it.)"""
+    if bulk is not None:
+        return bulk.dots(layer[1], layer[0], texts, names, points, columns)
+    a = _attrs(layer[0], "")
     add, point, set_user = f.Objects.AddTextDot, rhino3dm.Point3d, _user_setter(a)
     keys = [k for k, _ in columns]
     values = [v for _, v in columns]
@@ -467,10 +476,12 @@ def _point_lists(run: np.ndarray) -> list:
     return out
 
 
-def _add_nesting(f, layout, parent_id: str, added: dict, x0: float, y0: float) -> None:
+def _add_nesting(f, layout, parent_id: str, added: dict, x0: float, y0: float,
+                 bulk: Optional[Bulk] = None) -> None:
     """Sheet borders (user strings on the attributes and the curve), parts (on the attributes:
-    label, face, class, mirrored, sheet) and the text dots of part labels and sheet names."""
-    nesting_i, _ = _ensure_layer(f, "nesting", parent_id, NESTING_COLOR)
+    label, face, class, mirrored, sheet) and the text dots of part labels and sheet names; the
+    parts and dots into ``bulk`` when given."""
+    nesting_i, nesting_id = _ensure_layer(f, "nesting", parent_id, NESTING_COLOR)
     gap = sheet_gap(layout)
     runs = placed_sheet_runs(layout, x0, y0, gap)
     ids = added["nesting"]
@@ -499,6 +510,19 @@ def _add_nesting(f, layout, parent_id: str, added: dict, x0: float, y0: float) -
         for kk, v in user.items():
             curve.SetUserString(kk, v)
         ids.append(str(add_curve(curve, _attrs(nesting_i, s.name, user=user))))
+        if bulk is not None:
+            k = len(s.parts)
+            parts_runs = []
+            while len(parts_runs) < k:
+                parts_runs.extend(runs[r])
+                r += 1
+            sel = list(s.parts)
+            ids.extend(bulk.polylines(
+                nesting_id, nesting_i, parts_runs, [text[i] for i in sel],
+                (("label", [text[i] for i in sel]), ("face", [face[i] for i in sel]),
+                 ("class", [cls[i] for i in sel]), ("mirrored", [mir[i] for i in sel]),
+                 ("sheet", [s.name] * k))))
+            continue
         lists: list = []
         while len(lists) < len(s.parts):
             lists += _point_lists(runs[r])
@@ -518,7 +542,8 @@ def _add_nesting(f, layout, parent_id: str, added: dict, x0: float, y0: float) -
     shift = np.array([float(x0), float(y0), 0.0])
     where = (np.array([p for _, p in dots], float).reshape(-1, 3) + shift).tolist()
     texts = [t for t, _ in dots]
-    ids.extend(_add_dots(f, nesting_i, texts, [t + " label" for t in texts], where))
+    ids.extend(_add_dots(f, (nesting_i, nesting_id), texts, [t + " label" for t in texts], where,
+                         bulk=bulk))
     xs = [float(r[:, :, 0].max()) for r in runs if len(r)]
     added["xmax"] = max([added["xmax"]] + xs if added["xmax"] is not None else xs)
 
@@ -533,17 +558,31 @@ def _archive_version(f, requested: Optional[int]) -> int:
     return av if av in (5, 6, 7, 8) else 8
 
 
-def _write_model(f, path: Any, version: int, inputs: Sequence = ()) -> Path:
+def _write_model(f, path: Any, version: int, inputs: Sequence = (),
+                 bulk: Optional[Bulk] = None) -> Path:
     """The model written to ``path`` atomically.  The archive is made in memory (``Encode``) and
     written at once: ``File3dm.Write`` writes a file chunk by chunk, seeking back for each chunk's
     length (420k system calls for BubbleShell's 8700 objects: half of its time); the objects are
-    the same, and no temporary file's path is recorded in the model."""
+    the same, and no temporary file's path is recorded in the model.  The objects of ``bulk`` go
+    into the archive as records (:func:`equiclass.io.records.splice`), or, should the archive
+    not be laid out as expected, are added to ``f`` and the model encoded again."""
 
-    def write(tmp: str) -> None:
+    def encode() -> bytes:
         opts = rhino3dm.File3dmWriteOptions()
         opts.Version = int(version)
         opts.SaveUserData = True
-        data = base64.b64decode(f.Encode(opts) or "")
+        return base64.b64decode(f.Encode(opts) or "")
+
+    def write(tmp: str) -> None:
+        if bulk is not None:
+            records.add_to_model(f, bulk.for_rhino3dm())
+        data = encode()
+        if data and bulk is not None and len(bulk):
+            try:
+                data = records.splice(data, bulk, version)
+            except ValueError:
+                records.add_to_model(f, records.Bulk([g for g in bulk.groups if g.plain]))
+                data = encode()
         if not data:
             raise Model3dmError(f"{Path(path).name}: rhino3dm could not write the file")
         with open(tmp, "wb") as fh:
@@ -673,6 +712,8 @@ def process_3dm(input_path: Any, output_path: Any, options: Any = None, *,
     # replace the processed meshes by their results; the outline grids go side by side, right
     # of every processed mesh, so that they never cover a mesh or each other
     cursor = max(float(np.max(r.vertices[:, 0])) for _, r in results if len(r.vertices))
+    av = _archive_version(f, version)
+    bulk = Bulk() if records.available(av) else None
     for (obj, oname, label, vm), (_, res) in zip(jobs, results):
         objs = obj if isinstance(obj, list) else [obj]
         attrs = objs[0].Attributes
@@ -680,11 +721,11 @@ def process_3dm(input_path: Any, output_path: Any, options: Any = None, *,
             for o in objs:
                 f.Objects.Delete(o.Attributes.Id)
         added = add_result_to_model(f, res, label, source_attributes=attrs, beside_x=cursor,
-                                    nesting=nesting, labels=labels)
+                                    nesting=nesting, labels=labels, bulk=bulk)
         if added["xmax"] is not None:
             cursor = max(cursor, added["xmax"])
         res.warnings = list(res.warnings) + [w for w in added["warnings"] if w not in res.warnings]
-    _write_model(f, outp, _archive_version(f, version), inputs=[inp])
+    _write_model(f, outp, av, inputs=[inp], bulk=bulk)
     return results
 
 
@@ -737,8 +778,10 @@ def write_result_3dm(path: Any, result: Result, name: str = "mesh", *, units: Un
         if not math.isfinite(t) or t <= 0:
             raise Model3dmError(f"tolerance must be > 0, got {tolerance!r}")
         f.Settings.ModelAbsoluteTolerance = t
+    av = _archive_version(f, version)
+    bulk = Bulk() if records.available(av) else None
     added = add_result_to_model(f, result, _clean_name(name) or "mesh", spacing=spacing,
-                                nesting=nesting, labels=labels)
-    path = _write_model(f, p, _archive_version(f, version), inputs=inputs)
+                                nesting=nesting, labels=labels, bulk=bulk)
+    path = _write_model(f, p, av, inputs=inputs, bulk=bulk)
     result.warnings = list(result.warnings) + [w for w in added["warnings"] if w not in result.warnings]
     return path
