@@ -168,15 +168,32 @@ _POLYLINE_CLASS = _leaf(0x0002FFFB, bytes.fromhex("e6d4d74e47e9d311bfe5001083012
 
 
 @lru_cache(maxsize=64)
-def _polyline_tail(k: int) -> tuple:
+def _polyline_parts(k: int) -> tuple:
     return (b"\x10" + struct.pack("<i", k),
             struct.pack("<i", k) + np.arange(k, dtype="<f8").tobytes() + struct.pack("<i", 3))
 
 
 def _polyline_geometry(P: np.ndarray) -> bytes:
     """``ON_PolylineCurve`` of points (k, 3), parameters 0..k-1 (:mod:`equiclass.io.archive`)."""
-    head, tail = _polyline_tail(len(P))
+    head, tail = _polyline_parts(len(P))
     return _class(_POLYLINE_CLASS, head + np.ascontiguousarray(P, "<f8").tobytes() + tail)
+
+
+def _polyline_geometries(runs: Sequence) -> list:
+    """:func:`_polyline_geometry` of each polyline, the points of a run of one size at once."""
+    out: list = []
+    j = 0
+    while j < len(runs):
+        k = len(runs[j])
+        e = j
+        while e < len(runs) and len(runs[e]) == k:
+            e += 1
+        head, tail = _polyline_parts(k)
+        b = np.ascontiguousarray(np.asarray(runs[j:e], float), "<f8").tobytes()
+        w = 24 * k
+        out.extend(_class(_POLYLINE_CLASS, head + b[i:i + w] + tail) for i in range(0, len(b), w))
+        j = e
+    return out
 
 
 def _encode(f, version: int) -> bytes:
@@ -262,13 +279,18 @@ def available(version: int) -> bool:
     return _templates(int(version)) is not None
 
 
-def _new_ids(n: int) -> list:
-    """``n`` random (version 4) object ids, as the archive stores them."""
-    raw = bytearray(os.urandom(16 * n))
-    for i in range(n):
-        raw[16 * i + 7] = (raw[16 * i + 7] & 0x0F) | 0x40
-        raw[16 * i + 8] = (raw[16 * i + 8] & 0x3F) | 0x80
-    return [bytes(raw[16 * i:16 * i + 16]) for i in range(n)]
+_BIG_ENDIAN = [3, 2, 1, 0, 5, 4, 7, 6, 8, 9, 10, 11, 12, 13, 14, 15]
+
+
+def _new_ids(n: int) -> tuple:
+    """``n`` random (version 4) object ids: as the archive stores them, and as text."""
+    raw = np.frombuffer(os.urandom(16 * n), np.uint8).reshape(n, 16).copy()
+    raw[:, 7] = (raw[:, 7] & 0x0F) | 0x40
+    raw[:, 8] = (raw[:, 8] & 0x3F) | 0x80
+    b, h = raw.tobytes(), raw[:, _BIG_ENDIAN].tobytes().hex()
+    text = [f"{h[i:i + 8]}-{h[i + 8:i + 12]}-{h[i + 12:i + 16]}-{h[i + 16:i + 20]}-{h[i + 20:i + 32]}"
+            for i in range(0, 32 * n, 32)]
+    return [b[i:i + 16] for i in range(0, 16 * n, 16)], text
 
 
 #: names written here as they are; openNURBS trims, cleans or drops others (leading and
@@ -298,10 +320,10 @@ class Bulk:
     groups: list = field(default_factory=list)
 
     def _add(self, **kw) -> list:
-        n = len(kw["names"])
-        g = _Objects(ids=_new_ids(n), plain=all(map(_PLAIN_NAME.fullmatch, kw["names"])), **kw)
-        self.groups.append(g)
-        return [str(uuidlib.UUID(bytes_le=i)) for i in g.ids]
+        ids, text = _new_ids(len(kw["names"]))
+        self.groups.append(_Objects(ids=ids, plain=all(map(_PLAIN_NAME.fullmatch, kw["names"])),
+                                    **kw))
+        return text
 
     def dots(self, layer_id: str, layer_index: int, texts, names, points, columns=()) -> list:
         """Text dots; their ids."""
@@ -339,14 +361,12 @@ def _records(t: _Templates, g: _Objects, layer: int) -> list:
     values = [v for _, v in g.columns]
     head, tail, lay = t.attributes[0], t.attributes[1], struct.pack("<i", layer)
     out = []
+    shapes = _polyline_geometries(g.runs) if g.kind == CURVE else None
     for j, (oid, name) in enumerate(zip(g.ids, g.names)):
         attrs = head + oid + lay + (b"\x01" + _wstr(name) if name else b"") + tail
         pairs = [(k, v[j]) for k, v in zip(keys, values) if k and v[j]]   # as rhino3dm: an
         user = _userdata(t, pairs) if pairs else b""             # empty one is not kept
-        if g.kind == TEXT_DOT:
-            geometry = _dot_geometry(t, g.texts[j], g.points[j])
-        else:
-            geometry = _polyline_geometry(g.runs[j])
+        geometry = shapes[j] if shapes is not None else _dot_geometry(t, g.texts[j], g.points[j])
         out.append(_record(g.kind, geometry, attrs, user))
     return out
 
