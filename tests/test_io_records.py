@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from equiclass.io import model3dm as M
 from equiclass.io import records as RC
-from test_io_3dm import FAST
+from test_io_3dm import FAST, SAMPLES
 
 text = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\0"),
                min_size=0, max_size=12)
@@ -67,6 +67,24 @@ def some_bulk(layers, texts, names, values, rng):
         runs.append(np.vstack([P, P[:1]]))
     ids += bulk.polylines(layers[0][1], layers[0][0], runs, names, (("face", values),))
     return bulk, ids, pts, runs
+
+
+def content(path):
+    """Every object of a file: (layer path, name, user strings, geometry), sorted."""
+    g = rhino3dm.File3dm.Read(str(path))
+    paths = {i: lay.FullPath for i, lay in enumerate(g.Layers)}
+    rows = []
+    for o in g.Objects:
+        geo = o.Geometry
+        if isinstance(geo, rhino3dm.TextDot):
+            shape = (geo.Text, geo.Point.X, geo.Point.Y, geo.Point.Z)
+        elif isinstance(geo, rhino3dm.PolylineCurve):
+            shape = tuple((geo.Point(i).X, geo.Point(i).Y, geo.Point(i).Z) for i in range(geo.PointCount))
+        else:
+            shape = type(geo).__name__
+        rows.append((paths[o.Attributes.LayerIndex], o.Attributes.Name,
+                     tuple(sorted(map(tuple, o.Attributes.GetUserStrings()))), shape))
+    return sorted(rows)
 
 
 @pytest.mark.parametrize("version", VERSIONS)
@@ -160,21 +178,6 @@ def test_a_result_file_has_the_same_objects_either_way(tmp_path, monkeypatch):
     V, F = paraboloid_dome(5)
     r = discretize(V, F, options=FAST)
 
-    def content(path):
-        g = rhino3dm.File3dm.Read(str(path))
-        paths = {i: lay.FullPath for i, lay in enumerate(g.Layers)}
-        rows = []
-        for o in g.Objects:
-            geo = o.Geometry
-            if isinstance(geo, rhino3dm.TextDot):
-                shape = (geo.Text, geo.Point.X, geo.Point.Y, geo.Point.Z)
-            elif isinstance(geo, rhino3dm.PolylineCurve):
-                shape = tuple((geo.Point(i).X, geo.Point(i).Y, geo.Point(i).Z) for i in range(geo.PointCount))
-            else:
-                shape = type(geo).__name__
-            rows.append((paths[o.Attributes.LayerIndex], o.Attributes.Name,
-                         tuple(sorted(map(tuple, o.Attributes.GetUserStrings()))), shape))
-        return sorted(rows)
     fast = content(M.write_result_3dm(tmp_path / "fast.3dm", r, "roof"))
     monkeypatch.setattr(RC, "_templates", lambda version: None)
     slow = content(M.write_result_3dm(tmp_path / "slow.3dm", r, "roof"))
@@ -201,3 +204,19 @@ def test_objects_with_names_openNURBS_would_change_are_added_by_rhino3dm(tmp_pat
     back = rhino3dm.File3dm.Read(str(M._write_model(ref, tmp_path / "ref.3dm", 8)))
     assert [got[i].Attributes.Name for i in odd] == [o.Attributes.Name for o in back.Objects]
     assert [got[i].Attributes.Name for i in odd] != [" padded ", "{x}"]   # openNURBS changed them
+
+
+
+@pytest.mark.parametrize("sample", ["mesh.3dm", "MeshSphere_r5.3dm"])
+def test_a_file_rhino_wrote_gives_the_same_objects_either_way(sample, tmp_path, monkeypatch):
+    """Files Rhino wrote (archive versions 8 and 5, their own layer tables): processed with the
+    records and with rhino3dm adding every object, the outputs hold the same objects."""
+    src = SAMPLES / sample
+    if not src.is_file():
+        pytest.skip("../shared reference files not present")
+    M.process_3dm(src, tmp_path / "fast.3dm", FAST)
+    monkeypatch.setattr(RC, "_templates", lambda version: None)
+    M.process_3dm(src, tmp_path / "slow.3dm", FAST)
+    fast, slow = (content(tmp_path / n) for n in ("fast.3dm", "slow.3dm"))
+    assert len(fast) == len(slow) and fast == slow
+    assert any(row[0].endswith("::labels") for row in fast)
