@@ -107,3 +107,27 @@ def test_one_solver_for_both_face_models(seed, n):
     Xp = S.GlobalSolver(nv, Fp, np.ones(m), sides=np.full(m, 3)).solve(V.copy(), Tp, terms, tv,
                                                                        tc, tb)
     np.testing.assert_allclose(Xp, Xt, rtol=0, atol=1e-12 * np.abs(V).max())
+
+
+def test_the_same_points_asked_again_are_answered_without_the_tree():
+    """An exact query of the points the tree has just answered returns that answer (copies: a
+    caller that writes into it changes no later answer); other points ask the tree."""
+    V, F = examples.paraboloid_dome(6)
+    proj = S.SurfaceProjector(V, F)
+    calls = []
+    tree = proj.tree
+
+    class Counting:
+        def squared_distance(self, *args):
+            calls.append(1)
+            return tree.squared_distance(*args)
+    proj.tree = Counting()
+    P = V + np.array([0.01, -0.02, 0.05])
+    d2, C, n = proj.closest(P)
+    C[:] = 0.0
+    d2b, Cb, nb = proj.closest(P.copy())
+    assert len(calls) == 1
+    d2c, Cc, _ = S.SurfaceProjector(V, F).closest(P)
+    assert np.array_equal(d2b, d2c) and np.array_equal(Cb, Cc) and np.array_equal(n, nb)
+    proj.closest(P + 1e-9)
+    assert len(calls) == 2

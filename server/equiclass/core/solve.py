@@ -119,6 +119,7 @@ class SurfaceProjector:
             "surface", self._mesh, lambda: _surface_trees(self.V, self.F))
         self._tracks: dict = {}
         self._adj = None
+        self._asked = None      # the last points the tree answered, and its answer
 
     #: a tracked query's walk gives up after this many face steps (the AABB tree answers)
     WALK_STEPS = 32
@@ -153,8 +154,16 @@ class SurfaceProjector:
         return d2, C, self.fn[fi]
 
     def _tree_query(self, P):
+        """The AABB tree's exact answer; the same points asked again (a warm start's state is
+        measured, then its first iteration starts its tracks there) are answered from the last
+        answer."""
+        last = self._asked
+        if last is not None and last[0].shape == P.shape and np.array_equal(last[0], P):
+            return tuple(a.copy() for a in last[1:])
         d2, fi, C = self.tree.squared_distance(self.V, self.F, P)
-        return d2, np.asarray(fi, np.int64).reshape(-1), C
+        out = (np.asarray(d2, float), np.asarray(fi, np.int64).reshape(-1), np.asarray(C, float))
+        self._asked = (P.copy(),) + tuple(a.copy() for a in out)
+        return out
 
     def closest_on_boundary(self, P: np.ndarray) -> np.ndarray:
         """(q, 3) closest points on the original boundary polylines (the paper's E_b foot point)."""
