@@ -24,6 +24,9 @@ import numpy as np
 import pytest
 
 TESTS = Path(__file__).resolve().parent
+# the servers the tests start do not compile the polygon kernels in the background (each would
+# start a compile and kill it when stopped); test_cli_serve turns it on where it is the subject
+os.environ.setdefault("EQUICLASS_COMPILE_AHEAD", "0")
 if str(TESTS) not in sys.path:
     sys.path.insert(0, str(TESTS))
 

@@ -150,6 +150,39 @@ def banner(host: str, port: int, threads: int, budget: float, solvers: str = "",
     return "\n".join(lines)
 
 
+#: what the background compile runs: every polygon kernel compiled into numba's disk cache, at the
+#: lowest priority (it takes the cores only while no solve does)
+_COMPILE_POLYGONS = ("import os\n"
+                     "if hasattr(os, 'nice'):\n"
+                     "    os.nice(19)\n"
+                     "from equiclass.core import polykernels\n"
+                     "polykernels.warm_up()\n")
+
+
+def compile_polygon_kernels():
+    """When numba's disk cache lacks the polygon kernels (a machine's first server after
+    install), compile them in a process of their own at the lowest priority and return it
+    (else None).  The solver processes load the triangle kernels before they are ready, but the
+    polygon kernels take 20-40 s to compile, which the first polygon solve would otherwise
+    spend; with the cache filled it loads them in a third of a second.  EQUICLASS_COMPILE_AHEAD=0
+    turns it off."""
+    import subprocess
+
+    from ..core import backend
+    if not backend.COMPILED or os.environ.get("EQUICLASS_COMPILE_AHEAD", "1").strip() == "0":
+        return None
+    from ..core import polykernels
+    if polykernels.on_disk():
+        return None
+    flags = getattr(subprocess, "IDLE_PRIORITY_CLASS", 0)      # Windows; POSIX: os.nice
+    try:
+        return subprocess.Popen([sys.executable, "-c", _COMPILE_POLYGONS], stdin=subprocess.DEVNULL,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                creationflags=flags)
+    except OSError:   # the first polygon solve compiles them, as without this
+        return None
+
+
 def run(args: argparse.Namespace) -> int:
     from ..app.config import MiB
     from . import EXIT_BAD_INPUT, EXIT_OK
@@ -218,6 +251,11 @@ def run(args: argparse.Namespace) -> int:
         if ex.name == "process" else f"solves: {ex.name}"
     print(banner(args.host, port, args.threads, args.hops_budget, solvers, api_key is not None),
           flush=True)
+    compiling = compile_polygon_kernels() if ex.name == "process" else None
+    if compiling is not None:
+        print("Compiling the polygon kernels in the background (once after install, about half "
+              "a minute at low priority); polygon solves before it ends compile them too.",
+              flush=True)
     import signal
 
     def _terminate(signum, frame):  # a service manager's stop: the same clean exit as Ctrl+C
@@ -233,4 +271,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         state.shutdown(wait=False)
         server.close()
+        if compiling is not None and compiling.poll() is None:
+            compiling.kill()
+            compiling.wait()
     return EXIT_OK
