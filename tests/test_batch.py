@@ -126,10 +126,14 @@ def test_interrupted_batch_resumes(folder, tmp_path):
     stamp = first.stat().st_mtime_ns
     partial = json.loads((out / "summary.json").read_text())
     assert not partial["complete"] and len(partial["files"]) == 1
+    # the worker may finish the next file while the interrupt reaches it: an output that exists
+    # is complete (writes are atomic), and it is skipped too
+    finished = {p.relative_to(out).as_posix() for p in out.rglob("*.3dm")}
     rows = run_batch(good, out, FAST_OPTS, workers=1, progress=False)
     status = {r["output"]: r["status"] for r in rows}
     assert status[done[0]["output"]] == "skipped"
-    assert sum(s == "skipped" for s in status.values()) == 1
+    assert {k for k, s in status.items() if s == "skipped"} == finished
+    assert len(finished) < len(status)
     assert all(s in ("ok", "not converged") for k, s in status.items() if k != done[0]["output"])
     assert first.stat().st_mtime_ns == stamp  # not redone
     # the skipped row keeps the numbers of the run that made it
