@@ -262,3 +262,21 @@ def test_the_polygon_kernels_say_when_the_disk_cache_holds_them():
     from equiclass.core import polykernels
     polykernels.warm_up()          # compiled into the cache, or loaded from it
     assert polykernels.on_disk() is True
+
+
+@pytest.mark.skipif(not backend.COMPILED, reason="the compiled kernels need numba")
+def test_the_warm_up_compiles_or_loads_every_polygon_kernel():
+    """In a fresh process, ``warm_up`` alone leaves no kernel to a solve's first call (that one
+    would compile there, and the disk cache would never hold them all: ``on_disk`` stays False)."""
+    import json
+    import subprocess
+    import sys
+    code = ("import json\n"
+            "from numba.core.registry import CPUDispatcher\n"
+            "from equiclass.core import polykernels as P\n"
+            "P.warm_up()\n"
+            "print(json.dumps(sorted(n for n, v in vars(P).items() if isinstance(v, CPUDispatcher)"
+            " and v.targetoptions.get('inline') != 'always' and not v.signatures)))\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout.strip().splitlines()[-1]) == []

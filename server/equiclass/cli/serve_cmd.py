@@ -253,6 +253,8 @@ def run(args: argparse.Namespace) -> int:
           flush=True)
     compiling = compile_polygon_kernels() if ex.name == "process" else None
     if compiling is not None:
+        import threading
+        threading.Thread(target=compiling.wait, name="equiclass-compile-wait", daemon=True).start()
         print("Compiling the polygon kernels in the background (once after install, about half "
               "a minute at low priority); polygon solves before it ends compile them too.",
               flush=True)

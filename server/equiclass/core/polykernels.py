@@ -681,6 +681,7 @@ def warm_up() -> None:
     P = rng.normal(size=(3, 4, 3))
     c, A, nrm = face_frames(P)
     planarity(P)
+    polygon_normals(P)
     B = _ref.centred(_ref.normal_form(_ref.planar_coords(P)))
     for oriented in (False, True):
         _, code = pair_distance(A, nrm, B, oriented)
