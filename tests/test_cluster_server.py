@@ -156,3 +156,26 @@ def test_a_solve_whose_worker_dies_is_answered_by_another(tmp_path):
             assert ex.stats()["lost"] == 0
         finally:
             ex.shutdown()
+
+
+def test_the_server_process_warms_its_output_builders_while_it_serves(tmp_path):
+    """With Dask the answers' outputs are built in the server process: the warm-up runs there
+    once, in a thread of its own; one that fails is logged and the executor solves anyway."""
+    import threading
+
+    from equiclass.app.dask_executor import DaskExecutor
+    from equiclass.core.options import parse_options
+    ran = []
+
+    def warm():
+        ran.append(threading.current_thread().name)
+        raise RuntimeError("a warm-up that fails")
+    with dask_cluster(tmp_path, 1) as c:
+        ex = DaskExecutor(c.address, warm=warm)
+        try:
+            assert ex.warmed.wait(30)
+            assert ran == ["equiclass-dask-warm"]
+            h = ex.submit(V_FAST, F_FAST, parse_options({"tolerance": 1.0, "max_classes": 4}).to_dict())
+            assert len(h.result(120).labels) == len(F_FAST)
+        finally:
+            ex.shutdown()

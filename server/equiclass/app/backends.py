@@ -18,7 +18,9 @@ def make_executor(workers: int = 0, scheduler: Optional[str] = None, *,
 
     scheduler None or "process": :class:`ProcessExecutor` with ``workers`` processes (0: one per
     core) and at most ``queue_size`` waiting solves, each process running ``warm()`` first; "inline": :class:`InlineExecutor`;
-    "local:N" or "tcp://host:port": ``equiclass.app.dask_executor.DaskExecutor(scheduler)``.
+    "local:N" or "tcp://host:port": ``equiclass.app.dask_executor.DaskExecutor(scheduler)``,
+    with ``warm()`` run in a background thread of this process (where a Dask server builds the
+    outputs of its answers).
     """
     workers = int(workers or 0)
     if workers < 0:
@@ -29,6 +31,6 @@ def make_executor(workers: int = 0, scheduler: Optional[str] = None, *,
         return InlineExecutor(workers or 1)
     s = str(scheduler)
     if s.startswith("local:") or "://" in s:
-        return DaskExecutor(s, queue_size=queue_size)   # without Dask: ClusterError, a ValueError
+        return DaskExecutor(s, queue_size=queue_size, warm=warm)   # no Dask: ClusterError
     raise ValueError(f"unknown scheduler {s!r}: use 'process' (worker processes, the default), "
                      "'inline', 'local:N' or 'tcp://host:port' (Dask)")

@@ -106,13 +106,15 @@ class DaskExecutor(SolveExecutor):
 
     queue_size : solves sent to the cluster beyond one per worker thread before ``Busy``
                  (default 4 per worker thread)
+    warm       : run once in a background thread of this process (``app.runner.warm_outputs``)
     Raises :class:`equiclass.batch.cluster.ClusterError` (a ValueError) when the cluster cannot be
     used: no Dask, unreachable scheduler, no workers, or workers with another equiclass version.
     """
     name = "dask"
 
     def __init__(self, scheduler: str, *, queue_size: Optional[int] = None,
-                 timeout: float = 30.0, worker_timeout: float = 60.0):
+                 timeout: float = 30.0, worker_timeout: float = 60.0,
+                 warm: Optional[Callable[[], Any]] = None):
         self.session = cluster.connect(scheduler, timeout=timeout, worker_timeout=worker_timeout)
         self.client = self.session.client
         self.scheduler = scheduler
@@ -130,6 +132,20 @@ class DaskExecutor(SolveExecutor):
         self._watcher = threading.Thread(target=self._watch, name="equiclass-dask-watch",
                                          daemon=True)
         self._watcher.start()
+        self.warmed = threading.Event()
+        threading.Thread(target=self._warm, args=(warm,), name="equiclass-dask-warm",
+                         daemon=True).start()
+
+    def _warm(self, warm: Optional[Callable[[], Any]]) -> None:
+        """``warm()`` here, once: the answers' outputs are built in this process (:meth:`call`),
+        so their builders load at start, not in the first answer."""
+        try:
+            if warm is not None:
+                warm()
+        except Exception:  # noqa: BLE001 - an optimisation: the first answer pays instead
+            log.exception("the warm-up of the outputs failed")
+        finally:
+            self.warmed.set()
 
     # -- the interface
 
