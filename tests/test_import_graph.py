@@ -103,3 +103,25 @@ def test_the_package_imports_without_circles():
     found = circles(import_graph())
     outside = [sorted(c) for c in found if not any(c <= a for a in ALLOWED)]
     assert outside == [], f"import circles: {outside}"
+
+
+#: the layers, bottom up: a module imports only from its own layer or those below it (the package's
+#: ``__init__`` and ``__main__`` stand above them all)
+LAYERS = (("equiclass.files", "equiclass.core"), ("equiclass.fab",), ("equiclass.io",),
+          ("equiclass.batch",), ("equiclass.app",), ("equiclass.cli",))
+
+
+def _layer(module: str):
+    for i, prefixes in enumerate(LAYERS):
+        if any(module == p or module.startswith(p + ".") for p in prefixes):
+            return i
+    return None
+
+
+def test_no_module_imports_from_a_layer_above_its_own():
+    g = import_graph()
+    up = sorted((a, b) for a, targets in g.items() for b in targets
+                if _layer(a) is not None and _layer(b) is not None and _layer(b) > _layer(a))
+    assert up == [], f"imports against the layers {LAYERS}: {up}"
+    assert all(_layer(m) is not None for m in module_names()
+               if m not in ("equiclass", "equiclass.__main__"))

@@ -15,7 +15,8 @@ from typing import Any, Optional, Sequence
 
 from ..core.options import OptionsError
 from ..core.result import result_to_json
-from ..io.meshfile import MESH_SUFFIXES, read_mesh, same_file, write_mesh, write_text
+from ..files import same_file, write_text
+from ..io.meshfile import MESH_SUFFIXES, read_mesh, write_mesh
 from .report import panels_svg
 
 __all__ = ["collect_inputs", "plan_jobs", "run_one", "BatchError", "Job", "SUMMARY_FIELDS",

@@ -22,7 +22,7 @@ from urllib.parse import quote
 
 import numpy as np
 
-from ..io.meshfile import write_text
+from ..files import write_text
 
 __all__ = ["panels_svg", "class_colors", "report_html", "write_report", "previous_pictures"]
 

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
 
 from ..core.options import Options, parse_options
-from ..io.meshfile import atomic_write, write_text
+from ..files import atomic_write, write_text
 from . import cluster
 from .jobs import (
     STATUS_FAILED,

@@ -65,7 +65,7 @@ def run(args) -> int:
     picture = None
     try:   # the batch report's picture: no extra needed
         from ..batch.report import panels_svg
-        from ..io.meshfile import write_text
+        from ..files import write_text
         picture = write_text(out / "membrane.svg", panels_svg([("membrane", r)], size=720),
                              inputs=[src])
         written.append(picture)

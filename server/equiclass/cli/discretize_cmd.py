@@ -152,7 +152,7 @@ def summary_table(rows: list) -> str:
 
 
 def write_json_atomic(path: Path, data, inputs=()) -> None:
-    from ..io.meshfile import write_text
+    from ..files import write_text
     write_text(path, json.dumps(data), inputs=inputs)
 
 
@@ -249,7 +249,7 @@ def _prefetch_writers(args, nests: bool) -> None:
 
 def _check_outputs(args, inp: Path) -> Optional[str]:
     """Refuse bad output paths before any work is done."""
-    from ..io.meshfile import same_file
+    from ..files import same_file
     for flag, p, allowed in (("-o", args.output, MESH_INPUTS + (".3dm",)),
                              ("--json", args.json_out, (".json",)),
                              ("--preview", args.preview, (".png",))):

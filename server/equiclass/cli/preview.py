@@ -14,7 +14,7 @@ def draw_preview(result, path: Path, title: str = "") -> Path:
     import matplotlib.pyplot as plt
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    from ..io.meshfile import atomic_write
+    from ..files import atomic_write
 
     V, F, lab = np.asarray(result.vertices), np.asarray(result.faces), np.asarray(result.labels)
     k = max(1, len(result.classes))

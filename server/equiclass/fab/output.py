@@ -10,7 +10,7 @@ import json
 from pathlib import Path
 from typing import Dict, Optional
 
-from ..io.meshfile import write_text
+from ..files import write_text
 from .cutlist import cutlist_csv, cutlist_json, labels_of
 from .dxf import sheet_dxf_text, units_code
 from .layout import DEFAULT_SHEET, Layout

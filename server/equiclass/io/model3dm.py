@@ -62,10 +62,10 @@ from ..core.options import Options, parse_options
 from ..core.result import Result, _plain, class_to_json
 from ..fab import labels_of, nesting_labels
 from ..fab.layout import PartList
+from ..files import atomic_write, same_file
 from . import records
 from . import rhino as R
 from .archive import mesh_dict, vertex_normals
-from .meshfile import atomic_write, same_file
 from .outlines import label_point, layout_outlines
 from .polylines import polylines_to_polygons
 from .records import Bulk
