@@ -170,17 +170,25 @@ def test_rhino3dm_adds_the_objects_when_the_archive_is_not_as_expected(tmp_path,
     assert dict(got[ids[0]].Attributes.GetUserStrings()) == {"label": "n1", "value": "v1"}
 
 
-def test_a_result_file_has_the_same_objects_either_way(tmp_path, monkeypatch):
+@pytest.mark.parametrize("faces", ["triangles", "polygons"])
+@pytest.mark.parametrize("version", (6, 8))
+def test_a_result_file_has_the_same_objects_either_way(faces, version, tmp_path, monkeypatch):
     """write_result_3dm with records and with rhino3dm adding every object: the same objects on
-    the same layers with the same names, user strings and geometry."""
+    the same layers with the same names, user strings and geometry (triangle parts, and the
+    triangle and quad parts of a mixed polygon mesh; two archive versions)."""
     from equiclass import discretize
-    from equiclass.core.examples import paraboloid_dome
-    V, F = paraboloid_dome(5)
-    r = discretize(V, F, options=FAST)
+    if faces == "triangles":
+        from equiclass.core.examples import paraboloid_dome
+        V, F = paraboloid_dome(5)
+        r = discretize(V, F, options=FAST)
+    else:
+        from equiclass.core.polygon_examples import mixed_grid
+        V, F = mixed_grid(4, 4)
+        r = discretize(V, F, polygons=True, tolerance=5.0, max_classes=6, time_limit=10)
 
-    fast = content(M.write_result_3dm(tmp_path / "fast.3dm", r, "roof"))
+    fast = content(M.write_result_3dm(tmp_path / "fast.3dm", r, "roof", version=version))
     monkeypatch.setattr(RC, "_templates", lambda version: None)
-    slow = content(M.write_result_3dm(tmp_path / "slow.3dm", r, "roof"))
+    slow = content(M.write_result_3dm(tmp_path / "slow.3dm", r, "roof", version=version))
     assert fast == slow
     assert sum(1 for row in fast if row[0] == "roof::labels") == len(F)
     assert sum(1 for row in fast if row[0] == "roof::nesting") >= 2 * len(F)
