@@ -119,49 +119,37 @@ def _leaf(tcode: int, data: bytes) -> bytes:
     return _Q.pack(tcode, len(data) + 4) + data + _I.pack(zlib.crc32(data))
 
 
-@lru_cache(maxsize=65536)
-def _entry(key: str, value: str) -> bytes:
-    """``ON_UserString::Write``: a chunk of version 1.0 holding the key and the value."""
-    return _leaf(_ANONYMOUS, b"\1\0\0\0\0\0\0\0" + _wstr(key) + _wstr(value))
-
-
 @lru_cache(maxsize=64)
 def _list_head(n: int) -> tuple:
     own = struct.pack("<iii", 1, 0, n)
     return own, _I.pack(zlib.crc32(own))
 
 
-def _userdata(t: _Templates, user: Sequence) -> bytes:
-    """The attributes' user data chunk: ``ON_UserStringList`` of (key, value) pairs."""
-    own, crc = _list_head(len(user))
-    entries = b"".join([_entry(k, v) for k, v in user])
-    lst = _Q.pack(_ANONYMOUS, len(own) + len(entries) + 4) + own + entries + crc
-    data = _Q.pack(_ANONYMOUS, len(lst) + 4) + lst + _NO_CRC
-    head = t.header(len(user))
-    ud = _Q.pack(0x00027FFD, len(head) + len(data)) + head + data
-    return _Q.pack(_ATTRIBUTES_USERDATA, len(ud) + 12) + ud + _END
+_VERSION_1_0 = b"\1\0\0\0\0\0\0\0"
 
 
-def _record(kind: int, geometry: bytes, attributes: bytes, userdata: bytes) -> bytes:
-    body = (_short(_RECORD_TYPE, kind) + geometry + _leaf(_ATTRIBUTES, attributes) + userdata
-            + _RECORD_TAIL)
-    return _Q.pack(_RECORD, len(body)) + body
-
-
-def _attributes(t: _Templates, oid: bytes, layer: int, name: str) -> bytes:
-    """``ON_3dmObjectAttributes``: version, id, layer, the name as item 1 unless empty, the rest."""
-    return (t.attributes[0] + oid + struct.pack("<i", layer) + (b"\x01" + _wstr(name) if name else b"")
-            + t.attributes[1])
+def _entries(key: str, values: Sequence[str]) -> list:
+    """``ON_UserString::Write`` of (key, value) for each value: a chunk of version 1.0 holding the
+    key and the value; b"" where rhino3dm keeps none (an empty key or value)."""
+    if not key:
+        return [b""] * len(values)
+    head = _VERSION_1_0 + _wstr(key)
+    start = zlib.crc32(head)
+    made: dict = {}
+    out = []
+    for v in values:
+        e = made.get(v)
+        if e is None:
+            w = _wstr(v)
+            e = made[v] = (_Q.pack(_ANONYMOUS, len(head) + len(w) + 4) + head + w
+                           + _I.pack(zlib.crc32(w, start))) if v else b""
+        out.append(e)
+    return out
 
 
 def _class(uuid_chunk: bytes, data: bytes) -> bytes:
     body = uuid_chunk + _leaf(0x0002FFFC, data) + _END
     return _Q.pack(0x00027FFA, len(body)) + body
-
-
-def _dot_geometry(t: _Templates, text: str, point) -> bytes:
-    return _class(t.dot_class, t.dot[0] + struct.pack("<3d", *point) + t.dot[1] + _wstr(text)
-                  + t.dot[2])
 
 
 _POLYLINE_CLASS = _leaf(0x0002FFFB, bytes.fromhex("e6d4d74e47e9d311bfe50010830122f0"))
@@ -260,16 +248,18 @@ def _read_templates(dot: bytes) -> _Templates:
 
 
 def _checked(t: _Templates, dot: bytes, line: bytes) -> _Templates:
+    """``t``, once the records written here for the marked objects are rhino3dm's, byte for byte."""
     def oid(rec):
         (_, _, lo, hi), = _chunks(rec, 0, len(rec))
         a = _chunks(rec, lo, hi - 4)[2]
         return rec[a[2] + 1:a[2] + 17]
-    mine = _record(TEXT_DOT, _dot_geometry(t, _MARK_TEXT, _MARK_POINT),
-                   _attributes(t, oid(dot), 0, _MARK_NAME), _userdata(t, _MARK_USER))
-    theirs = _record(CURVE, _polyline_geometry(_MARK_POLYLINE),
-                     _attributes(t, oid(line), 0, _MARK_NAME), b"")
-    if mine != dot or theirs != line or _polyline_geometry(_MARK_POLYLINE) != \
-            _polyline_archive(_MARK_POLYLINE):
+    marked = dict(layer_id="", layer_index=0, names=[_MARK_NAME])
+    mine = _Objects(kind=TEXT_DOT, ids=[oid(dot)], texts=[_MARK_TEXT], points=[_MARK_POINT],
+                    runs=None, columns=tuple((k, [v]) for k, v in _MARK_USER), **marked)
+    theirs = _Objects(kind=CURVE, ids=[oid(line)], texts=None, points=None,
+                      runs=[_MARK_POLYLINE], **marked)
+    if _records(t, mine, 0) != [dot] or _records(t, theirs, 0) != [line] or \
+            _polyline_geometry(_MARK_POLYLINE) != _polyline_archive(_MARK_POLYLINE):
         raise ValueError("records differ from rhino3dm's")
     return t
 
@@ -357,17 +347,40 @@ def _layer_indices(data: bytes, lo: int, hi: int, wanted: set) -> dict:
 
 
 def _records(t: _Templates, g: _Objects, layer: int) -> list:
-    keys = [k for k, _ in g.columns]
-    values = [v for _, v in g.columns]
-    head, tail, lay = t.attributes[0], t.attributes[1], struct.pack("<i", layer)
+    """The archive record of each object of ``g``, on the archive's layer ``layer``: its type,
+    its geometry (an ``ON_TextDot`` or ``ON_PolylineCurve`` class chunk), its attributes (id,
+    layer, name) and the user data of its user strings (``ON_UserStringList``)."""
+    pack, crc, wstr, I4 = _Q.pack, zlib.crc32, _wstr, _I.pack
+    kind, head, tail = _short(_RECORD_TYPE, g.kind), t.attributes[0], t.attributes[1]
+    lay = struct.pack("<i", layer)
+    columns = [_entries(k, v) for k, v in g.columns]
+    if g.kind == TEXT_DOT:
+        shapes = None
+        pts = np.ascontiguousarray(np.asarray(g.points, float).reshape(-1, 3), "<f8").tobytes()
+        d0, d1, d2 = t.dot
+    else:
+        shapes = _polyline_geometries(g.runs)
     out = []
-    shapes = _polyline_geometries(g.runs) if g.kind == CURVE else None
     for j, (oid, name) in enumerate(zip(g.ids, g.names)):
-        attrs = head + oid + lay + (b"\x01" + _wstr(name) if name else b"") + tail
-        pairs = [(k, v[j]) for k, v in zip(keys, values) if k and v[j]]   # as rhino3dm: an
-        user = _userdata(t, pairs) if pairs else b""             # empty one is not kept
-        geometry = shapes[j] if shapes is not None else _dot_geometry(t, g.texts[j], g.points[j])
-        out.append(_record(g.kind, geometry, attrs, user))
+        if shapes is None:
+            data = d0 + pts[24 * j:24 * j + 24] + d1 + wstr(g.texts[j]) + d2
+            body = t.dot_class + pack(0x0002FFFC, len(data) + 4) + data + I4(crc(data)) + _END
+            geometry = pack(0x00027FFA, len(body)) + body
+        else:
+            geometry = shapes[j]
+        a = head + oid + lay + (b"\x01" + wstr(name) if name else b"") + tail
+        rec = kind + geometry + pack(_ATTRIBUTES, len(a) + 4) + a + I4(crc(a))
+        es = [e for e in (c[j] for c in columns) if e]
+        if es:
+            own, own_crc = _list_head(len(es))
+            strings = b"".join(es)
+            lst = pack(_ANONYMOUS, len(own) + len(strings) + 4) + own + strings + own_crc
+            h = t.header(len(es))
+            n = len(h) + len(lst) + 16          # the user data chunk: its header, its list
+            rec += (pack(_ATTRIBUTES_USERDATA, n + 24) + pack(0x00027FFD, n) + h
+                    + pack(_ANONYMOUS, len(lst) + 4) + lst + _NO_CRC + _END)
+        rec += _RECORD_TAIL
+        out.append(pack(_RECORD, len(rec)) + rec)
     return out
 
 
