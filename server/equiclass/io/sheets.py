@@ -44,10 +44,11 @@ _DXF_UNITS = {"millimeters": "mm", "mm": "mm", "centimeters": "cm", "cm": "cm", 
 NESTING_KEYS = ("sheet", "kerf", "margin", "spacing", "one_sided", "method", "units", "max_panels")
 
 #: results with more panels than this get no nesting layer in a .3dm file unless ``max_panels`` says
-#: otherwise.  Not for the nesting's time (50k panels nest in about 0.2 s) but for the file's: every
-#: part is a curve and a text dot in the model, and at 50k panels the layer added 58 MB and 13 s of
-#: writing to a file of 51 MB and 11 s (a loaded machine); ``equiclass nest`` writes those sheets as
-#: DXF and SVG.  The Hops Sheets output nests every result (its own ``max_panels``).
+#: otherwise.  Not for the nesting's time (50k panels nest in about 0.2 s) but for the file's size:
+#: every part is a curve and a text dot in the model, and at 50k panels the layer adds 58 MB to a
+#: file of 49 MB (and 2-3 s of writing, with the parts written as records: ``io.records``);
+#: ``equiclass nest`` writes those sheets as DXF and SVG.  The Hops Sheets output nests every result
+#: (its own ``max_panels``).
 DEFAULT_MAX_PANELS = 20000
 
 
