@@ -68,7 +68,6 @@ from . import rhino as R
 from .archive import mesh_dict, vertex_normals
 from .outlines import label_point, layout_outlines
 from .polylines import polylines_to_polygons
-from .records import Bulk
 from .sheets import nest_for_model, nest_options, placed_sheet_runs, sheet_gap
 
 __all__ = ["process_3dm", "write_result_3dm", "add_result_to_model", "read_3dm",
@@ -304,7 +303,7 @@ NestingLike = Union[None, bool, Mapping[str, Any]]
 def add_result_to_model(f: "rhino3dm.File3dm", result: Result, name: str, *,
                         source_attributes=None, spacing: Optional[float] = None,
                         beside_x: Optional[float] = None, nesting: NestingLike = None,
-                        labels: bool = True, bulk: Optional[Bulk] = None) -> dict:
+                        labels: bool = True, bulk: Optional[records.Bulk] = None) -> dict:
     """Add the layers and objects of one result to model ``f`` (see the module docstring).
 
     ``source_attributes``: the processed object's attributes; their user strings are copied onto
@@ -444,7 +443,7 @@ def _user_setter(attrs) -> Callable[[str, str], None]:
 
 
 def _add_dots(f, layer: tuple, texts: Sequence[str], names: Sequence[str], points: Sequence,
-              columns: Sequence = (), bulk: Optional[Bulk] = None) -> list:
+              columns: Sequence = (), bulk: Optional[records.Bulk] = None) -> list:
     """Text dots on a layer ((index, id)), ``columns`` the user strings as (key, [value per
     dot]); their ids.  Into ``bulk`` when given.  (``AddTextDot``: a third less than making each
     TextDot and adding it.)"""
@@ -477,7 +476,7 @@ def _point_lists(run: np.ndarray) -> list:
 
 
 def _add_nesting(f, layout, parent_id: str, added: dict, x0: float, y0: float,
-                 bulk: Optional[Bulk] = None) -> None:
+                 bulk: Optional[records.Bulk] = None) -> None:
     """Sheet borders (user strings on the attributes and the curve), parts (on the attributes:
     label, face, class, mirrored, sheet) and the text dots of part labels and sheet names; the
     parts and dots into ``bulk`` when given."""
@@ -559,7 +558,7 @@ def _archive_version(f, requested: Optional[int]) -> int:
 
 
 def _write_model(f, path: Any, version: int, inputs: Sequence = (),
-                 bulk: Optional[Bulk] = None) -> Path:
+                 bulk: Optional[records.Bulk] = None) -> Path:
     """The model written to ``path`` atomically.  The archive is made in memory (``Encode``) and
     written at once: ``File3dm.Write`` writes a file chunk by chunk, seeking back for each chunk's
     length (420k system calls for BubbleShell's 8700 objects: half of its time); the objects are
@@ -713,7 +712,7 @@ def process_3dm(input_path: Any, output_path: Any, options: Any = None, *,
     # of every processed mesh, so that they never cover a mesh or each other
     cursor = max(float(np.max(r.vertices[:, 0])) for _, r in results if len(r.vertices))
     av = _archive_version(f, version)
-    bulk = Bulk() if records.available(av) else None
+    bulk = records.Bulk() if records.available(av) else None
     for (obj, oname, label, vm), (_, res) in zip(jobs, results):
         objs = obj if isinstance(obj, list) else [obj]
         attrs = objs[0].Attributes
@@ -779,7 +778,7 @@ def write_result_3dm(path: Any, result: Result, name: str = "mesh", *, units: Un
             raise Model3dmError(f"tolerance must be > 0, got {tolerance!r}")
         f.Settings.ModelAbsoluteTolerance = t
     av = _archive_version(f, version)
-    bulk = Bulk() if records.available(av) else None
+    bulk = records.Bulk() if records.available(av) else None
     added = add_result_to_model(f, result, _clean_name(name) or "mesh", spacing=spacing,
                                 nesting=nesting, labels=labels, bulk=bulk)
     path = _write_model(f, p, av, inputs=inputs, bulk=bulk)
