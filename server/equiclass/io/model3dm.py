@@ -46,7 +46,6 @@ input file.
 """
 from __future__ import annotations
 
-import base64
 import json
 import math
 import re
@@ -566,22 +565,16 @@ def _write_model(f, path: Any, version: int, inputs: Sequence = (),
     into the archive as records (:func:`equiclass.io.records.splice`), or, should the archive
     not be laid out as expected, are added to ``f`` and the model encoded again."""
 
-    def encode() -> bytes:
-        opts = rhino3dm.File3dmWriteOptions()
-        opts.Version = int(version)
-        opts.SaveUserData = True
-        return base64.b64decode(f.Encode(opts) or "")
-
     def write(tmp: str) -> None:
         if bulk is not None:
             records.add_to_model(f, bulk.for_rhino3dm())
-        data = encode()
+        data = records.encode(f, version)
         if data and bulk is not None and len(bulk):
             try:
                 data = records.splice(data, bulk, version)
             except ValueError:
                 records.add_to_model(f, records.Bulk([g for g in bulk.groups if g.plain]))
-                data = encode()
+                data = records.encode(f, version)
         if not data:
             raise Model3dmError(f"{Path(path).name}: rhino3dm could not write the file")
         with open(tmp, "wb") as fh:

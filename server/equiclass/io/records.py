@@ -36,7 +36,7 @@ import numpy as np
 
 from .archive import _polyline_archive
 
-__all__ = ["Bulk", "available", "splice", "add_to_model"]
+__all__ = ["Bulk", "available", "splice", "add_to_model", "encode"]
 
 _OBJECT_TABLE = 0x10000013
 _LAYER_TABLE = 0x10000011
@@ -184,7 +184,8 @@ def _polyline_geometries(runs: Sequence) -> list:
     return out
 
 
-def _encode(f, version: int) -> bytes:
+def encode(f, version: int) -> bytes:
+    """Model ``f`` as rhino3dm encodes it (archive ``version``, with user data), as bytes."""
     import rhino3dm
     opts = rhino3dm.File3dmWriteOptions()
     opts.Version = int(version)
@@ -217,7 +218,7 @@ def _templates(version: int) -> Optional[_Templates]:
         for p in _MARK_POLYLINE.tolist():
             pts.Add(*p)
         f.Objects.AddPolyline(pts, b)
-        dot, line = _object_records(_encode(f, version))
+        dot, line = _object_records(encode(f, version))
         return _checked(_read_templates(dot), dot, line)
     except Exception:                      # any surprise: rhino3dm adds the objects itself
         return None
