@@ -77,6 +77,22 @@ def test_nan_or_inf_coordinates(bad):
     assert js["problem"] == "nan" and js["indices"] == [5]
 
 
+@pytest.mark.parametrize("polygons", [False, True])
+@pytest.mark.parametrize("far", [1.0000001e15, -3e200, 1.7e308])
+def test_coordinates_too_far_out_are_refused_before_they_overflow(far, polygons):
+    """Finite but huge coordinates would overflow squared lengths and areas (the answer was a
+    refusal for another reason, with numpy's overflow warnings on the way)."""
+    V, F = square_grid()
+    V[7, 2] = far
+    with np.errstate(over="raise"):
+        e = refused(V, F, "far", polygons=polygons)
+    assert e.kind == "vertex" and e.indices == [7] and "1e+15" in str(e)
+    V[7, 2] = 1e15                   # the largest accepted
+    W = np.array(V)
+    W[:, :2] *= 1e14                 # a mesh that large, not degenerate
+    validate_mesh(W, F, polygons=polygons)
+
+
 @pytest.mark.parametrize("index", [16, 99, -1])
 def test_out_of_range_index(index):
     V, F = square_grid()          # 16 vertices

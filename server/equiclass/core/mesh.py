@@ -22,7 +22,7 @@ MAX_LISTED = 20
 class MeshError(ValueError):
     """The mesh cannot be processed.
 
-    problem : short code ("shape", "empty", "nan", "index", "non_triangle", "zero_area",
+    problem : short code ("shape", "empty", "nan", "far", "index", "non_triangle", "zero_area",
               "non_manifold", "non_orientable", "too_large")
     indices : offending indices (faces, vertices or edges as vertex pairs, see ``kind``)
     kind    : "face", "vertex", "edge" or ""
@@ -237,8 +237,14 @@ def vertex_faces(faces: np.ndarray, n_vertices: int):
     return ptr, idx
 
 
+#: the largest coordinate accepted (in any unit: 1e15 mm is a billion kilometres); squared
+#: lengths and areas of larger ones overflow
+MAX_COORDINATE = 1e15
+
+
 def _checked_vertices(vertices: Any) -> np.ndarray:
-    """(n, 3) finite float64 vertices, else MeshError ("shape", "nan")."""
+    """(n, 3) finite float64 vertices within MAX_COORDINATE, else MeshError ("shape", "nan",
+    "far")."""
     try:
         V = np.asarray(vertices, dtype=np.float64)
     except (TypeError, ValueError):
@@ -249,6 +255,11 @@ def _checked_vertices(vertices: Any) -> np.ndarray:
     if len(bad):
         raise MeshError("nan", f"{len(bad)} vertices have NaN or infinite coordinates "
                                f"(vertices {_listed(bad)})", bad, "vertex")
+    far = np.nonzero(np.abs(V).max(axis=1, initial=0.0) > MAX_COORDINATE)[0]
+    if len(far):
+        raise MeshError("far", f"{len(far)} vertices have coordinates beyond {MAX_COORDINATE:g} in "
+                               f"magnitude (vertices {_listed(far)}); move the model nearer the "
+                               "origin or use larger units", far, "vertex")
     return V
 
 
