@@ -290,3 +290,22 @@ def test_killed_batch_resumes(tmp_path):
     assert all(s != "skipped" and s != "failed" for n, s in status.items() if n not in done)
     assert {n: (out / n).stat().st_mtime_ns for n in done} == stamps
     assert len(list(out.glob("s*.3dm"))) == 4
+
+
+@pytest.mark.parametrize("polygons", [False, True])
+def test_the_polygon_kernels_are_compiled_once_before_the_workers_when_a_file_needs_them(
+        polygons, monkeypatch):
+    from equiclass.batch import local
+    from equiclass.core import backend, kernels, polykernels
+    calls = []
+    monkeypatch.setattr(backend, "COMPILED", True)
+    monkeypatch.setattr(kernels, "ensure_compiled", lambda *a, **k: calls.append("triangles"))
+    monkeypatch.setattr(polykernels, "on_disk", lambda: False)
+    monkeypatch.setattr(polykernels, "warm_up", lambda: calls.append("polygons"))
+    payload = {"a": {"options": {"polygons": False}}, "b": {"options": {"polygons": polygons}}}
+    local.compile_ahead(payload)
+    assert calls == (["triangles", "polygons"] if polygons else ["triangles"])
+    monkeypatch.setattr(polykernels, "on_disk", lambda: True)     # in the cache: only loaded
+    calls.clear()
+    local.compile_ahead(payload)
+    assert calls == ["triangles"]

@@ -75,15 +75,26 @@ def _work(job: dict) -> dict:
         hard.cancel()
 
 
+def compile_ahead(payload: dict) -> None:
+    """The kernels compiled into the disk cache once, here, before the workers start and load
+    them: the triangle kernels, and the polygon kernels when a file is solved with ``polygons``
+    (each worker compiled those on its own, 20-40 s each)."""
+    try:
+        from ..core import backend, kernels
+        kernels.ensure_compiled()
+        if backend.COMPILED and any(j["options"].get("polygons") for j in payload.values()):
+            from ..core import polykernels
+            if not polykernels.on_disk():
+                polykernels.warm_up()
+    except Exception:  # noqa: BLE001 - then each worker compiles what it lacks
+        pass
+
+
 def run_local(payload: dict, n_workers: int, finish: Callable, fail: Callable) -> None:
     """Run the files in local worker processes; a file whose worker died is redone alone, and
     failed when it kills that worker too."""
 
-    try:   # compiled into the disk cache once, before the workers start and load it
-        from ..core import kernels
-        kernels.ensure_compiled()
-    except Exception:  # noqa: BLE001 - then each worker compiles what it lacks
-        pass
+    compile_ahead(payload)
 
     def run_pool(keys: list, n: int) -> list:
         """Run ``keys`` in a pool of ``n`` workers; return the keys lost to a broken pool."""
