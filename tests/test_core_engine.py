@@ -53,6 +53,23 @@ def test_a_tolerance_step_from_a_warm_start_is_certified_and_cheaper(dome_result
         assert warm.stats["classes"] <= r.stats["classes"]
 
 
+def test_a_tighter_step_that_needs_no_new_class_tries_no_removal(dome_result):
+    """The classes of a converged run whose merge pass ended with them, at a tighter tolerance
+    that they still hold: no removal is tried again (it took 8 iterations, and failed).  A
+    tighter step that adds classes merges; a looser one does too."""
+    V, F, r = dome_result
+    assert "merge" in [p["pass"] for p in r.stats["passes"]]
+    w = equiclass.discretize(V, F, tolerance=0.099, initial=r)
+    assert w.converged and w.stats["classes"] == r.stats["classes"]
+    assert w.stats["iterations"] == 0 and w.stats["passes"] == []
+    check_result(V, F, w, tol_pct=0.099)
+    t = equiclass.discretize(V, F, tolerance=0.08, initial=r)
+    assert t.converged and t.stats["classes"] > r.stats["classes"]
+    assert [p["pass"] for p in t.stats["passes"]] == ["climb", "merge"]
+    lo = equiclass.discretize(V, F, tolerance=0.125, initial=r)
+    assert "merge" in [p["pass"] for p in lo.stats["passes"]]
+
+
 def test_a_result_carries_its_holds_and_a_warm_start_resumes_them(dome_result):
     import pickle
     from types import SimpleNamespace

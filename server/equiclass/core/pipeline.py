@@ -162,9 +162,21 @@ def discretize(vertices, faces, *, progress: Optional[Callable] = None, cancel=N
         out = schedule.Outcome(start, eng.reached(start), kept="start")
     else:
         out = schedule.run(eng, start, warm, warm_same_tolerance=warm is not None and
-                           same_request(eng.opts, initial))
+                           same_request(eng.opts, initial),
+                           warm_tighter=warm is not None and _tighter(eng, initial))
     warnings += out.warnings
     return _result(eng, out, warnings, warm is not None)
+
+
+def _tighter(eng: Engine, initial) -> bool:
+    """Whether this run's tolerance is tighter than that of ``initial``, a result that reached
+    its own with the merge pass on."""
+    st = getattr(initial, "stats", None) or {}
+    try:
+        return bool(st.get("converged")) and bool((st.get("options") or {}).get("merge", True)) \
+            and eng.eps < float(st["tolerance"]) * (1.0 - 1e-9)
+    except (KeyError, TypeError, ValueError):
+        return False
 
 
 def _result(eng: Engine, out: "schedule.Outcome", warnings: list, warm: bool) -> Result:

@@ -52,7 +52,9 @@ result instead of from one class, with the closeness and anchor weights that run
 (``Result.holds``), skips the baseline, the restart and the loose climbs, adds classes in
 batches, and ends its merge pass at the first failed removal once it has used a tenth of the
 iterations of the cold solve it descends from (or at two in a row): it answers a step of the
-tolerance, not a new design.  A cold solve can find fewer classes on a looser step (fertility at
+tolerance, not a new design.  A tighter step whose climb added no class tries no removal: those
+classes are where the merge pass of a run at a looser tolerance ended (``warm_tighter``; the
+wavy quad roof's 0.8x step: 6 -> 2 iterations, the triangle bench's steps unchanged).  A cold solve can find fewer classes on a looser step (fertility at
 1.2x: 124 against 163): the warm start keeps the previous answer's structure.  A looser step
 from a result that did not reach its tolerance is solved from the start (``pipeline``).
 """
@@ -175,7 +177,7 @@ class _Passes:
 
 
 def run(eng: Engine, start: State, warm: Optional[State] = None,
-        warm_same_tolerance: bool = False) -> Outcome:
+        warm_same_tolerance: bool = False, warm_tighter: bool = False) -> Outcome:
     """The passes of the module docstring, in order; each takes and returns values (states,
     candidates), the engine carries the iteration count, the history and the weights."""
     opts = eng.opts
@@ -217,7 +219,11 @@ def run(eng: Engine, start: State, warm: Optional[State] = None,
         reached = True
 
     origin = kept
-    if reached and opts.merge and any(c.state.k > lo for c in cands):
+    # a tighter step whose climb added no class keeps the classes of a run that reached a looser
+    # tolerance and whose merge pass ended with them: a removal that failed there is not tried
+    # again where the tolerance is tighter
+    settled = warm_tighter and warm is not None and cands and cands[0].state.k <= warm.k
+    if reached and opts.merge and not settled and any(c.state.k > lo for c in cands):
         best, origin = _merge_candidates(eng, cands, warm is not None, log)
         cands = [best]
     elif cands:
