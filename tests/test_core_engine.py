@@ -68,6 +68,9 @@ def test_a_tighter_step_that_needs_no_new_class_tries_no_removal(dome_result):
     assert [p["pass"] for p in t.stats["passes"]] == ["climb", "merge"]
     lo = equiclass.discretize(V, F, tolerance=0.125, initial=r)
     assert "merge" in [p["pass"] for p in lo.stats["passes"]]
+    # other options than the tolerance: the earlier merge pass says nothing of these
+    other = equiclass.discretize(V, F, tolerance=0.099, max_deviation=0.3, initial=r)
+    assert "merge" in [p["pass"] for p in other.stats["passes"]]
 
 
 def test_a_result_carries_its_holds_and_a_warm_start_resumes_them(dome_result):

@@ -288,16 +288,17 @@ def parse_options(options: Optional[Mapping[str, Any]] = None, **kwargs: Any) ->
 RUN_ONLY = ("time_limit", "max_iterations")
 
 
-def same_request(opts: Options, previous) -> bool:
-    """A previous Result was solved, and converged, with these very options (time budgets aside):
-    it is the answer again (a warm start returns it at once)."""
+def same_request(opts: Options, previous, but: tuple = ()) -> bool:
+    """A previous Result was solved, and converged, with these very options (time budgets aside,
+    and the options named in ``but``): it is the answer again (a warm start returns it at
+    once)."""
     st = getattr(previous, "stats", None) or {}
     prev = st.get("options")
     if not isinstance(prev, dict) or not st.get("converged"):
         return False
     now = opts.to_dict()
     return set(prev) == set(now) and all(prev.get(k) == v for k, v in now.items()
-                                         if k not in RUN_ONLY)
+                                         if k not in RUN_ONLY and k not in but)
 
 
 def options_schema_json() -> dict:

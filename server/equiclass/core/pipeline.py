@@ -169,12 +169,11 @@ def discretize(vertices, faces, *, progress: Optional[Callable] = None, cancel=N
 
 
 def _tighter(eng: Engine, initial) -> bool:
-    """Whether this run's tolerance is tighter than that of ``initial``, a result that reached
-    its own with the merge pass on."""
-    st = getattr(initial, "stats", None) or {}
+    """Whether ``initial`` reached its tolerance with these options but a looser tolerance."""
+    if not same_request(eng.opts, initial, but=("tolerance", "tolerance_abs")):
+        return False
     try:
-        return bool(st.get("converged")) and bool((st.get("options") or {}).get("merge", True)) \
-            and eng.eps < float(st["tolerance"]) * (1.0 - 1e-9)
+        return eng.eps < float(initial.stats["tolerance"]) * (1.0 - 1e-9)
     except (KeyError, TypeError, ValueError):
         return False
 
