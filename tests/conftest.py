@@ -47,6 +47,7 @@ LIVE_MODULES = {"test_cluster_batch", "test_cluster_server", "test_install_wheel
 SLOW_TESTS = {
     "test_startup::test_the_searches_compile_one_specialization_of_their_helpers",
     "test_startup::test_processes_warming_up_together_compile_once_and_later_ones_only_load",
+    "test_startup::test_processes_warming_up_together_compile_the_packer_once",
     "test_core_engine::test_every_returned_result_keeps_the_normal_change_limit",
     "test_core_engine::test_same_answer_in_another_process",
     "test_core_engine::test_polygons_a_layout_that_cannot_be_planar_within_the_budget_is_diagnosed_with_numbers",

@@ -140,3 +140,30 @@ def test_processes_warming_up_together_compile_once_and_later_ones_only_load(tmp
     from equiclass.core import kernels as K
     assert set(counts) == set(K.KERNELS)
     assert all(h >= 1 and m == 0 for h, m in counts.values()), counts
+
+
+_PACKER = (
+    "import json\n"
+    "from equiclass.core import kernels as K\n"
+    "from equiclass.fab import shelves\n"
+    "notes = []\n"
+    "shelves.warm_up(notes.append)\n"
+    "print(json.dumps([notes, K.cached(shelves.shelf_pack_core)]))\n")
+
+
+def test_processes_warming_up_together_compile_the_packer_once(tmp_path):
+    """A server's solver processes warm the nesting's packer up together: on a machine's first
+    run one compiles it and says so, the other waits and loads it (each had compiled it, and
+    each printed the first-compile notice)."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    procs = [subprocess.Popen([sys.executable, "-c", _PACKER], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    outs = []
+    for p in procs:
+        out, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err
+        outs.append(json.loads(out.strip().splitlines()[-1]))
+    if outs[0][1] is None:
+        pytest.skip("numba is not installed (or its cache cannot be read)")
+    assert all(cached is True for _, cached in outs)
+    assert sorted(len(notes) for notes, _ in outs) == [0, 2], outs

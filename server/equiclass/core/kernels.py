@@ -831,6 +831,12 @@ class _CompileLock:
                 pass
 
 
+def compile_lock() -> _CompileLock:
+    """The lock file beside numba's cache that processes compiling together share (a context
+    manager): the first compiles, the others wait and then load from the cache."""
+    return _CompileLock()
+
+
 def warm_up(notify: Optional[Callable[[str], None]] = None, jobs: Optional[int] = None) -> None:
     """Load every kernel from numba's disk cache (compiling them first when it lacks them, see
     :func:`ensure_compiled`), e.g. in a server worker or a batch worker before its first mesh, or

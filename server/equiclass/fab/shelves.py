@@ -225,17 +225,21 @@ def warm_up(notify=None) -> None:
     global _WARM
     if not AVAILABLE or _WARM:
         return
+    import contextlib
     import time
     fresh = _K.cached(shelf_pack_core) is False
-    if fresh and notify:
-        _K.told()
-        notify("compiling the nesting's packer (once on this machine)")
-    t0 = time.perf_counter()
-    # a one-group job of the types nest() passes: every function of the packer compiles
-    W = np.array([1, 2, 3] * 6, np.int64)
-    tables = Tables(W, np.arange(0, 18, 3), np.full(6, 3), np.ones(3, np.int64), np.array([0.5]),
-                    np.array([3]))
-    shelf_pack(tables, [0], 10, 10)
+    # processes started together (a server's solvers) compile it once: the others wait, then load
+    with (_K.compile_lock() if fresh else contextlib.nullcontext()):
+        fresh = fresh and _K.cached(shelf_pack_core) is False
+        if fresh and notify:
+            _K.told()
+            notify("compiling the nesting's packer (once on this machine)")
+        t0 = time.perf_counter()
+        # a one-group job of the types nest() passes: every function of the packer compiles
+        W = np.array([1, 2, 3] * 6, np.int64)
+        tables = Tables(W, np.arange(0, 18, 3), np.full(6, 3), np.ones(3, np.int64),
+                        np.array([0.5]), np.array([3]))
+        shelf_pack(tables, [0], 10, 10)
     _WARM = True
     if fresh and notify:
         notify(f"packer compiled in {time.perf_counter() - t0:.1f} s")
