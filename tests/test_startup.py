@@ -112,18 +112,24 @@ _LOAD = (
     "                      sum(getattr(K, n)._cache_misses.values())] for n in K.KERNELS}))\n")
 
 
+def _run_together(code: str, env: dict, timeout: float, n: int = 2) -> list:
+    """``code`` in ``n`` processes started at once; the JSON of each one's last output line."""
+    procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(n)]
+    outs = []
+    for p in procs:
+        out, err = p.communicate(timeout=timeout)
+        assert p.returncode == 0, err
+        outs.append(json.loads(out.strip().splitlines()[-1]))
+    return outs
+
+
 def test_processes_warming_up_together_compile_once_and_later_ones_only_load(tmp_path):
     """The first run on a machine: two processes (a server's solvers, a batch's pool) that find
     an empty cache compile the kernels once, one of them saying so; a later process loads every
     kernel from the disk cache and says nothing."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
-    procs = [subprocess.Popen([sys.executable, "-c", _COMPILE], env=env, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
-    outs = []
-    for p in procs:
-        out, err = p.communicate(timeout=900)
-        assert p.returncode == 0, err
-        outs.append(json.loads(out.strip().splitlines()[-1]))
+    outs = _run_together(_COMPILE, env, timeout=900)
     if outs[0][0] is None:
         pytest.skip("numba is not installed (or its cache cannot be read)")
     assert sorted(o[1] for o in outs) == [False, True]
@@ -155,14 +161,7 @@ def test_processes_warming_up_together_compile_the_packer_once(tmp_path):
     """A server's solver processes warm the nesting's packer up together: on a machine's first
     run one compiles it and says so, the other waits and loads it (each had compiled it, and
     each printed the first-compile notice)."""
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
-    procs = [subprocess.Popen([sys.executable, "-c", _PACKER], env=env, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
-    outs = []
-    for p in procs:
-        out, err = p.communicate(timeout=600)
-        assert p.returncode == 0, err
-        outs.append(json.loads(out.strip().splitlines()[-1]))
+    outs = _run_together(_PACKER, dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path)), timeout=600)
     if outs[0][1] is None:
         pytest.skip("numba is not installed (or its cache cannot be read)")
     assert all(cached is True for _, cached in outs)
