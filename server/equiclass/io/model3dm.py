@@ -508,23 +508,21 @@ def _add_nesting(f, layout, parent_id: str, added: dict, x0: float, y0: float,
         for kk, v in user.items():
             curve.SetUserString(kk, v)
         ids.append(str(add_curve(curve, _attrs(nesting_i, s.name, user=user))))
+        sheet_runs, n = [], 0                 # the runs of this sheet's parts
+        while n < len(s.parts):
+            sheet_runs.append(runs[r])
+            n += len(runs[r])
+            r += 1
         if bulk is not None:
-            k = len(s.parts)
-            parts_runs = []
-            while len(parts_runs) < k:
-                parts_runs.extend(runs[r])
-                r += 1
             sel = list(s.parts)
             ids.extend(bulk.polylines(
-                nesting_id, nesting_i, parts_runs, [text[i] for i in sel],
+                nesting_id, nesting_i, [p for run in sheet_runs for p in run],
+                [text[i] for i in sel],
                 (("label", [text[i] for i in sel]), ("face", [face[i] for i in sel]),
                  ("class", [cls[i] for i in sel]), ("mirrored", [mir[i] for i in sel]),
-                 ("sheet", [s.name] * k))))
+                 ("sheet", [s.name] * len(sel)))))
             continue
-        lists: list = []
-        while len(lists) < len(s.parts):
-            lists += _point_lists(runs[r])
-            r += 1
+        lists = [pts for run in sheet_runs for pts in _point_lists(run)]
         out = []
         for i, pts in zip(s.parts, lists):
             a.Name = text[i]

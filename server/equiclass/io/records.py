@@ -34,7 +34,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from .archive import _polyline_archive
+from .archive import _polyline_layout
 
 __all__ = ["Bulk", "available", "splice", "add_to_model", "encode"]
 
@@ -147,28 +147,10 @@ def _entries(key: str, values: Sequence[str]) -> list:
     return out
 
 
-def _class(uuid_chunk: bytes, data: bytes) -> bytes:
-    body = uuid_chunk + _leaf(0x0002FFFC, data) + _END
-    return _Q.pack(0x00027FFA, len(body)) + body
-
-
-_POLYLINE_CLASS = _leaf(0x0002FFFB, bytes.fromhex("e6d4d74e47e9d311bfe50010830122f0"))
-
-
-@lru_cache(maxsize=64)
-def _polyline_parts(k: int) -> tuple:
-    return (b"\x10" + struct.pack("<i", k),
-            struct.pack("<i", k) + np.arange(k, dtype="<f8").tobytes() + struct.pack("<i", 3))
-
-
-def _polyline_geometry(P: np.ndarray) -> bytes:
-    """``ON_PolylineCurve`` of points (k, 3), parameters 0..k-1 (:mod:`equiclass.io.archive`)."""
-    head, tail = _polyline_parts(len(P))
-    return _class(_POLYLINE_CLASS, head + np.ascontiguousarray(P, "<f8").tobytes() + tail)
-
-
 def _polyline_geometries(runs: Sequence) -> list:
-    """:func:`_polyline_geometry` of each polyline, the points of a run of one size at once."""
+    """The ``ON_PolylineCurve`` class chunk of each polyline ((k, 3) points), filled into the
+    layout :mod:`equiclass.io.archive` writes (``_polyline_layout``), the points of a run of one
+    size at once."""
     out: list = []
     j = 0
     while j < len(runs):
@@ -176,10 +158,14 @@ def _polyline_geometries(runs: Sequence) -> list:
         e = j
         while e < len(runs) and len(runs[e]) == k:
             e += 1
-        head, tail = _polyline_parts(k)
+        first, at, head, size, _ = _polyline_layout(k)
+        lead, tail = first[:at], first[at + size + 4:]
+        data_head, data_tail = first[at:at + head], first[at + head + 24 * k:at + size]
         b = np.ascontiguousarray(np.asarray(runs[j:e], float), "<f8").tobytes()
         w = 24 * k
-        out.extend(_class(_POLYLINE_CLASS, head + b[i:i + w] + tail) for i in range(0, len(b), w))
+        for i in range(0, len(b), w):
+            data = data_head + b[i:i + w] + data_tail
+            out.append(lead + data + _I.pack(zlib.crc32(data)) + tail)
         j = e
     return out
 
@@ -259,8 +245,7 @@ def _checked(t: _Templates, dot: bytes, line: bytes) -> _Templates:
                     runs=None, columns=tuple((k, [v]) for k, v in _MARK_USER), **marked)
     theirs = _Objects(kind=CURVE, ids=[oid(line)], texts=None, points=None,
                       runs=[_MARK_POLYLINE], **marked)
-    if _records(t, mine, 0) != [dot] or _records(t, theirs, 0) != [line] or \
-            _polyline_geometry(_MARK_POLYLINE) != _polyline_archive(_MARK_POLYLINE):
+    if _records(t, mine, 0) != [dot] or _records(t, theirs, 0) != [line]:
         raise ValueError("records differ from rhino3dm's")
     return t
 
