@@ -125,3 +125,47 @@ def test_no_module_imports_from_a_layer_above_its_own():
     assert up == [], f"imports against the layers {LAYERS}: {up}"
     assert all(_layer(m) is not None for m in module_names()
                if m not in ("equiclass", "equiclass.__main__"))
+
+
+#: what a function may import where it is used, not at its module's top: the optional extras and
+#: the dependencies a light import of the package does not load (``import equiclass`` and
+#: ``equiclass --help`` load no scipy, numba or rhino3dm)
+DEFERRED_THIRD_PARTY = {"dask", "distributed", "ezdxf", "igl", "matplotlib", "mpl_toolkits",
+                        "numba", "rhino3dm", "scipy", "waitress"}
+#: standard-library modules the command line imports in the function that needs them: every
+#: subcommand module loads for ``equiclass --help`` (ctypes and subprocess cost it 7%)
+CLI_DEFERRED = {"ctypes", "ipaddress", "signal", "subprocess"}
+
+
+def local_imports():
+    """(module, line, the imported top-level name, whether it is the package's own) for every
+    import inside a function."""
+    out = []
+    for name, path in module_names().items():
+        tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+        seen = set()
+        for fn in ast.walk(tree):
+            if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            for node in ast.walk(fn):
+                if not isinstance(node, (ast.Import, ast.ImportFrom)) or node.lineno in seen:
+                    continue
+                seen.add(node.lineno)
+                if isinstance(node, ast.Import):
+                    tops = [a.name.split(".")[0] for a in node.names]
+                else:
+                    tops = ["equiclass" if node.level else (node.module or "").split(".")[0]]
+                out += [(name, node.lineno, t, t == "equiclass") for t in tops]
+    return out
+
+
+def test_function_local_imports_are_only_of_what_a_light_import_must_not_load():
+    """The standard library and numpy are imported at the top of a module (a function-local
+    import of them saves nothing); a function imports only the package's own modules (the layers
+    the engine, the writers or a subcommand load late), the deferred third-party modules above,
+    or, in the command line, the deferred standard-library ones."""
+    bad = [f"{m}:{line} imports {t}" for m, line, t, own in local_imports()
+           if not own and t not in DEFERRED_THIRD_PARTY
+           and not (m.startswith("equiclass.cli") and t in CLI_DEFERRED)]
+    assert bad == [], "imports to move to the module top: " + ", ".join(bad)
+    assert any(t == "rhino3dm" for _, _, t, _ in local_imports())   # the reader sees them

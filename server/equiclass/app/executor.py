@@ -23,6 +23,7 @@ from __future__ import annotations
 import functools
 import inspect
 import logging
+import multiprocessing as mp
 import os
 import pickle
 import queue
@@ -509,7 +510,6 @@ class ProcessExecutor(SolveExecutor):
 
     def __init__(self, workers: Optional[int] = None, queue_size: Optional[int] = None,
                  start_method: str = "spawn", warm: Optional[Callable[[], Any]] = None):
-        import multiprocessing as mp
         self.workers = max(1, int(workers or os.cpu_count() or 1))
         self.queue_size = int(4 * self.workers if queue_size is None else queue_size)
         if self.queue_size < 0:

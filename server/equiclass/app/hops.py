@@ -27,8 +27,11 @@ import codecs
 import json
 import math
 import re
+import uuid
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Optional, Sequence
+
+import numpy as np
 
 from ..core.options import SPEC_BY_NAME
 
@@ -315,7 +318,6 @@ _JSON_STRING = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"?', re.S)
 def json_depth(raw: bytes) -> int:
     """The deepest nesting of ``[`` / ``{`` in a JSON text (brackets inside strings ignored),
     measured without decoding, so that no recursion can fail on a hostile body."""
-    import numpy as np
     b = np.frombuffer(_JSON_STRING.sub(b"", raw), np.uint8)
     step = (b == 0x5B).astype(np.int32) + (b == 0x7B) - (b == 0x5D) - (b == 0x7D)
     return int(np.cumsum(step).max()) if len(step) else 0
@@ -624,7 +626,6 @@ def archive_items(param_type: str, rows: Sequence, lead: str, end: str,
     ``Encode()`` dict; ``equiclass.io.archive.json_parts``), the base64 given as runs of ASCII
     rows: each run an (n, W) uint8 array (one row per item, the runs in item order).  The text is
     what ``json.dumps`` writes for the :func:`encode_item` dicts, made with array operations."""
-    import numpy as np
     t = type_name or TYPE_NAMES.get(param_type, "System.String")
     mark = "\x00"
     text = json.dumps({"type": t, "data": lead + mark + end}, separators=(",", ":"))
@@ -665,7 +666,6 @@ def dumps(body: Any, default=None) -> str:
         nonlocal token
         if isinstance(o, Raw):
             if token is None:
-                import uuid
                 token = "raw-" + uuid.uuid4().hex
             raws.append(o.text)
             return f"{token}:{len(raws) - 1}"

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from typing import Optional
 
+from .. import __version__
 from ..core.options import options_schema_json
 from .hops import COMPONENTS
 
@@ -137,7 +138,6 @@ def _hops_errors(*codes: int) -> dict:
 
 
 def openapi_document(server_url: Optional[str] = None) -> dict:
-    from .. import __version__
     body = lambda ref, d="": {"required": True, "content": {  # noqa: E731
         "application/json": {"schema": {"$ref": f"#/components/schemas/{ref}"}}}, "description": d}
     job_id = {"name": "job_id", "in": "path", "required": True, "schema": {"type": "string"}}

@@ -20,10 +20,13 @@ import time
 from typing import Any, Optional
 from urllib.parse import urlparse
 
+import rhino3dm
 from flask import Blueprint, Response, current_app, request
 
+from .. import __version__
 from . import hops, runner
 from .hops import HopsError
+from .openapi import openapi_document
 from .responses import BAD_INPUT, _body, _exception_response, _mesh_from_rest, _result_json, json_response, rest_error
 from .service import FINISHED, JobsFull
 
@@ -56,9 +59,7 @@ def health():
 
 @rest.get("/version")
 def version():
-    from .. import __version__
     try:
-        import rhino3dm
         rv = getattr(rhino3dm, "__version__", None)
     except ImportError:  # pragma: no cover
         rv = None
@@ -182,7 +183,6 @@ def rest_discretize():
 
 @rest.get("/api/v1/openapi.json")
 def openapi():
-    from .openapi import openapi_document
     return json_response(openapi_document(request.host_url.rstrip("/")))
 
 

@@ -3,6 +3,7 @@ background jobs.  No Flask here; routes parse, call this, and encode.
 """
 from __future__ import annotations
 
+import inspect
 import math
 import threading
 import time
@@ -11,6 +12,8 @@ from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Callable, Optional
+
+import numpy as np
 
 from ..core.mesh import MeshError, ValidatedMesh, validate_mesh
 from ..core.options import Options, OptionsError, parse_options
@@ -52,7 +55,6 @@ def mesh_arrays_from_json(vertices: Any, faces: Any) -> tuple:
     deeper lists are refused with a :class:`MeshError` naming the first bad place, e.g.
     ``faces[12][1]``.  What remains (index ranges, quads, degenerate faces) is the one
     validator's job."""
-    import numpy as np
     if not isinstance(vertices, list):
         raise MeshError("shape", f"vertices must be a list of [x, y, z] points, got {_kind(vertices)}")
     if not isinstance(faces, list):
@@ -276,7 +278,6 @@ class Solver:
 
 
 def _takes_deadline(executor) -> bool:
-    import inspect
     try:
         return "deadline" in inspect.signature(executor.submit).parameters
     except (TypeError, ValueError):  # pragma: no cover

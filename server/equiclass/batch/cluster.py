@@ -26,9 +26,11 @@ import threading
 import time
 import uuid
 import warnings
+from importlib import metadata
 from pathlib import Path
 from typing import Callable, Optional
 
+from .. import __version__
 from .jobs import STATUS_FAILED, failure_reason, grace_seconds, run_one
 
 __all__ = ["ClusterError", "Session", "connect", "parse_address", "remote_work", "INSTALL_HINT",
@@ -70,18 +72,15 @@ def parse_address(address: str) -> tuple:
 def client_version() -> str:
     """The equiclass version of this process, as the workers report theirs (the installed
     distribution's version; the package's own when run from a source tree)."""
-    from importlib import metadata
     try:
         return metadata.version("equiclass")
     except metadata.PackageNotFoundError:
-        from .. import __version__
         return __version__
 
 
 def check_versions(client, expected: Optional[str] = None) -> dict:
     """Ask every worker for its installed equiclass version; raise ClusterError naming the
     workers that have none or another one.  Returns {worker address: version}."""
-    from importlib import metadata
     expected = expected or client_version()
     # importlib.metadata.version is sent by name and exists on every worker, with or without
     # equiclass: the check itself cannot fail to unpickle on a worker

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
+import numpy as np
+
 from ..core.options import OptionsError
 from ..core.result import result_to_json
 from ..files import same_file, write_text
@@ -160,7 +162,6 @@ def plan_jobs(inputs: Sequence[str], outdir: Any, *, fmt: str = "3dm",
 # the worker (runs in a child process)
 
 def _summarize(results: list) -> dict:
-    import numpy as np
     faces = sum(int(len(r.faces)) for _, r in results)
     classes = sum(int(r.n_classes) for _, r in results)
     gaps = [float(r.stats.get("max_gap", np.nan)) for _, r in results]

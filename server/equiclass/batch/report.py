@@ -15,7 +15,9 @@ from __future__ import annotations
 import base64
 import html
 import re
+import struct
 import time
+import zlib
 from pathlib import Path
 from typing import Any, Mapping, Optional, Sequence
 from urllib.parse import quote
@@ -181,8 +183,6 @@ def _raster_png(px, py, F, valid, rgb, w: int, h: int, ss: int = 2) -> bytes:
 
 def _png(rgb: np.ndarray) -> bytes:
     """(h, w, 3) uint8 -> PNG bytes (stdlib zlib; filter 0 on every row)."""
-    import struct
-    import zlib
     h, w, _ = rgb.shape
     raw = b"".join(b"\x00" + rgb[i].tobytes() for i in range(h))
 

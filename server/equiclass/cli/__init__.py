@@ -1,13 +1,19 @@
 """The ``equiclass`` command line: ``discretize | batch | serve | nest | demo``.
 
 Each subcommand lives in its own module with ``add_parser(subparsers)`` and ``run(args) -> int``;
-they are imported only when used, so ``equiclass --help`` stays fast.
+they are imported only when used, so ``equiclass --help`` stays fast.  ``--help`` loads every
+subcommand module, so what only a run needs (the engine, rhino3dm, subprocess, ctypes, signal)
+is imported in the function that runs it.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
 import sys
+import threading
+import time
+
+from equiclass import __version__
 
 # exit codes shared by every subcommand
 EXIT_OK = 0
@@ -26,7 +32,6 @@ SUBCOMMANDS = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from equiclass import __version__
     parser = argparse.ArgumentParser(
         prog="equiclass",
         description="Make every triangle of a mesh congruent to one of a few panel types.")
@@ -54,8 +59,6 @@ class KernelNote:
         self._stop = None
 
     def __call__(self, message: str) -> None:
-        import threading
-        import time
         if self._stop is None:           # the first message: compiling starts
             self._stop = threading.Event()
             self.stream.write(f"equiclass: {message}\n")
@@ -111,8 +114,6 @@ def prefetch(*work) -> None:
     """Run ``work`` (callables, or module names to import) in a background thread while the mesh is
     read and solved: what the writers need (rhino3dm for a .3dm file, the nesting's packer) loads
     on the second core, as the engine's kernels do not hold the interpreter.  Failures are left for the writer to meet and report."""
-    import importlib
-    import threading
 
     def run():
         for w in work:

@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+import threading
 
+from ..core.options import OptionsError
 from . import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_NOT_CONVERGED, EXIT_OK, KernelNote, warm_nesting
 
 HELP = "discretize many .3dm / .obj / .ply / .off / .stl files in parallel"
@@ -77,7 +79,6 @@ def _stop_on_sigterm():
     """Treat SIGTERM like Ctrl-C: stop the workers and keep the finished outputs and summary
     (an interrupted batch resumes on the next run)."""
     import signal
-    import threading
     if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "SIGTERM"):
         return None
 
@@ -97,7 +98,6 @@ def _restore(previous) -> None:
 
 def run(args) -> int:
     from ..batch import STATUS_FAILED, STATUS_NOT_CONVERGED, BatchError, format_table, run_batch
-    from ..core.options import OptionsError
     if args.workers is not None and args.workers < 1:
         print("equiclass batch: --workers must be >= 1", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -7,7 +7,9 @@ import sys
 from importlib import resources
 from pathlib import Path
 
+from ..files import write_text
 from . import EXIT_NOT_CONVERGED, EXIT_OK, warm_kernels
+from .discretize_cmd import Progress, summary_table, write_json_atomic
 
 EXAMPLE = "membrane.obj"
 
@@ -31,7 +33,6 @@ def run(args) -> int:
     from .. import discretize
     from ..core.result import result_to_json
     from ..io.meshfile import read_mesh, write_mesh
-    from .discretize_cmd import Progress, summary_table, write_json_atomic
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     src = out / EXAMPLE
@@ -65,7 +66,6 @@ def run(args) -> int:
     picture = None
     try:   # the batch report's picture: no extra needed
         from ..batch.report import panels_svg
-        from ..files import write_text
         picture = write_text(out / "membrane.svg", panels_svg([("membrane", r)], size=720),
                              inputs=[src])
         written.append(picture)

@@ -8,18 +8,21 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Optional
 
+from ..core.options import OPTION_SPECS
+from ..files import same_file, write_text
 from . import EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_OK, compile_line, prefetch, quiet_compiles, warm_kernels
+from .nest_cmd import add_fabrication_arguments, fabrication_options
 
 MESH_INPUTS = (".obj", ".ply", ".off", ".stl")
 
 
 def add_option_flags(p: argparse.ArgumentParser) -> None:
     """One flag per option of the schema (``--max-classes`` for ``max_classes``...)."""
-    from ..core.options import OPTION_SPECS
     g = p.add_argument_group("discretization options (defaults as in the Python API)")
     for s in OPTION_SPECS:
         flag = "--" + s.name.replace("_", "-")
@@ -43,7 +46,6 @@ def add_option_flags(p: argparse.ArgumentParser) -> None:
 
 def options_from_args(args) -> dict:
     """The options the user gave (None = not given); values are checked by parse_options."""
-    from ..core.options import OPTION_SPECS
     out = {}
     for s in OPTION_SPECS:
         v = getattr(args, s.name, None)
@@ -89,7 +91,6 @@ def add_parser(sub) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
     add_option_flags(p)
     try:
-        from .nest_cmd import add_fabrication_arguments
         g = p.add_argument_group("cut list and nesting (with --cutlist)")
         add_fabrication_arguments(g)
     except ImportError:  # pragma: no cover
@@ -152,7 +153,6 @@ def summary_table(rows: list) -> str:
 
 
 def write_json_atomic(path: Path, data, inputs=()) -> None:
-    from ..files import write_text
     write_text(path, json.dumps(data), inputs=inputs)
 
 
@@ -216,7 +216,6 @@ def run(args) -> int:
                       file=sys.stderr)
         if args.cutlist:
             from ..fab import write_fabrication
-            from .nest_cmd import fabrication_options
             for n, r in rows:
                 d = Path(args.cutlist) if len(rows) == 1 else Path(args.cutlist) / n
                 write_fabrication(r, d, **fabrication_options(args))
@@ -249,7 +248,6 @@ def _prefetch_writers(args, nests: bool) -> None:
 
 def _check_outputs(args, inp: Path) -> Optional[str]:
     """Refuse bad output paths before any work is done."""
-    from ..files import same_file
     for flag, p, allowed in (("-o", args.output, MESH_INPUTS + (".3dm",)),
                              ("--json", args.json_out, (".json",)),
                              ("--preview", args.preview, (".png",))):
@@ -275,7 +273,6 @@ def _nesting(args):
     the model's units."""
     if not getattr(args, "cutlist", None):
         return None
-    from .nest_cmd import fabrication_options
     return fabrication_options(args)
 
 
@@ -301,7 +298,6 @@ def _run_3dm(args, inp: Path, opts, quads: str, progress) -> list:
     from ..io.model3dm import process_3dm
     out = Path(args.output) if args.output else None
     if out is None:
-        import tempfile
         # --json only: the model is processed and the .3dm is not kept
         with tempfile.TemporaryDirectory() as td:
             return process_3dm(inp, Path(td) / "out.3dm", opts, layer=args.layer, name=args.name,

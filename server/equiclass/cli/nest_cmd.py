@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from . import EXIT_BAD_INPUT, EXIT_OK
+from . import EXIT_BAD_INPUT, EXIT_OK, warm_nesting
 
 
 def _sheet(value: str):
@@ -94,7 +94,6 @@ def run(args) -> int:
         return EXIT_BAD_INPUT
     opts = fabrication_options(args)
     reports = []
-    from . import warm_nesting
     warm_nesting(args.quiet)
     try:
         # compute every layout before writing anything, so a panel too big for the sheet in one object

@@ -5,6 +5,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..files import atomic_write
+
 
 def draw_preview(result, path: Path, title: str = "") -> Path:
     """Write a PNG: left, the optimized mesh with one colour per class; right, max gap per
@@ -14,7 +16,6 @@ def draw_preview(result, path: Path, title: str = "") -> Path:
     import matplotlib.pyplot as plt
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    from ..files import atomic_write
 
     V, F, lab = np.asarray(result.vertices), np.asarray(result.faces), np.asarray(result.labels)
     k = max(1, len(result.classes))

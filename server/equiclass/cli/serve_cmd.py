@@ -5,12 +5,18 @@ import argparse
 import logging
 import os
 import sys
+import threading
 from typing import Optional
+
+import equiclass
+
+from .. import __version__
+from ..app import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_THREADS
+from ..app.config import DEFAULTS, MiB
+from . import EXIT_BAD_INPUT, EXIT_OK
 
 
 def add_parser(subparsers) -> None:
-    from ..app import DEFAULT_HOST, DEFAULT_PORT, DEFAULT_THREADS
-    from ..app.config import DEFAULTS, MiB
     p = subparsers.add_parser(
         "serve", help="run the local compute server that Grasshopper's Hops component calls",
         description="Run the local compute server. Paste the printed component URL into a Hops "
@@ -106,7 +112,6 @@ def read_api_key(path: Optional[str]) -> Optional[str]:
 
 def definition_path() -> str:
     """The Grasshopper definition that calls this server, as installed or in a source checkout."""
-    import equiclass
     pkg = os.path.dirname(os.path.abspath(equiclass.__file__))
     candidates = [os.path.join(pkg, "data", "equiclass_discretize.ghx"),
                   os.path.join(os.path.dirname(os.path.dirname(pkg)), "gh_definitions",
@@ -119,7 +124,6 @@ def definition_path() -> str:
 
 def banner(host: str, port: int, threads: int, budget: float, solvers: str = "",
            api_key: bool = False) -> str:
-    from .. import __version__
     # the address to paste: 127.0.0.1, not "localhost", which Windows may resolve to ::1 first
     # (the server listens on IPv4 loopback) and Hops resolves again on every solve
     shown = "127.0.0.1" if host.strip().lower() in ("0.0.0.0", "", "localhost") else host
@@ -184,8 +188,6 @@ def compile_polygon_kernels():
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..app.config import MiB
-    from . import EXIT_BAD_INPUT, EXIT_OK
     if not (0 <= args.port < 65536):
         print(f"error: --port must be 0..65535 (0: any free port), got {args.port}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -253,7 +255,6 @@ def run(args: argparse.Namespace) -> int:
           flush=True)
     compiling = compile_polygon_kernels() if ex.name == "process" else None
     if compiling is not None:
-        import threading
         threading.Thread(target=compiling.wait, name="equiclass-compile-wait", daemon=True).start()
         print("Compiling the polygon kernels in the background (once after install, about half "
               "a minute at low priority); polygon solves before it ends compile them too.",

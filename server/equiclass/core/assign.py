@@ -30,7 +30,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import kernels as _K
-from .congruence import PERMS, distance_to_classes
+from .congruence import PERMS, distance_to_classes, place
 
 #: up to this many classes every pair is evaluated (the tree costs more than it saves)
 BRUTE_MAX_CLASSES = 6
@@ -143,7 +143,6 @@ def pair_gap_np(a: np.ndarray, b: np.ndarray, oriented: bool):
     pick = codes[np.argmin(gmax, axis=1)].astype(np.int64)
     # the expanded squares above lose digits near 0 (cancellation): the chosen placement's
     # distances are measured directly
-    from .congruence import place
     dist = np.abs(place(a, b, pick) - a)
     return dist.max(1), (dist * dist).sum(1), pick
 

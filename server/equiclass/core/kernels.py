@@ -31,7 +31,10 @@ seconds, later processes load it in milliseconds.
 """
 from __future__ import annotations
 
+import logging
 import os
+import subprocess
+import sys
 import time
 from typing import Callable, Optional
 
@@ -880,8 +883,6 @@ def ensure_compiled(notify: Optional[Callable[[str], None]] = None,
 def _compile_spread(jobs: Optional[int]) -> None:
     """Compile the kernels into the disk cache in ``jobs`` processes at once, this one
     included.  A helper process that fails only leaves its kernels to this one."""
-    import subprocess
-    import sys
     n = max(1, min(int(jobs or os.cpu_count() or 1), 4))
     plan = _plan(n)
     procs = []
@@ -936,7 +937,6 @@ def _first_compile(dispatcher) -> None:
     if compile_notice is not None:
         compile_notice(COMPILE_MESSAGE)
     else:
-        import logging
         logging.getLogger("equiclass").warning(COMPILE_MESSAGE)
 
 

@@ -23,6 +23,9 @@ time the one that puts most panel area into the room left.  A strip takes the mo
 """
 from __future__ import annotations
 
+import contextlib
+import time
+
 import numpy as np
 
 from ..core import kernels as _K
@@ -225,8 +228,6 @@ def warm_up(notify=None) -> None:
     global _WARM
     if not AVAILABLE or _WARM:
         return
-    import contextlib
-    import time
     fresh = _K.cached(shelf_pack_core) is False
     # processes started together (a server's solvers) compile it once: the others wait, then load
     with (_K.compile_lock() if fresh else contextlib.nullcontext()):
