@@ -46,19 +46,15 @@ from .result import POLYGONS, TRIANGLES
 from .solve import GlobalSolver, SolveTerms, adaptive_pull, placed_targets
 
 #: min-max face weights of a triangle (``Triangles.reweigh``, ours): the tolerance is a max over
-#: faces, the solve's energy a sum.  The largest weight of a face over the tolerance (1 = off).
-#: Measured with the loose climb and the merge of both candidates (classes before -> after):
-#: tensile 11 -> 9, BubbleShell 60 -> 55, Taut 62 -> 56, spot 24 -> 20, dome 9 -> 8 (4 and 16
-#: were worse on tensile: 10 and 12).
+#: faces, the solve's energy a sum.  The largest weight of a face over the tolerance (1 = off;
+#: the measurements behind these values are in docs/engine.md).
 FOCUS_MAX = 8.0
 #: reweighting starts when at most this share of the faces, and at most this many faces, are
 #: over the tolerance
 FOCUS_SHARE = 0.05
 FOCUS_FACES = 200
 #: the emphasis changes face weights, so the system is refactored at every iteration it is on
-#: (a numeric LDL^T update: 0.5 ms at 1.5k vertices, ~0.1 s at 50k, ~2 s at 250k): only on meshes
-#: of at most this many vertices.  grid100k (50k vertices): 55 -> 45 classes, 224 -> 164
-#: iterations with it
+#: (a numeric LDL^T update, ~2 s at 250k vertices): only on meshes of at most this many vertices
 FOCUS_MAX_VERTICES = 150_000
 
 #: minimax face weights of a polygon (``Polygons.reweigh``, ours).  A face whose gap is past
@@ -653,8 +649,7 @@ class Polygons:
 
     def reweigh(self, focus, gap, eps, fr, X):
         """The minimax face weights, in-plane and gated by planarity (``MINIMAX_*``), in every
-        pass and in warm starts too (the bench's 0.8x steps: dome 35 -> 27 classes, saddle
-        25 -> 20, against the triangle rule in the warm starts; mixed 16 -> 19)."""
+        pass and in warm starts too (docs/engine.md: against the triangle rule there)."""
         # the planarity gate reads only faces past MINIMAX_FROM (the others weigh 1 anyway)
         return minimax_weights(focus, gap, eps, self.planarity(X, gap > MINIMAX_FROM * eps))
 

@@ -535,9 +535,9 @@ def discretize_flips(solve: Callable, vertices, faces, opts, *, progress=None, c
             break
         F1, flipped = apply_flips(F0, q, which)
         tried.update(int(i) for i in which)
-        # the solve from the start without the snapshot restart (measured: the same classes in
-        # fewer iterations, BubbleShell 45 in 150 against 219, spot 17 in 88 against 112), with
-        # more failed removals in its merge pass and at most COLD_MAX_CLASSES times the classes
+        # the solve from the start without the snapshot restart (the same classes in fewer
+        # iterations, docs/flips.md), with more failed removals in its merge pass and at most
+        # COLD_MAX_CLASSES times the classes
         cand_opts = replace(off, max_iterations=left, time_limit=limit)
         if what == "cold":
             k = int(base.stats["classes"])

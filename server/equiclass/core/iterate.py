@@ -4,8 +4,7 @@ One outer iteration, written once for both face models (``faces.Triangles``, ``f
   1. one Lloyd pass of eq. (2): refit the canonical panels (generalized Procrustes), reassign
      every face to its nearest class (exact: branch and bound, ``assign.ClassIndex``, or the
      pruned search of ``polygons.nearest_class``).  The faces are reassigned after the refit as
-     well as after the solve (without it the counts were less stable under a x1000 rescaling:
-     5 vs 7 on the dome);
+     well as after the solve (the counts are steadier under a rescaling);
   2. place every canonical panel on its face by the best rigid motion (eq. 1) and rotate it
      toward the original normal (section 3.2; ``adaptive_pull`` turns tilting faces back harder);
   3. one global sparse solve (``solve.GlobalSolver``) for new vertex positions;
@@ -30,7 +29,7 @@ from .solve import GlobalSolver, SolveTerms, SurfaceProjector
 
 #: past this many vertices grown closeness weights are rounded to powers of two, so the system
 #: is refactored only when a weight doubles (the factorization dominates an iteration there);
-#: below it they are not: rounding was measured to cost classes (BubbleShell 57 -> 65-69)
+#: below it they are not: rounding costs classes there (docs/engine.md)
 QUANTIZE_WEIGHTS_ABOVE = 30_000
 #: iterations a stalled loop goes on when no face over the tolerance can seed a class (a polygon
 #: further from planar than the tolerance: a class of its own shape would not fit it either)
@@ -259,8 +258,7 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
             break
         # stall detection (section 4): add classes at the worst faces
         # (a state within the tolerance that breaks a limit, e.g. tilted faces, is not helped
-        # by more classes: its weights grow instead; on the bench's cold runs this never
-        # changed a count; on a warm step of mountain it saved 2 classes, 57 -> 55)
+        # by more classes: its weights grow instead)
         since_add += 1
         if allow_add and since_add >= patience and max_gap > eng.eps:
             stalled = recent[-1] > 0.97 * min(recent[:-patience + 1])
@@ -317,20 +315,15 @@ def _adapt_weights(eng: Engine, dev: np.ndarray, tilt: np.ndarray) -> None:
 
 
 #: a stall with the max gap below this multiple of the tolerance adds one class (near the
-#: tolerance bulk additions overshoot).  Measured (classes with -> without): BubbleShell 47 -> 55,
-#: mountain 32 -> 35, Manta 16 -> 15, grid100k 48 -> 45, the other bench cases equal; 1.3 gave
-#: BubbleShell 50 and Manta 15.
+#: tolerance bulk additions overshoot; the measurements behind this and the next two values are
+#: in docs/engine.md)
 NEAR_ONE_AT_A_TIME = 1.5
 #: past this many faces classes are added in bulk near the tolerance too (an added class costs
-#: several iterations there): grid100k 48 -> 45 classes, 161 -> 128 iterations; mountain (50k
-#: faces) keeps 32 with the rule, 35 without
+#: several iterations there)
 NEAR_MAX_FACES = 60_000
 #: a warm start's climb (a slider step) adds a class per face over the tolerance (faces
 #: congruent to one just added share it), at most this share of the classes there are: it
-#: starts from a good state and answers a step in as few iterations as it can.  Measured on a
-#: tighter step (0.8x) with 2 stalled iterations per addition, against one class at a time after
-#: 4 (iterations, classes, a cold solve's classes): BubbleShell 82 -> 23 (68 -> 77; 77), Taut
-#: 62 -> 24 (70 -> 76; 79), tensile 34 -> 26 (15 -> 12; 13).
+#: starts from a good state and answers a step in as few iterations as it can
 WARM_ADD_SHARE = 1 / 8
 
 

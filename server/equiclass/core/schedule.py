@@ -68,6 +68,7 @@ import numpy as np
 
 from .iterate import Engine, State, iterate, measure
 
+# The measurements behind each value are in docs/engine.md.
 #: outer iterations a class removal may take before it counts as failed
 MERGE_TRIAL_ITERATIONS = 12
 #: iterations without 3% progress before the climb adds classes
@@ -75,46 +76,32 @@ CLIMB_PATIENCE = 4
 #: clustering alone is tried first while faces x classes stays below this (a few seconds at most)
 BASELINE_MAX_WORK = 4e6
 #: a warm start's climb: iterations without 3% progress before it adds classes, and iterations
-#: it goes on stalled at ``max_classes`` (a tolerance out of reach: bunny's tighter step took
-#: 25 iterations with the climb's 20, 11 with 6; the answer was the same)
+#: it goes on stalled at ``max_classes`` (a tolerance out of reach answers sooner, the same)
 WARM_PATIENCE = 2
 WARM_CAP_WAIT = 6
-#: a warm start holds faces from this share of ``max_tilt`` on: a tighter step of mountain
-#: (tilt-bound, 9.9 degrees) otherwise waits at the limit for 10 iterations (34 -> 21).  Not in
-#: a cold solve: there it moved counts both ways (spot 20 -> 18, fertility 171 -> 179)
+#: a warm start holds faces from this share of ``max_tilt`` on (a tilt-bound tighter step
+#: otherwise waits at the limit); not in a cold solve, where it moved counts both ways
 WARM_TILT_HOLD_FROM = 0.95
 #: a warm start's merge pass goes on past its first failed removal (up to ``merge_trials``, and
 #: until WARM_FAILURE_STREAK removals in a row failed) while the run has used less than this
-#: share of the iterations of the cold solve it descends from.  Measured on a looser step (1.2x;
-#: classes warm, with one failure -> with the budget, and a cold solve): BubbleShell 37 -> 35
-#: (36), spot 16 -> 15 (13), Manta 14 -> 13 (11), mountain 32 -> 28 (27), every step within 0.18
-#: of a cold solve's time; 0.15 reached 0.24 on BubbleShell.  Without the streak rule the dome
-#: spent 15 iterations (0.22 of a cold solve) on failed removals; with it, 8 (inspired_mesh then
-#: keeps 4 classes where 3 failures in a row led to 3)
+#: share of the iterations of the cold solve it descends from
 WARM_MERGE_SHARE = 0.1
 WARM_FAILURE_STREAK = 2
 #: past this many vertices an iteration near the tolerance refactors every time (its min-max
-#: weights change), about 1.5x a cold solve's average iteration on grid100k: the share is halved
-#: there and bounds the first removal too (grid100k's steps: 0.21 and 0.23 of a cold solve ->
-#: 0.17 and 0.18 in the bench, classes 79 -> 79 and 41 -> 43)
+#: weights change): the share is halved there and bounds the first removal too
 WARM_LARGE_VERTICES = 30_000
 WARM_MERGE_SHARE_LARGE = 0.05
 #: the undisturbed surface is preferred when the optimizer needs this share of its classes
 BASELINE_PREFERRED = 0.85
 #: the loose climbs run when the climb's state used less than this share of the deviation
-#: budget, on meshes of at most LOOSE_MAX_VERTICES vertices (on mountain, 25.6k vertices, the
-#: loose climb took 90 iterations, 12 s, and was not kept)
+#: budget, on meshes of at most LOOSE_MAX_VERTICES vertices (larger ones took long, never kept)
 LOOSE_BELOW = 0.5
 LOOSE_MAX_VERTICES = 20_000
-#: the snapshot restart runs on meshes of at most this many vertices: on the bench's larger
-#: cases it was never kept (mountain: 54 iterations for 28 classes short of the tolerance,
-#: grid100k: 76 for 42)
+#: the snapshot restart runs on meshes of at most this many vertices (never kept on larger ones)
 RESTART_MAX_VERTICES = 20_000
 #: the loose climbs: closeness (relative to ``closeness``) and the share of the deviation target
 #: past which vertices are held closer (the climb: 1 and 0.5).  Two, because the count each ends
-#: with depends on its path (inspired_mesh 5 then 4 classes, dome 6 then 5 after the merge,
-#: Manta 16 then 15); the second is capped at one class fewer than the first.  (Closeness
-#: 0.1x: inspired 8 or 6 classes, stuck over the tolerance at the budget; 0.5x: 5.)
+#: with depends on its path; the second is capped at one class fewer than the first
 LOOSE = ((0.3, 0.5), (0.3, 0.7))
 #: each loose climb's iterations at most, relative to the first climb's
 LOOSE_ITERATIONS = 3.0
