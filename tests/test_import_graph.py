@@ -169,3 +169,20 @@ def test_function_local_imports_are_only_of_what_a_light_import_must_not_load():
            and not (m.startswith("equiclass.cli") and t in CLI_DEFERRED)]
     assert bad == [], "imports to move to the module top: " + ", ".join(bad)
     assert any(t == "rhino3dm" for _, _, t, _ in local_imports())   # the reader sees them
+
+
+def test_no_function_imports_again_what_its_module_imports_at_the_top():
+    again = []
+    for name, path in module_names().items():
+        tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+        top = {ast.dump(n) for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))}
+        top_names = {a.asname or a.name for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))
+                     for a in n.names}
+        for fn in ast.walk(tree):
+            if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                for node in ast.walk(fn):
+                    if isinstance(node, (ast.Import, ast.ImportFrom)) and (
+                            ast.dump(node) in top
+                            or all((a.asname or a.name) in top_names for a in node.names)):
+                        again.append(f"{name}:{node.lineno}")
+    assert again == [], f"imported again inside a function: {sorted(set(again))}"

@@ -93,7 +93,6 @@ def mesh_to_polygons(mesh: "rhino3dm.Mesh", max_faces: Optional[int] = None):
     n-gons (5..8 sides) come back from meshes equiclass wrote (the ``equiclass.polygons`` user
     string); other n-gons arrive as the triangles or quads rhino3dm stores them as.
     Returns a :class:`~equiclass.core.mesh.ValidatedPolygons`."""
-    from ..core.mesh import validate_mesh
     V = mesh_vertices(mesh)
     F4 = mesh_face_tuples(mesh)
     if len(F4) == 0:
