@@ -448,3 +448,32 @@ def test_polygons_a_tolerance_out_of_reach_is_diagnosed_with_the_numbers():
     # the numbers said are the measured ones: the best gap is at least the tolerance
     best = float(text.split("max gap is ")[1].split("%")[0])
     assert best >= 0.03
+
+
+def test_a_stall_is_less_than_three_percent_progress_over_the_patience():
+    from equiclass.core.iterate import stalled
+    assert stalled([1.0, 0.99, 0.985], 2, np.inf)          # 0.985 > 0.97 * 0.99
+    assert not stalled([1.0, 0.99, 0.95], 2, np.inf)
+    assert stalled([1.0, 0.99, 0.985, 0.98], 4, np.inf)    # against the first only
+    assert not stalled([1.0, 0.99, 0.985, 0.96], 4, np.inf)
+    # patience 1: the one gap since the addition against the gap before it
+    assert stalled([0.99], 1, 1.0) and not stalled([0.9], 1, 1.0)
+    assert stalled([0.99], 1, np.inf) is False and stalled([1.0, 0.99], 1, np.inf)
+
+
+def test_a_climb_with_patience_one_runs_and_adds_classes():
+    import time as _time
+
+    from equiclass.core.faces import Triangles
+    from equiclass.core.iterate import State, iterate
+    from equiclass.core.options import parse_options
+    from equiclass.core.pipeline import _setup
+    V, F = examples.paraboloid_dome(8)
+    model = Triangles(F, False)
+    opts = parse_options({"tolerance": 0.01})
+    eng = _setup(V, model, opts, None, None, _time.perf_counter(), [])
+    b, lab = model.seed(V, 1)
+    st = State(V.copy(), b, lab, np.zeros(len(F), bool), np.inf, 0.0)
+    out, _ = iterate(eng, st, 12, patience=1)
+    assert eng.iterations == 12 or out.max_gap <= eng.eps
+    assert out.k > 1

@@ -196,6 +196,7 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
     best = st
     since_add = 0
     recent: list = []
+    before = st.max_gap     # the gap before the last addition (the start's: measured, or inf)
     focus = np.ones(m)   # per-face matching weights of the min-max step (``faces``: reweigh)
     fr = model.frames(X)
     lab, code = model.assign(fr, b, st.labels)
@@ -261,8 +262,7 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
         # by more classes: its weights grow instead)
         since_add += 1
         if allow_add and since_add >= patience and max_gap > eng.eps:
-            stalled = recent[-1] > 0.97 * min(recent[:-patience + 1])
-            if stalled or since_add > 30:
+            if stalled(recent, patience, before) or since_add > 30:
                 if len(b) >= max_classes:
                     if since_add > cap_wait:
                         break
@@ -282,7 +282,16 @@ def iterate(eng: Engine, st: State, n_iter: int, *, stop_at_tol: bool = True,
                 lab = np.where(custom, 0, lab)
                 since_add = 0
                 recent = []
+                before = max_gap
     return best, eng.reached(best)
+
+
+def stalled(recent: list, patience: int, before: float) -> bool:
+    """Whether the gap made less than 3% progress over the last ``patience`` iterations: the
+    last gap (of ``recent``, the gaps since the last addition) against the smallest before them,
+    and with ``patience`` 1 against ``before``, the gap before that addition, too."""
+    prior = recent[:1 - patience] if patience > 1 else [before] + recent[:-1]
+    return recent[-1] > 0.97 * min(prior)
 
 
 def _adapt_weights(eng: Engine, dev: np.ndarray, tilt: np.ndarray) -> None:
