@@ -90,11 +90,7 @@ def add_parser(sub) -> None:
                    help="refuse quad faces instead of splitting them along the shorter diagonal")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
     add_option_flags(p)
-    try:
-        g = p.add_argument_group("cut list and nesting (with --cutlist)")
-        add_fabrication_arguments(g)
-    except ImportError:  # pragma: no cover
-        pass
+    add_fabrication_arguments(p.add_argument_group("cut list and nesting (with --cutlist)"))
     p.set_defaults(func=run)
 
 

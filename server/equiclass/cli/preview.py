@@ -16,7 +16,6 @@ def draw_preview(result, path: Path, title: str = "") -> Path:
     import matplotlib.pyplot as plt
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-
     V, F, lab = np.asarray(result.vertices), np.asarray(result.faces), np.asarray(result.labels)
     k = max(1, len(result.classes))
     cmap = plt.get_cmap("tab20" if k <= 20 else "hsv")
