@@ -477,3 +477,25 @@ def test_a_climb_with_patience_one_runs_and_adds_classes():
     out, _ = iterate(eng, st, 12, patience=1)
     assert eng.iterations == 12 or out.max_gap <= eng.eps
     assert out.k > 1
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 2500), st.integers(1, 6), st.floats(0.001, 0.3), st.integers(1, 600),
+       st.integers(0, 2**31))
+def test_the_lower_bound_counts_as_the_plain_greedy_scan(m, d, eps, cap, seed):
+    """``faces._separated`` reads its order in blocks and skips a block's taken faces at once:
+    the count is the plain greedy scan's, face by face."""
+    from scipy.spatial import cKDTree
+
+    from equiclass.core.faces import _separated
+    rng = np.random.default_rng(seed)
+    s = rng.random((m, d))
+    order = rng.permutation(m)
+    tree, taken, n = cKDTree(s), np.zeros(m, bool), 0
+    for f in order:
+        if not taken[f]:
+            n += 1
+            if n >= cap:
+                break
+            taken[tree.query_ball_point(s[f], 4.0 * eps, p=np.inf)] = True
+    assert _separated(s, order, eps, cap, 0) == n

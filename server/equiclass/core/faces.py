@@ -43,7 +43,7 @@ from .clustering import seed_clusters, used_classes
 from .congruence import distance_to_classes, face_frames, normal_form, outline_coords, place, to_3d
 from .mesh import face_areas, face_normals, fan_triangles, polygon_half_edges
 from .result import POLYGONS, TRIANGLES
-from .solve import GlobalSolver, SolveTerms, adaptive_pull, placed_targets
+from .solve import GlobalSolver, SolveTerms, _key, _last, adaptive_pull, placed_targets
 
 #: min-max face weights of a triangle (``Triangles.reweigh``, ours): the tolerance is a max over
 #: faces, the solve's energy a sum.  The largest weight of a face over the tolerance (1 = off;
@@ -145,7 +145,12 @@ class Triangles:
         return self.F
 
     def solver(self, V0: np.ndarray) -> GlobalSolver:
-        return GlobalSolver(len(V0), self.F, face_areas(V0, self.F))
+        return GlobalSolver(len(V0), self.F, self._of_mesh("areas", V0, lambda: face_areas(V0, self.F)))
+
+    def _of_mesh(self, kind: str, V0: np.ndarray, build):
+        """What ``build`` gives for this mesh (V0 and the faces), kept for the next run on the
+        same mesh (a warm step's set-up: ``solve._last``; read only)."""
+        return _last(kind, _key(V0, self.F), build)
 
     def unit_normals(self, X: np.ndarray) -> np.ndarray:
         return face_normals(X, self.F)
@@ -157,7 +162,8 @@ class Triangles:
     def dev_target(self, V0: np.ndarray, target: float, dev_limit) -> np.ndarray:
         # a vertex that leaves the surface by more than a tenth of its edges tilts its faces by
         # more than ~10 degrees, whatever the global target: capped by the local edge length
-        return np.minimum(target, 0.1 * self.local_edge_length(V0))
+        return np.minimum(target, 0.1 * self._of_mesh("edge length", V0,
+                                                      lambda: self.local_edge_length(V0)))
 
     def corners(self, faces: np.ndarray):
         """The vertices of the selected faces, and how many each face has."""
@@ -268,7 +274,8 @@ class Triangles:
                                deadline=deadline, max_work=max_work, check=check)
 
     def lower_bound(self, V0, eps, cap: int) -> int:
-        return classes_without_moving_lower_bound(self.frames(V0).data[2], eps, cap=cap)
+        s, order = self._of_mesh("lower bound", V0, lambda: lower_bound_keys(self.frames(V0).data[2]))
+        return _separated(s, order, eps, cap, 0) if len(s) else 0
 
     def second_nearest(self, X, b, labels, keep) -> np.ndarray:
         """(kept faces,) RMS vertex distance of each kept face to its second-nearest class."""
@@ -347,31 +354,31 @@ def clustering_only(vertices: np.ndarray, faces: np.ndarray, eps: float, oriente
         b, lab, D, code = _tri_kmeans(a, b, oriented, max_iter=10)
 
 
-def classes_without_moving_lower_bound(a: np.ndarray, eps: float, cap: int) -> int:
-    """A lower bound of the classes clustering alone needs at tolerance ``eps``, in well under a
-    second: faces whose sorted side lengths differ by more than 4 eps (max norm) cannot share a
-    class (each side of a member is within 2 eps of its class's, ``assign``'s gap bound), so a
-    greedy set of pairwise-separated faces needs one class each.  Stops counting at ``cap``."""
+def lower_bound_keys(a: np.ndarray) -> tuple:
+    """The keys of the lower bound of the classes clustering alone needs (``lower_bound``):
+    faces whose sorted side lengths differ by more than 4 eps (max norm) cannot share a class
+    (each side of a member is within 2 eps of its class's, ``assign``'s gap bound), so a greedy
+    set of pairwise-separated faces needs one class each.  The sorted side lengths of the faces
+    a (m, 3) and the order the greedy count visits them in (largest side first: deterministic)."""
     s = side_lengths(a)
-    if not len(s):
-        return 0
-    # visit faces in a fixed order (largest first): deterministic
-    order = np.lexsort((s[:, 0], s[:, 1], -s[:, 2]))
-    return _separated(s, order, eps, cap, 0)
+    return s, np.lexsort((s[:, 0], s[:, 1], -s[:, 2]))
 
 
 def _separated(s: np.ndarray, order: np.ndarray, eps: float, cap: int, n: int) -> int:
     """Greedy count, from n, of the keys s (f, d) visited in ``order`` that are pairwise more
-    than 4 eps apart (max norm); stops at ``cap``."""
+    than 4 eps apart (max norm); stops at ``cap``.  (``order`` is read in blocks, and a block's
+    faces already taken are skipped at once.)"""
     tree = cKDTree(s)
     taken = np.zeros(len(s), bool)
-    for f in order:
-        if taken[f]:
-            continue
-        n += 1
-        if n >= cap:
-            return n
-        taken[tree.query_ball_point(s[f], 4.0 * eps, p=np.inf)] = True
+    for at in range(0, len(order), 256):
+        block = order[at:at + 256]
+        for f in block[~taken[block]]:
+            if taken[f]:
+                continue
+            n += 1
+            if n >= cap:
+                return n
+            taken[tree.query_ball_point(s[f], 4.0 * eps, p=np.inf)] = True
     return n
 
 
@@ -434,10 +441,16 @@ class Polygons:
         return fan_triangles(self.F, self.sides)[0]
 
     def solver(self, V0):
-        areas = np.zeros(self.m)
-        for k, idx in self.groups.items():
-            areas[idx] = P.polygon_areas(V0[self.F[idx, :k]])
-        return GlobalSolver(len(V0), self.F, areas, sides=self.sides)
+        def areas():
+            out = np.zeros(self.m)
+            for k, idx in self.groups.items():
+                out[idx] = P.polygon_areas(V0[self.F[idx, :k]])
+            return out
+        return GlobalSolver(len(V0), self.F, self._of_mesh("areas", V0, areas), sides=self.sides)
+
+    def _of_mesh(self, kind: str, V0: np.ndarray, build):
+        """As ``Triangles._of_mesh`` (the mesh: V0, the faces and their sides)."""
+        return _last(kind, _key(V0, self.F, self.sides), build)
 
     def unit_normals(self, X):
         return self._normals(X)
@@ -446,15 +459,17 @@ class Polygons:
         return _local_edge_length(V0, polygon_half_edges(self.F, self.sides)[0])
 
     def dev_target(self, V0, target, dev_limit):
+        def of_mesh():
+            pv = np.zeros(len(V0))
+            np.maximum.at(pv, self.F[self.F >= 0], np.repeat(self.planarity(V0), self.sides))
+            return pv, self.local_edge_length(V0)
+        pv, edge = self._of_mesh("deviation target", V0, of_mesh)
         if dev_limit is None:
             # a non-planar face cannot become planar without its vertices leaving the surface by
             # about its planarity defect: the deviation target of a vertex is at least twice the
             # largest original defect of its faces (else the closeness term fights planarity)
-            pl0 = self.planarity(V0)
-            pv = np.zeros(len(V0))
-            np.maximum.at(pv, self.F[self.F >= 0], np.repeat(pl0, self.sides))
             target = np.maximum(target, 2.0 * pv)
-        return np.minimum(target, 0.1 * self.local_edge_length(V0))
+        return np.minimum(target, 0.1 * edge)
 
     def corners(self, faces):
         Fb = self.F[faces]
@@ -787,10 +802,14 @@ class Polygons:
         """A lower bound of the classes clustering alone needs, per number of sides: faces whose
         sorted vertex-pair distances differ by more than 4 eps somewhere cannot share a class
         (each distance of a member is within 2 eps of its class's)."""
+        def keys():
+            out = []
+            for k, idx in self.groups.items():
+                s = P.pair_distances_sorted(V0[self.F[idx, :k]])
+                out.append((s, np.lexsort(tuple(s[:, i] for i in range(s.shape[1] - 1)) + (-s[:, -1],))))
+            return out
         n = 0
-        for k, idx in self.groups.items():
-            s = P.pair_distances_sorted(V0[self.F[idx, :k]])
-            order = np.lexsort(tuple(s[:, i] for i in range(s.shape[1] - 1)) + (-s[:, -1],))
+        for s, order in self._of_mesh("lower bound", V0, keys):
             n = _separated(s, order, eps, cap, n)
             if n >= cap:
                 return n
