@@ -100,6 +100,14 @@ class Frames(NamedTuple):
     data: tuple
 
 
+def _mesh_key(model, V0: np.ndarray, *faces) -> bytes:
+    """The digest of V0 and the faces (``solve._key``), computed once per V0 of the model."""
+    hit = getattr(model, "_mesh_digest", None)
+    if hit is None or hit[0] is not V0:
+        hit = model._mesh_digest = (V0, _key(V0, *faces))
+    return hit[1]
+
+
 def _local_edge_length(V: np.ndarray, he: np.ndarray) -> np.ndarray:
     """(n,) mean length of the edges (half-edges he (h, 2)) at each vertex (inf when none)."""
     ln = np.linalg.norm(V[he[:, 0]] - V[he[:, 1]], axis=1)
@@ -150,7 +158,7 @@ class Triangles:
     def _of_mesh(self, kind: str, V0: np.ndarray, build):
         """What ``build`` gives for this mesh (V0 and the faces), kept for the next run on the
         same mesh (a warm step's set-up: ``solve._last``; read only)."""
-        return _last(kind, _key(V0, self.F), build)
+        return _last(kind, _mesh_key(self, V0, self.F), build)
 
     def unit_normals(self, X: np.ndarray) -> np.ndarray:
         return face_normals(X, self.F)
@@ -450,7 +458,7 @@ class Polygons:
 
     def _of_mesh(self, kind: str, V0: np.ndarray, build):
         """As ``Triangles._of_mesh`` (the mesh: V0, the faces and their sides)."""
-        return _last(kind, _key(V0, self.F, self.sides), build)
+        return _last(kind, _mesh_key(self, V0, self.F, self.sides), build)
 
     def unit_normals(self, X):
         return self._normals(X)

@@ -24,6 +24,7 @@ vertices that drift too far (``max_deviation``).
 """
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from typing import Optional
 
@@ -85,7 +86,12 @@ def forget() -> None:
 
 
 def _key(*arrays) -> bytes:
-    return repr([(a.shape, a.dtype.str) for a in arrays]).encode() + b"".join(a.tobytes() for a in arrays)
+    """The digest of the arrays' shapes, types and bytes (what ``_last`` keeps with an entry;
+    a copy of the bytes themselves would be a mesh's size again for every kind)."""
+    h = hashlib.blake2b(repr([(a.shape, a.dtype.str) for a in arrays]).encode(), digest_size=32)
+    for a in arrays:
+        h.update(np.ascontiguousarray(a).data)
+    return h.digest()
 
 
 def _surface_trees(V, F):
