@@ -18,7 +18,8 @@ clustering alone cannot answer), max panel gap, max planarity defect, max deviat
 diagonal), max normal change (degrees), iterations, seconds, converged; with the flags: the other
 engine's classes, iterations, seconds and the time ratio; the split mesh's faces, classes,
 seconds and the polygon/triangle time ratio; the warm steps' seconds, ratio to a cold solve and
-classes warm/cold.  Targets: every case certified or says
+classes warm/cold (``--repeat`` pairs of a cold solve and the warm step after it, default 3: the
+median seconds and the median of the pairs' ratios).  Targets: every case certified or says
 it did not converge; deviation <= 3x tolerance; normal change <= 10 degrees; classes <= 0.5x
 clustering alone on the smooth quad grids.
 """
@@ -70,9 +71,11 @@ def _split(F):
     return np.asarray(tris, np.int64)
 
 
-def run_case(name: str, tol: float, time_limit: float, triangles: bool, warm: bool) -> dict:
+def run_case(name: str, tol: float, time_limit: float, triangles: bool, warm: bool,
+             repeat: int = 3) -> dict:
     """One case in this process: the polygon solve, the same mesh split into triangles, and the
-    warm tolerance steps (0.8x, 1.2x) beside a cold solve there."""
+    warm tolerance steps (0.8x, 1.2x) beside a cold solve there (``repeat`` pairs of a cold solve
+    and the warm step after it; the medians of their seconds and of the pairs' ratios)."""
     import equiclass.core.pipeline  # noqa: F401  (the engine loaded before the clock starts)
     from equiclass import discretize
     from equiclass.core import backend, kernels
@@ -103,15 +106,21 @@ def run_case(name: str, tol: float, time_limit: float, triangles: bool, warm: bo
         # the solves before it), a warm step follows a solve of the same mesh (its kept set-up)
         from equiclass.core import mesh, solve
         for tag, f in (("-", 0.8), ("+", 1.2)):
-            for m in (mesh, solve):
-                getattr(m, "forget", lambda: None)()
-            t0 = time.perf_counter()
-            c = discretize(V, F, polygons=True, tolerance=f * tol, time_limit=time_limit)
-            out[f"cold{tag}_s"] = time.perf_counter() - t0
+            cold_s, warm_s = [], []
+            for _ in range(max(1, repeat)):
+                for m in (mesh, solve):
+                    getattr(m, "forget", lambda: None)()
+                t0 = time.perf_counter()
+                c = discretize(V, F, polygons=True, tolerance=f * tol, time_limit=time_limit)
+                cold_s.append(time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                w = discretize(V, F, polygons=True, tolerance=f * tol, time_limit=time_limit,
+                               initial=r)
+                warm_s.append(time.perf_counter() - t0)
+            out[f"cold{tag}_s"] = float(np.median(cold_s))
+            out[f"warm{tag}_s"] = float(np.median(warm_s))
+            out[f"warm{tag}_ratio"] = float(np.median(np.divide(warm_s, cold_s)))
             out[f"cold{tag}_classes"] = c.stats["classes"]
-            t0 = time.perf_counter()
-            w = discretize(V, F, polygons=True, tolerance=f * tol, time_limit=time_limit, initial=r)
-            out[f"warm{tag}_s"] = time.perf_counter() - t0
             out[f"warm{tag}_classes"] = w.stats["classes"]
     return out
 
@@ -135,6 +144,8 @@ def main(argv=None) -> int:
                     help="also run the triangle engine on the same meshes split into triangles")
     ap.add_argument("--warm", action="store_true",
                     help="also the warm tolerance steps (0.8x, 1.2x) beside cold solves there")
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="pairs of a cold solve and a warm step per step (medians; default 3)")
     ap.add_argument("--compare", metavar="PYTHON",
                     help="run every polygon solve again with another interpreter (its installed "
                          "equiclass, e.g. an older commit's venv) and print the time ratio")
@@ -143,7 +154,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.child:
         print(json.dumps(run_case(args.child, args.tolerance, args.time_limit, args.triangles,
-                                  args.warm)))
+                                  args.warm, args.repeat)))
         return 0
     head = ["case", "faces by n", "tol %", "classes", "clust. alone", "max gap %", "max planar %",
             "max dev %", "max dn deg", "iters", "seconds", "converged"]
@@ -157,7 +168,8 @@ def main(argv=None) -> int:
     common = ["--tolerance", str(args.tolerance), "--time-limit", str(args.time_limit)]
     for name in args.cases.split(","):
         o = spawn(sys.executable, ["--child", name] + common + (["--triangles"] if args.triangles
-                  else []) + (["--warm"] if args.warm else []), own_path=True)
+                  else []) + (["--warm", "--repeat", str(args.repeat)] if args.warm else []),
+                  own_path=True)
         if "error" in o:
             print(f"{name}: {o['error']}", file=sys.stderr)
             continue
@@ -176,8 +188,7 @@ def main(argv=None) -> int:
                     f"{o['seconds'] / max(o['tri_seconds'], 1e-9):.2f}"]
         if args.warm:
             for tag in "-+":
-                row += [f"{o[f'warm{tag}_s']:.1f}",
-                        f"{o[f'warm{tag}_s'] / max(o[f'cold{tag}_s'], 1e-9):.2f}",
+                row += [f"{o[f'warm{tag}_s']:.2f}", f"{o[f'warm{tag}_ratio']:.2f}",
                         f"{o[f'warm{tag}_classes']}/{o[f'cold{tag}_classes']}"]
         rows.append(row)
         print(f"{name}: {CASES[name][0]}: {o['classes']} classes, converged {o['converged']}, "
