@@ -131,3 +131,34 @@ def test_the_same_points_asked_again_are_answered_without_the_tree():
     assert np.array_equal(d2b, d2c) and np.array_equal(Cb, Cc) and np.array_equal(n, nb)
     proj.closest(P + 1e-9)
     assert len(calls) == 2
+
+
+@pytest.mark.parametrize("polygons", [False, True])
+def test_the_kept_set_up_is_that_of_the_mesh_asked(polygons):
+    """A warm step finds the set-up (solver areas, deviation target, lower bound keys) of its mesh
+    kept; another mesh of the same shape, or the same faces on moved vertices, gets its own."""
+    from equiclass.core import polygon_examples
+    from equiclass.core.faces import model_of
+    from equiclass.core.mesh import validate_mesh
+
+    def set_up(V, F):
+        vm = validate_mesh(V, F, polygons=polygons)
+        model = model_of(vm, False)
+        V0 = vm.vertices
+        return (model.dev_target(V0, 1e9, None), model.solver(V0).area_w,
+                model.lower_bound(V0, 1e-3, 10_000))
+
+    V, F = (polygon_examples.quad_grid(8, 8, "dome") if polygons else examples.paraboloid_dome(8))
+    V2 = V.copy()
+    V2[len(V) // 2] += 0.02 * np.ptp(V, axis=0)
+    S.forget()
+    fresh = set_up(V2, F)
+    S.forget()
+    first = set_up(V, F)
+    again = set_up(V, F)                 # kept
+    other = set_up(V2, F)                # the same faces, a vertex moved: its own
+    for a, b in zip(first, again):
+        assert np.array_equal(a, b)
+    for a, b in zip(fresh, other):
+        assert np.array_equal(a, b)
+    assert not np.array_equal(first[0], other[0]) and not np.array_equal(first[1], other[1])
