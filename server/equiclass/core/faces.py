@@ -441,6 +441,9 @@ class Polygons:
         self.m = len(F)
         self.oriented = oriented
         self.groups = {int(k): np.nonzero(sides == k)[0] for k in np.unique(sides)}
+        #: each group's vertex indices (n_k, k), and its rows: a slice when the group is every face
+        self.corners_of = {k: F[idx, :k] for k, idx in self.groups.items()}
+        self.rows = {k: slice(None) if len(idx) == self.m else idx for k, idx in self.groups.items()}
         self.min_classes = len(self.groups)
         self._key_cache: dict = {}
 
@@ -452,7 +455,7 @@ class Polygons:
         def areas():
             out = np.zeros(self.m)
             for k, idx in self.groups.items():
-                out[idx] = P.polygon_areas(V0[self.F[idx, :k]])
+                out[idx] = P.polygon_areas(V0[self.corners_of[k]])
             return out
         return GlobalSolver(len(V0), self.F, self._of_mesh("areas", V0, areas), sides=self.sides)
 
@@ -512,25 +515,30 @@ class Polygons:
     # -- geometry
     def _normals(self, X):
         out = np.zeros((self.m, 3))
-        for k, idx in self.groups.items():
-            out[idx] = P.polygon_normals(X[self.F[idx, :k]])
+        for k, rows in self.rows.items():
+            out[rows] = P.polygon_normals(X[self.corners_of[k]])
         return out
 
     def planarity(self, X, where=None) -> np.ndarray:
         """(m,) planarity defects (of the faces ``where`` (m,) bool when given, else 0)."""
         out = np.zeros(self.m)
         for k, idx in self.groups.items():
-            idx = idx if where is None else idx[where[idx]]
-            if k > 3 and len(idx):
-                out[idx] = P.planarity(X[self.F[idx, :k]])
+            if k == 3:
+                continue
+            if where is None:
+                out[self.rows[k]] = P.planarity(X[self.corners_of[k]])
+                continue
+            sub = idx[where[idx]]
+            if len(sub):
+                out[sub] = P.planarity(X[self.F[sub, :k]])
         return out
 
     def frames(self, X) -> Frames:
-        g = {k: P.face_frames(X[self.F[idx, :k]]) for k, idx in self.groups.items()}
+        g = {k: P.face_frames(X[self.corners_of[k]]) for k in self.groups}
         c = np.zeros((self.m, 3))
         nrm = np.zeros((self.m, 3))
-        for k, idx in self.groups.items():
-            c[idx], nrm[idx] = g[k][0], g[k][2]
+        for k, rows in self.rows.items():
+            c[rows], nrm[rows] = g[k][0], g[k][2]
         return Frames(c, nrm, g)
 
     @staticmethod
@@ -606,10 +614,10 @@ class Polygons:
         """(m,) max vertex gap of the best placement (over the allowed correspondences) of each
         face's class (a custom face: its planarity defect)."""
         gap = np.zeros(self.m)
-        for k, idx in self.groups.items():
+        for k, rows in self.rows.items():
             _, A, nrm = fr.data[k]
-            gap[idx] = P.best_placement(A, nrm, b.groups[k][self._local(b, k, lab[idx])],
-                                        self.oriented, minmax=True)[2]
+            gap[rows] = P.best_placement(A, nrm, b.groups[k][self._local(b, k, lab[rows])],
+                                         self.oriented, minmax=True)[2]
         self._own_panels(fr, custom, gap=gap)
         return gap
 
@@ -625,15 +633,15 @@ class Polygons:
         labels, code = self.assign(fr, b)
         gap = np.zeros(self.m)
         lim = 0.0 if eps is None else MINIMAX_FROM * float(eps)
-        for k, idx in self.groups.items():
+        for k, rows in self.rows.items():
             _, A, nrm = fr.data[k]
-            Bk = b.groups[k][self._local(b, k, labels[idx])]
-            g = P.placed_gap(A, nrm, Bk, code[idx], self.oriented)
+            Bk = b.groups[k][self._local(b, k, labels[rows])]
+            g = P.placed_gap(A, nrm, Bk, code[rows], self.oriented)
             over = np.flatnonzero(g > lim)
             if len(over):
                 g[over] = P.best_placement(A[over], nrm[over], Bk[over], self.oriented,
                                            minmax=True)[2]
-            gap[idx] = g
+            gap[rows] = g
         self._own_panels(fr, custom, gap=gap)
         return labels, gap, fr, code
 
@@ -645,26 +653,26 @@ class Polygons:
         target's normal, is kept in its target (``MINIMAX_*``, ``reweigh``)."""
         custom = ~keep
         T = np.zeros((self.m, P.MAX_SIDES, 3))
-        for k, idx in self.groups.items():
+        for k, rows in self.rows.items():
             c, A, nrm = fr.data[k]
-            Q, _ = P.place(A, nrm, b.groups[k][self._local(b, k, lab[idx])], code[idx], self.oriented)
-            T[idx, :k] = Q + c[:, None, :]
+            Q, _ = P.place(A, nrm, b.groups[k][self._local(b, k, lab[rows])], code[rows], self.oriented)
+            T[rows, :k] = Q + c[:, None, :]
         self._own_panels(fr, custom, T)
         m_i = fr.normals
-        for k, idx in self.groups.items():
-            Tk = T[idx, :k]
-            mk = m_i[idx]
+        for k, rows in self.rows.items():
+            Tk = T[rows, :k]
+            mk, n0k, nck = m_i[rows], n0[rows], nc[rows]
             if opts.adaptive_pull:
-                own = (mk * n0[idx]).sum(1) < (mk * nc[idx]).sum(1)
-                nt = np.where(own[:, None], n0[idx], nc[idx])
+                own = (mk * n0k).sum(1) < (mk * nck).sum(1)
+                nt = np.where(own[:, None], n0k, nck)
                 Tk = P.rotate_toward(Tk, mk, nt, adaptive_pull(mk, nt, opts.normal_pull))
             else:
-                Tk = P.rotate_toward(Tk, mk, nc[idx], opts.normal_pull)
-            fw = focus[idx]
+                Tk = P.rotate_toward(Tk, mk, nck, opts.normal_pull)
+            fw = focus[rows]
             if (fw != 1).any():
-                Tk = P.keep_twist(Tk, X[self.F[idx, :k]], mk, fw)
-            T[idx, :k] = Tk
-            T[idx, k:] = T[idx, :1]
+                Tk = P.keep_twist(Tk, X[self.corners_of[k]], mk, fw)
+            T[rows, :k] = Tk
+            T[rows, k:] = T[rows, :1]
         return T
 
     def face_weight(self, custom, focus):
@@ -813,7 +821,7 @@ class Polygons:
         def keys():
             out = []
             for k, idx in self.groups.items():
-                s = P.pair_distances_sorted(V0[self.F[idx, :k]])
+                s = P.pair_distances_sorted(V0[self.corners_of[k]])
                 out.append((s, np.lexsort(tuple(s[:, i] for i in range(s.shape[1] - 1)) + (-s[:, -1],))))
             return out
         n = 0
