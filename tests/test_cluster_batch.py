@@ -184,7 +184,9 @@ def test_a_file_that_kills_every_worker_is_failed_and_the_others_complete(tmp_pa
     out = tmp_path / "out"
     with dask_cluster(tmp_path, 2, nanny=True, preload=preload,
                       scheduler_env={"DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "1"}) as c:
-        rows = run_batch([str(d)], out, FAST_OPTS, scheduler=c.address, progress=False)
+        # (a grace no run reaches: on a loaded machine the two deaths and the restarts took
+        # longer than the 4 s limit and the default 15 s grace, and the file failed by time)
+        rows = run_batch([str(d)], out, FAST_OPTS, scheduler=c.address, progress=False, grace=120)
     st = {Path(r["file"]).name: r for r in rows}
     assert st["killer.obj"]["status"] == "failed"
     assert "worker process died on this file 2 times" in st["killer.obj"]["reason"]
