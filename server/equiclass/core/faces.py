@@ -100,12 +100,15 @@ class Frames(NamedTuple):
     data: tuple
 
 
-def _mesh_key(model, V0: np.ndarray, *faces) -> bytes:
-    """The digest of V0 and the faces (``solve._key``), computed once per V0 of the model."""
+def _of_mesh(model, kind: str, V0: np.ndarray, build):
+    """What ``build`` gives for the model's mesh (V0, its faces and, for polygons, their sides),
+    kept for the next run on the same mesh (a warm step's set-up: ``solve._last``; read only).
+    The mesh's digest (``solve._key``) is computed once per V0 of the model."""
     hit = getattr(model, "_mesh_digest", None)
     if hit is None or hit[0] is not V0:
+        faces = (model.F,) if model.sides is None else (model.F, model.sides)
         hit = model._mesh_digest = (V0, _key(V0, *faces))
-    return hit[1]
+    return _last(kind, hit[1], build)
 
 
 def _local_edge_length(V: np.ndarray, he: np.ndarray) -> np.ndarray:
@@ -153,12 +156,7 @@ class Triangles:
         return self.F
 
     def solver(self, V0: np.ndarray) -> GlobalSolver:
-        return GlobalSolver(len(V0), self.F, self._of_mesh("areas", V0, lambda: face_areas(V0, self.F)))
-
-    def _of_mesh(self, kind: str, V0: np.ndarray, build):
-        """What ``build`` gives for this mesh (V0 and the faces), kept for the next run on the
-        same mesh (a warm step's set-up: ``solve._last``; read only)."""
-        return _last(kind, _mesh_key(self, V0, self.F), build)
+        return GlobalSolver(len(V0), self.F, _of_mesh(self, "areas", V0, lambda: face_areas(V0, self.F)))
 
     def unit_normals(self, X: np.ndarray) -> np.ndarray:
         return face_normals(X, self.F)
@@ -170,8 +168,8 @@ class Triangles:
     def dev_target(self, V0: np.ndarray, target: float, dev_limit) -> np.ndarray:
         # a vertex that leaves the surface by more than a tenth of its edges tilts its faces by
         # more than ~10 degrees, whatever the global target: capped by the local edge length
-        return np.minimum(target, 0.1 * self._of_mesh("edge length", V0,
-                                                      lambda: self.local_edge_length(V0)))
+        edge = _of_mesh(self, "edge length", V0, lambda: self.local_edge_length(V0))
+        return np.minimum(target, 0.1 * edge)
 
     def corners(self, faces: np.ndarray):
         """The vertices of the selected faces, and how many each face has."""
@@ -282,7 +280,7 @@ class Triangles:
                                deadline=deadline, max_work=max_work, check=check)
 
     def lower_bound(self, V0, eps, cap: int) -> int:
-        s, order = self._of_mesh("lower bound", V0, lambda: lower_bound_keys(self.frames(V0).data[2]))
+        s, order = _of_mesh(self, "lower bound", V0, lambda: lower_bound_keys(self.frames(V0).data[2]))
         return _separated(s, order, eps, cap, 0) if len(s) else 0
 
     def second_nearest(self, X, b, labels, keep) -> np.ndarray:
@@ -457,11 +455,7 @@ class Polygons:
             for k, idx in self.groups.items():
                 out[idx] = P.polygon_areas(V0[self.corners_of[k]])
             return out
-        return GlobalSolver(len(V0), self.F, self._of_mesh("areas", V0, areas), sides=self.sides)
-
-    def _of_mesh(self, kind: str, V0: np.ndarray, build):
-        """As ``Triangles._of_mesh`` (the mesh: V0, the faces and their sides)."""
-        return _last(kind, _mesh_key(self, V0, self.F, self.sides), build)
+        return GlobalSolver(len(V0), self.F, _of_mesh(self, "areas", V0, areas), sides=self.sides)
 
     def unit_normals(self, X):
         return self._normals(X)
@@ -474,7 +468,7 @@ class Polygons:
             pv = np.zeros(len(V0))
             np.maximum.at(pv, self.F[self.F >= 0], np.repeat(self.planarity(V0), self.sides))
             return pv, self.local_edge_length(V0)
-        pv, edge = self._of_mesh("deviation target", V0, of_mesh)
+        pv, edge = _of_mesh(self, "deviation target", V0, of_mesh)
         if dev_limit is None:
             # a non-planar face cannot become planar without its vertices leaving the surface by
             # about its planarity defect: the deviation target of a vertex is at least twice the
@@ -825,7 +819,7 @@ class Polygons:
                 out.append((s, np.lexsort(tuple(s[:, i] for i in range(s.shape[1] - 1)) + (-s[:, -1],))))
             return out
         n = 0
-        for s, order in self._of_mesh("lower bound", V0, keys):
+        for s, order in _of_mesh(self, "lower bound", V0, keys):
             n = _separated(s, order, eps, cap, n)
             if n >= cap:
                 return n
