@@ -53,8 +53,7 @@ result instead of from one class, with the closeness and anchor weights that run
 batches, and ends its merge pass at the first failed removal once it has used a tenth of the
 iterations of the cold solve it descends from (or at two in a row): it answers a step of the
 tolerance, not a new design.  A tighter step whose climb added no class tries no removal: those
-classes are where the merge pass of a run at a looser tolerance ended (``warm_tighter``; the
-wavy quad roof's 0.8x step: 6 -> 2 iterations, the triangle bench's steps unchanged).  A cold
+classes are where the merge pass of a run at a looser tolerance ended (``warm_tighter``).  A cold
 solve can find fewer classes on a looser step (fertility at 1.2x: 124 against 163): the warm
 start keeps the previous answer's structure.  A looser step from a result that did not reach
 its tolerance is solved from the start (``pipeline``).
