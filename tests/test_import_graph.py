@@ -7,6 +7,7 @@ one of them, and an entry goes when its circle is gone.  It is empty: the graph 
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 import equiclass
@@ -19,6 +20,13 @@ PACKAGE = Path(equiclass.__file__).resolve().parent
 ALLOWED: tuple = ()
 
 
+@functools.lru_cache(maxsize=None)
+def tree_of(path: Path) -> ast.Module:
+    """The parsed source of a module (parsed once for every test here)."""
+    return ast.parse(path.read_text(encoding="utf-8"), str(path))
+
+
+@functools.lru_cache(maxsize=None)
 def module_names() -> dict:
     """module name -> file, for every module of the package."""
     out = {}
@@ -35,7 +43,7 @@ def imports_of(name: str, path: Path, modules: dict) -> set:
     is_pkg = path.name == "__init__.py"
     here = name.split(".") if is_pkg else name.split(".")[:-1]
     found = set()
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+    for node in ast.walk(tree_of(path)):
         if isinstance(node, ast.Import):
             for a in node.names:
                 if a.name in modules:
@@ -55,6 +63,7 @@ def imports_of(name: str, path: Path, modules: dict) -> set:
     return found
 
 
+@functools.lru_cache(maxsize=None)
 def import_graph() -> dict:
     modules = module_names()
     return {n: imports_of(n, p, modules) for n, p in modules.items()}
@@ -137,12 +146,13 @@ DEFERRED_THIRD_PARTY = {"dask", "distributed", "ezdxf", "igl", "matplotlib", "mp
 CLI_DEFERRED = {"ctypes", "ipaddress", "signal", "subprocess"}
 
 
+@functools.lru_cache(maxsize=None)
 def local_imports():
     """(module, line, the imported top-level name, whether it is the package's own) for every
     import inside a function."""
     out = []
     for name, path in module_names().items():
-        tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+        tree = tree_of(path)
         seen = set()
         for fn in ast.walk(tree):
             if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
@@ -156,7 +166,7 @@ def local_imports():
                 else:
                     tops = ["equiclass" if node.level else (node.module or "").split(".")[0]]
                 out += [(name, node.lineno, t, t == "equiclass") for t in tops]
-    return out
+    return tuple(out)
 
 
 def test_function_local_imports_are_only_of_what_a_light_import_must_not_load():
@@ -174,7 +184,7 @@ def test_function_local_imports_are_only_of_what_a_light_import_must_not_load():
 def test_no_function_imports_again_what_its_module_imports_at_the_top():
     again = []
     for name, path in module_names().items():
-        tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+        tree = tree_of(path)
         top = {ast.dump(n) for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))}
         top_names = {a.asname or a.name for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))
                      for a in n.names}
