@@ -89,12 +89,17 @@ def _warm_state(eng: Engine, initial, warnings) -> Optional[State]:
     if got is None:
         return None
     b, where = got
-    ids = {c.id: int(where[i]) for i, c in enumerate(rep)}
+    # each face's class by its id, looked up at once (a label that is no class's id: custom)
+    ids = {int(c.id): int(where[i]) for i, c in enumerate(rep)}
+    keys = np.array(sorted(ids), np.int64)
     lab0 = np.asarray(initial.labels, np.int64)
-    custom = np.array([not (int(l) in ids) for l in lab0], bool) if len(lab0) == len(F) \
-        else np.zeros(len(F), bool)
-    labels = np.array([ids.get(int(l), 0) for l in lab0], np.int64) if len(lab0) == len(F) \
-        else np.zeros(len(F), np.int64)
+    if len(lab0) == len(F):
+        at = np.minimum(np.searchsorted(keys, lab0), len(keys) - 1)
+        known = keys[at] == lab0
+        custom = ~known
+        labels = np.where(known, np.array([ids[k] for k in keys.tolist()], np.int64)[at], 0)
+    else:
+        custom, labels = np.zeros(len(F), bool), np.zeros(len(F), np.int64)
     if eng.opts.max_custom <= 0:
         custom[:] = False
     X = np.where(eng.free[:, None], X, eng.V0)   # pinned vertices are where they were
