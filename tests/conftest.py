@@ -5,8 +5,9 @@
   bounded);
 - example meshes that the engine really moves (``moving_mesh``, ``moving_quads``), with the answer
   ``equiclass.discretize`` gives for them (``moving_reference``, ``moving_quads_reference``);
-- markers: ``slow`` (the fast subset is ``-m "not slow"``) and ``live`` (real servers, subprocesses,
-  real clusters), set here by module for the suites that are so as a whole;
+- markers: ``slow`` (the fast subset is ``-m "not slow"``, on every core with ``-n auto``) and
+  ``live`` (real servers, subprocesses, real clusters), set here by module for the suites that are
+  so as a whole;
 - ``EQUICLASS_CI_STRICT=1`` (set by ``.ci/run``): the skips CI guarantees not to take (the tests that
   read ``../shared``, the Chromium report test, the CPython 3.9 plugin tests, a missing test
   dependency) fail instead; the 3.9 tests may skip only when ``EQUICLASS_CI_NO_PYTHON39`` says why no
