@@ -11,6 +11,11 @@ writes into a temporary folder on PYTHONPATH, which calls :func:`install` with t
 ``EQUICLASS_MUTANT``.  Each test file runs on its own (``-x``: it stops at its first failure); a
 file that fails has *killed* the mutant.  A mutant survives when none of its files fails.
 
+Before its files run, each mutant is checked to be planted: on a small example, what its consumers
+read (the result's field, the Mesh item of the Hops answer, the REST JSON's vertices) differs from
+the unmutated answer.  A mutant whose function has moved from under it is reported NOT PLANTED,
+not as survived.
+
 The mutants are the wrong answers the layers around the engine must not pass on:
 
 - ``engine_moves_nothing``: the engine returns the input vertices with its labels, classes, gaps and
@@ -96,14 +101,13 @@ def mutant_discretize(*args, **kwargs):
     return _mutate_result(_REAL["discretize"](*args, **kwargs), os.environ["EQUICLASS_MUTANT"])
 
 
-def mutant_build_geometry(r):
-    from equiclass.io import rhino as rh
-    geo = dict(_REAL["build_geometry"](r))
-    V = _input_vertices(r)
-    mesh = (rh.polygons_to_mesh(V, r.polygons()) if r.sides is not None
-            else rh.arrays_to_mesh(V, r.faces))
-    geo["Mesh"] = rh.encode_json(mesh)
-    return geo
+def mutant_sent(r, *args, **kwargs):
+    """What the server sends to a solver process to build the outputs from, with the input
+    vertices as the result's vertices: the Mesh output is then the input mesh (the sent copy has
+    no original vertices of its own, so this is where the input is still known)."""
+    s = _REAL["_sent"](r, *args, **kwargs)
+    s.vertices = _input_vertices(r)
+    return s
 
 
 def mutant_result_to_json(r):
@@ -147,10 +151,59 @@ def install(name: str) -> None:
                 "labels_shifted"):      # the one entry point, both face models
         _replace_everywhere("equiclass.core.pipeline", "discretize", mutant_discretize)
     elif name == "hops_mesh_is_input":
-        _replace_everywhere("equiclass.app.runner", "build_geometry", mutant_build_geometry)
+        _replace_everywhere("equiclass.app.runner", "_sent", mutant_sent)
     elif name == "rest_vertices_are_input":     # the server's JSON only (not the CLI's)
         _replace_everywhere("equiclass.core.result", "result_to_json", mutant_result_to_json,
                             within="equiclass.app")
+
+
+def planted() -> str:
+    """In a process with ``EQUICLASS_MUTANT`` installed: "" when the mutant changes what its
+    consumers read on a small example (a mutant whose function has moved away from under it would
+    survive every test without having been planted), else why not."""
+    import equiclass.core.pipeline as pipeline
+    from equiclass.core import examples, polygon_examples
+    name = os.environ["EQUICLASS_MUTANT"]
+    polygons = name == "polygon_panels_are_faces"
+    V, F = polygon_examples.quad_grid(6, 6, "saddle") if polygons else examples.paraboloid_dome(6)
+    opts = dict(tolerance=0.5, polygons=polygons)
+    real = _REAL["discretize"](V, F, **opts) if "discretize" in _REAL else pipeline.discretize(V, F, **opts)
+    if name in ("engine_moves_nothing", "polygon_panels_are_faces", "gaps_halved", "labels_shifted"):
+        fake = pipeline.discretize(V, F, **opts)
+        field = {"engine_moves_nothing": "vertices", "polygon_panels_are_faces": "panels",
+                 "gaps_halved": "gaps", "labels_shifted": "labels"}[name]
+        got, want = np.asarray(getattr(fake, field)), np.asarray(getattr(real, field))
+    elif name == "hops_mesh_is_input":      # through a Hops solve, as the tests ask it
+        sys.path.insert(0, str(ROOT / "tests"))
+        from answer_checks import mesh_arrays
+        from equiclass.app import create_app
+        from hops_emulator import HopsEmulator, flask_transport, rhino_mesh
+        app = create_app({"EQUICLASS_HOPS_TIME_BUDGET": 300.0})
+        try:
+            h = HopsEmulator(flask_transport(app.test_client()), "http://127.0.0.1:8750/discretize")
+            h.connect()
+            answer = h.solve({"Mesh": rhino_mesh(V, F), "Tolerance": opts["tolerance"]})
+            got, want = mesh_arrays(answer.single("Mesh"))[0], np.asarray(real.vertices)
+        finally:
+            app.extensions["equiclass"].shutdown()
+        if np.allclose(V, want):
+            return "the example's vertices do not move"
+        return "" if np.allclose(got, V) else f"{name}: the Hops Mesh output is not the input"
+    else:
+        from equiclass.app import service
+        got, want = service.result_to_json(real)["vertices"], _REAL["result_to_json"](real)["vertices"]
+    same = np.array_equal(got, want) if isinstance(got, np.ndarray) else got == want
+    return f"{name} changes nothing its consumers read" if same else ""
+
+
+def check_planted(mutant: str, site: Path) -> str:
+    env = dict(os.environ, EQUICLASS_MUTANT=mutant, PYTHONPATH=os.pathsep.join(
+        [str(site), str(ROOT / "bench"), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
+    p = subprocess.run([sys.executable, "-c", "import bench_mutants as b; print(b.planted())"],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    if p.returncode != 0:
+        return (p.stderr.strip().splitlines() or ["the check failed"])[-1]
+    return p.stdout.strip().splitlines()[-1] if p.stdout.strip() else ""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -198,6 +251,11 @@ def main(argv=None) -> int:
                     return 1
         rows = []
         for m in chosen:
+            why = check_planted(m, site)
+            if why:
+                print(f"  {m:26s} NOT PLANTED: {why}", flush=True)
+                rows.append((m, 0, len(MUTANTS[m])))
+                continue
             killed = 0
             for f in MUTANTS[m]:
                 rc, took, first = run_file(f, m, site, extra)

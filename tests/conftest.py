@@ -39,10 +39,10 @@ SLOW_MODULES = {"test_cluster_batch", "test_cluster_server", "test_install_wheel
                 "test_plugin_command", "test_plugin_transport", "test_ghx", "test_batch",
                 "test_batch_report", "test_server_workers", "test_server_live", "test_server_fuzz",
                 "test_server_security", "test_core_polygon_engine", "test_polygons_io",
-                "test_ci_strict"}
+                "test_ci_strict", "test_bench_mutants"}
 LIVE_MODULES = {"test_cluster_batch", "test_cluster_server", "test_install_wheel", "test_server_live",
                 "test_server_security", "test_plugin_transport", "test_plugin_command",
-                "test_batch_report", "test_server_fuzz", "test_ci_strict"}
+                "test_batch_report", "test_server_fuzz", "test_ci_strict", "test_bench_mutants"}
 
 # single tests that took the longest in the rest (subprocesses, compiling, brute force)
 SLOW_TESTS = {
