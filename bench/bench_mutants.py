@@ -43,16 +43,19 @@ ROOT = Path(__file__).resolve().parents[1]
 
 SERVER = ["tests/test_server_hops.py", "tests/test_server_live.py", "tests/test_server_rest.py"]
 POLY = ["tests/test_polygons_io.py", "tests/test_core_polygon_engine.py"]
+#: the .3dm writer, batch conversion in worker processes, and flipped meshes through Hops
+FILES = ["tests/test_io_3dm.py", "tests/test_batch.py"]
 MUTANTS = {
     "engine_moves_nothing": SERVER + ["tests/test_polygons_io.py", "tests/test_core_pipeline.py",
-                                      "tests/test_core_polygon_engine.py"],
+                                      "tests/test_core_polygon_engine.py"] + FILES
+    + ["tests/test_flips_io.py"],
     "hops_mesh_is_input": ["tests/test_server_hops.py", "tests/test_server_live.py",
-                           "tests/test_polygons_io.py"],
+                           "tests/test_polygons_io.py", "tests/test_flips_io.py"],
     "rest_vertices_are_input": ["tests/test_server_rest.py", "tests/test_polygons_io.py"],
     "polygon_panels_are_faces": POLY,
     "gaps_halved": SERVER + ["tests/test_core_pipeline.py", "tests/test_core_polygon_engine.py",
-                             "tests/test_polygons_io.py"],
-    "labels_shifted": SERVER + ["tests/test_polygons_io.py", "tests/test_core_pipeline.py"],
+                             "tests/test_polygons_io.py"] + FILES + ["tests/test_flips_io.py"],
+    "labels_shifted": SERVER + ["tests/test_polygons_io.py", "tests/test_core_pipeline.py"] + FILES,
 }
 
 SITECUSTOMIZE = """\

@@ -309,3 +309,36 @@ def test_the_polygon_kernels_are_compiled_once_before_the_workers_when_a_file_ne
     calls.clear()
     local.compile_ahead(payload)
     assert calls == ["triangles"]
+
+
+def test_batch_outputs_are_the_engines_answer_and_hold_the_tolerance(tmp_path, moving_mesh):
+    """Checked against a computation of its own: each written .3dm's panels mesh (from a .3dm and
+    from an .obj, solved in the batch's worker processes) is what discretize returns for the mesh
+    the file holds at the same options, it moved, and every face fits its class's outline within
+    the tolerance."""
+    import equiclass
+    from answer_checks import check_answer, diagonal
+    from conftest import MOVING_MAX_CLASSES, MOVING_TOLERANCE
+    from equiclass.io.meshfile import read_mesh
+    V, F = moving_mesh
+    d = tmp_path / "in"
+    d.mkdir()
+    write_3dm(d / "roof.3dm", {"roof": (V, F)})
+    write_mesh(d / "shell.obj", V, F)
+    out = tmp_path / "out"
+    rc = main(["batch", str(d), "-o", str(out), "--workers", "2", "--tolerance", str(MOVING_TOLERANCE),
+               "--max-classes", str(MOVING_MAX_CLASSES)])
+    assert rc == 0
+    for path, name, (Vf, Ff) in ((out / "roof.3dm", "roof", (V, F)),
+                                 (out / "shell.3dm", "shell", read_mesh(d / "shell.obj")[:2])):
+        f = rhino3dm.File3dm.Read(str(path))
+        layer = next(i for i, lay in enumerate(f.Layers) if lay.FullPath == f"{name}::panels")
+        g = next(o.Geometry for o in f.Objects if o.Attributes.LayerIndex == layer)
+        X, Fo, _ = R.mesh_to_arrays(g)
+        assert np.array_equal(Fo, Ff)
+        classes = sorted(json.loads(g.GetUserString("equiclass.classes")), key=lambda c: c["id"])
+        ref = equiclass.discretize(Vf, Ff, tolerance=MOVING_TOLERANCE, max_classes=MOVING_MAX_CLASSES)
+        check_answer(Vf, Ff, X, json.loads(g.GetUserString("equiclass.labels")),
+                     [c["outline"] for c in classes], tolerance=MOVING_TOLERANCE / 100 * diagonal(Vf),
+                     reference=ref.vertices, counts=[c["count"] for c in classes],
+                     max_gap=json.loads(g.GetUserString("equiclass.stats"))["max_gap"])

@@ -12,6 +12,7 @@ import pytest
 import rhino3dm
 
 import equiclass
+from answer_checks import check_answer, curve_points, diagonal, panel_polygons
 from equiclass.app import create_app
 from equiclass.cli import EXIT_OK, main
 from equiclass.core import flips as FL
@@ -122,6 +123,12 @@ def test_hops_mesh_comes_back_with_its_new_faces(app, flipped):
     assert np.array_equal(F2, r.faces)
     assert len(res.values("Labels")) == len(F2)
     assert f"edge flips: {r.stats['flips']} edges flipped" in res.single("Report")
+    # the answer, checked on its own flipped faces against a computation of its own: discretize's
+    # vertices, moved, every panel its class's outline placed within the tolerance
+    check_answer(V, F2, X, res.values("Labels"), [curve_points(c) for c in res.values("Outlines")],
+                 tolerance=TOL / 100 * diagonal(V), reference=r.vertices,
+                 panels=panel_polygons(res.single("Panels"), F2.tolist()),
+                 max_gap=res.single("MaxGap"), counts=res.values("Counts"))
     off = h.solve({"Mesh": rhino_mesh(V, F), "Tolerance": TOL})
     assert np.array_equal(R.mesh_to_arrays(off.single("Mesh"))[1], F)
     assert "edge flips" not in off.single("Report")
