@@ -43,19 +43,25 @@ ROOT = Path(__file__).resolve().parents[1]
 
 SERVER = ["tests/test_server_hops.py", "tests/test_server_live.py", "tests/test_server_rest.py"]
 POLY = ["tests/test_polygons_io.py", "tests/test_core_polygon_engine.py"]
-#: the .3dm writer, batch conversion in worker processes, and flipped meshes through Hops
+#: the .3dm writer and batch conversion in worker processes; the Rhino plugin's transport and
+#: command against a real server; the server's worker processes and a Dask cluster
 FILES = ["tests/test_io_3dm.py", "tests/test_batch.py"]
+PLUGIN = ["tests/test_plugin_transport.py", "tests/test_plugin_command.py"]
+SOLVERS = ["tests/test_server_workers.py", "tests/test_cluster_server.py"]
 MUTANTS = {
     "engine_moves_nothing": SERVER + ["tests/test_polygons_io.py", "tests/test_core_pipeline.py",
-                                      "tests/test_core_polygon_engine.py"] + FILES
-    + ["tests/test_flips_io.py"],
+                                      "tests/test_core_polygon_engine.py", "tests/test_flips_io.py"]
+    + FILES + PLUGIN + SOLVERS,
     "hops_mesh_is_input": ["tests/test_server_hops.py", "tests/test_server_live.py",
-                           "tests/test_polygons_io.py", "tests/test_flips_io.py"],
+                           "tests/test_polygons_io.py", "tests/test_flips_io.py",
+                           "tests/test_cluster_server.py"] + PLUGIN,
     "rest_vertices_are_input": ["tests/test_server_rest.py", "tests/test_polygons_io.py"],
     "polygon_panels_are_faces": POLY,
     "gaps_halved": SERVER + ["tests/test_core_pipeline.py", "tests/test_core_polygon_engine.py",
-                             "tests/test_polygons_io.py"] + FILES + ["tests/test_flips_io.py"],
-    "labels_shifted": SERVER + ["tests/test_polygons_io.py", "tests/test_core_pipeline.py"] + FILES,
+                             "tests/test_polygons_io.py", "tests/test_flips_io.py"]
+    + FILES + PLUGIN + SOLVERS,
+    "labels_shifted": SERVER + ["tests/test_polygons_io.py", "tests/test_core_pipeline.py"]
+    + FILES + PLUGIN + SOLVERS,
 }
 
 SITECUSTOMIZE = """\

@@ -14,8 +14,13 @@ import pytest
 
 pytest.importorskip("distributed")
 
+from answer_checks import check_rhino_answer, diagonal  # noqa: E402
 from cluster_support import dask_cluster  # noqa: E402
-from conftest import stop_process  # noqa: E402
+from conftest import (  # noqa: E402
+    MOVING_MAX_CLASSES,
+    MOVING_TOLERANCE,
+    stop_process,  # noqa: E402
+)
 from hops_emulator import HopsEmulator, grid_mesh, http_transport, rhino_mesh  # noqa: E402
 
 pytestmark = pytest.mark.skipif(os.name != "posix", reason="starts and kills dask processes")
@@ -100,6 +105,21 @@ def test_a_hops_solve_runs_on_the_cluster(served):
     assert r.status == 200, r.errors
     assert len(r.values("Labels")) == len(F_FAST) and sum(r.values("Counts")) == len(F_FAST)
     assert _solves_on_the_cluster(c) == before + 1
+
+
+def test_a_cluster_answer_is_the_engines_and_every_panel_holds(served, moving_mesh, moving_reference):
+    """Checked against a computation of its own: the Mesh a Dask worker's solve sends back is
+    discretize's vertices for the same options, moved, every panel its class's outline placed
+    within the tolerance, and MaxGap the largest of those gaps."""
+    url, c, _ = served
+    V, F = moving_mesh
+    h = HopsEmulator(http_transport(), url + "/discretize")
+    h.connect()
+    r = h.solve({"Mesh": rhino_mesh(V, F), "Tolerance": MOVING_TOLERANCE, "MaxClasses": MOVING_MAX_CLASSES})
+    assert r.status == 200, r.errors
+    check_rhino_answer(V, F, r.single("Mesh"), r.values("Labels"), r.values("Outlines"), r.single("Panels"),
+                       tolerance=MOVING_TOLERANCE / 100 * diagonal(V), reference=moving_reference.vertices,
+                       max_gap=r.single("MaxGap"), counts=r.values("Counts"))
 
 
 def test_a_job_on_the_cluster_reports_progress_and_is_cancelled(served):

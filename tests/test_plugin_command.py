@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 import rhino_model as rm
+from answer_checks import check_answer, diagonal
 from plugin_support import PLUGIN, free_port, running_server
 
 
@@ -26,8 +27,11 @@ def server():
         yield url
 
 
-def grid(n=4, size=1000.0):
-    vertices = [(size * i / n, size * j / n, 0.15 * size * (1 - (2 * i / n - 1) ** 2) * (1 - (2 * j / n - 1) ** 2))
+def grid(n=4, size=1000.0, skew=0.0):
+    """An n x n grid on a gentle dome, triangulated (``skew``: sheared, so that the engine must
+    move its vertices)."""
+    vertices = [(size * (i / n + skew * (j / n) ** 2), size * j / n,
+                 0.15 * size * (1 - (2 * i / n - 1) ** 2) * (1 - (2 * j / n - 1) ** 2))
                 for j in range(n + 1) for i in range(n + 1)]
     faces = []
     for j in range(n):
@@ -62,7 +66,7 @@ def layer_of(doc, o):
 def test_a_run_bakes_every_layer_of_the_3dm_writer(server, monkeypatch):
     monkeypatch.setenv("EQUICLASS_URL", server)
     doc = rm.Doc()
-    obj = doc.Objects.add_mesh_object(grid(), "membrane")
+    obj = doc.Objects.add_mesh_object(grid(skew=0.3), "membrane")
     result, user = run(doc, solve_answers(obj, tolerance=0.2, classes=3))
     assert result == "success", user.lines
     paths = doc.layer_paths()
@@ -91,6 +95,17 @@ def test_a_run_bakes_every_layer_of_the_3dm_writer(server, monkeypatch):
     assert ours and all(o.Attributes.GetUserString("equiclass.source") == str(obj.Id) for o in ours)
     assert obj in doc.Objects.objects and obj.Attributes.GetUserString("equiclass.source") is None
     assert any(line.startswith("equiclass: membrane: 32 faces ->") for line in user.lines)
+    # what was baked, checked against a computation of its own: the panels mesh moved, and every
+    # face fits its class's outline (the outlines layer's curves) within the tolerance asked
+    source = grid(skew=0.3)
+    outlines = sorted((o for o in doc.on("membrane::outlines") if isinstance(o.Geometry, rm.PolylineCurve)),
+                      key=lambda o: o.Attributes.Name)
+    assert len(outlines) == k
+    check_answer(source.vertices, source.faces, panels.Geometry.vertices, labels,
+                 [[(p.X, p.Y, p.Z) for p in o.Geometry.points] for o in outlines],
+                 tolerance=0.002 * diagonal(source.vertices),
+                 counts=[int(o.Attributes.GetUserString("quantity")) for o in outlines],
+                 max_gap=json.loads(panels.Geometry.GetUserString("equiclass.stats"))["max_gap"])
 
 
 def test_a_rerun_replaces_hidden_and_locked_results_and_drops_stale_class_layers(server, monkeypatch):

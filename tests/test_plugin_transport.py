@@ -24,7 +24,9 @@ import rhino3dm
 from plugin_support import PLUGIN, python39
 
 # isort: split
+import equiclass  # noqa: E402
 import equiclass_transport as transport  # noqa: E402  (plugin_support put the plugin on sys.path)
+from answer_checks import check_answer, diagonal, mesh_arrays, panel_polygons  # noqa: E402
 from equiclass.app import create_app  # noqa: E402
 
 # ------------------------------------------------------------------------------------------------
@@ -188,6 +190,23 @@ def test_solve_round_trip(server):
     assert "panel classes" in r.report
     # the options reached the engine: the tolerance it reports is 0.5 % of the diagonal
     assert r.stats["tolerance"] == pytest.approx(0.005 * r.stats["bbox_diagonal"], rel=1e-9)
+
+
+def test_the_answer_is_the_engines_and_every_panel_holds(server):
+    """Checked against a computation of its own: the mesh the plugin receives is discretize's
+    vertices for the same mesh and options (moved: this skewed grid needs it), and every face fits
+    its class's outline, as the plugin bakes it, within the tolerance; the panels are those
+    outlines placed that close."""
+    mesh = grid_mesh(6, skew=0.3)
+    V, F = mesh_arrays(mesh)
+    opts = {"tolerance": 0.2, "max_classes": 12, "time_limit": 60}
+    r = transport.solve(to_json(mesh), opts, server, timeout=120)
+    X, faces = mesh_arrays(decode(r.mesh))
+    assert faces == F
+    ref = equiclass.discretize(V, F, **opts)
+    check_answer(V, F, X, r.labels, r.outline_points, tolerance=0.002 * diagonal(V),
+                 reference=ref.vertices, panels=panel_polygons(decode(r.panels), faces),
+                 max_gap=r.max_gap, counts=r.counts)
 
 
 def test_classes_and_absolute_tolerance_reach_the_server(server):

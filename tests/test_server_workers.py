@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from answer_checks import check_answer, diagonal
+from conftest import MOVING_MAX_CLASSES, MOVING_TOLERANCE
 from equiclass.app import create_app
 from equiclass.app.backends import make_executor
 from equiclass.app.executor import (
@@ -198,6 +200,23 @@ def test_process_and_inline_executors_give_the_same_result():
     # after shutdown: refused, not hung
     with pytest.raises(Busy):
         ex.submit(V_FAST, F_FAST, opts).result(5)
+
+
+def test_a_worker_process_answers_what_discretize_answers(moving_mesh, moving_reference):
+    """Checked against a computation of its own: the result a worker process sends back is
+    discretize's for the same mesh and options, its vertices moved, every face within the
+    tolerance of its class's outline, with the gaps, max gap and counts it reports."""
+    V, F = moving_mesh
+    ex = make_executor(1)
+    try:
+        assert isinstance(ex, ProcessExecutor)
+        opts = parse_options({"tolerance": MOVING_TOLERANCE, "max_classes": MOVING_MAX_CLASSES})
+        r = ex.submit(V, F, opts.to_dict()).result(120)
+    finally:
+        ex.shutdown()
+    check_answer(V, F, r.vertices, r.labels, [c.outline for c in r.classes],
+                 tolerance=MOVING_TOLERANCE / 100 * diagonal(V), reference=moving_reference.vertices,
+                 gaps=r.gaps, max_gap=r.stats["max_gap"], counts=[c.count for c in r.classes])
 
 
 def test_each_worker_process_runs_its_warm_up_before_it_is_ready(tmp_path):
