@@ -24,7 +24,9 @@ The mutants are the wrong answers the layers around the engine must not pass on:
 - ``rest_vertices_are_input``: the REST and jobs result JSON has the input vertices;
 - ``polygon_panels_are_faces``: every polygon panel is its own face (not its class's shape);
 - ``gaps_halved``: the certificate reports half the real gaps (per face and max/mean);
-- ``labels_shifted``: each face is labelled with the next class (counts kept consistent).
+- ``labels_shifted``: each face is labelled with the next class (counts kept consistent);
+- ``nested_parts_stacked``: the nesting puts every part of a sheet on top of its first part (the
+  sheets, parts and yield it reports unchanged).
 """
 from __future__ import annotations
 
@@ -62,6 +64,9 @@ MUTANTS = {
     + FILES + PLUGIN + SOLVERS,
     "labels_shifted": SERVER + ["tests/test_polygons_io.py", "tests/test_core_pipeline.py"]
     + FILES + PLUGIN + SOLVERS,
+    "nested_parts_stacked": ["tests/test_fab_nesting.py", "tests/test_fab_output.py",
+                             "tests/test_io_3dm_nesting.py", "tests/test_server_hops.py",
+                             "tests/test_polygons_io.py"],
 }
 
 SITECUSTOMIZE = """\
@@ -119,6 +124,28 @@ def mutant_sent(r, *args, **kwargs):
     return s
 
 
+def _stacked(layout):
+    """Every part of each sheet moved onto the sheet's first part (in place: the outlines of a
+    triangle layout are views of its ``outlines`` array)."""
+    for sh in layout.sheets:
+        idx = list(sh.parts)
+        if len(idx) < 2:
+            continue
+        c0 = np.nanmean(np.asarray(layout.parts[idx[0]].outline, float), axis=0)
+        for i in idx[1:]:
+            o = layout.parts[i].outline
+            o -= np.nanmean(np.asarray(o, float), axis=0) - c0
+    return layout
+
+
+def mutant_nest_strips(*args, **kwargs):
+    return _stacked(_REAL["nest_strips"](*args, **kwargs))
+
+
+def mutant_nest_polygons(*args, **kwargs):
+    return _stacked(_REAL["nest_polygons"](*args, **kwargs))
+
+
 def mutant_result_to_json(r):
     d = dict(_REAL["result_to_json"](r))
     d["vertices"] = _input_vertices(r).tolist()
@@ -161,6 +188,9 @@ def install(name: str) -> None:
         _replace_everywhere("equiclass.core.pipeline", "discretize", mutant_discretize)
     elif name == "hops_mesh_is_input":
         _replace_everywhere("equiclass.app.runner", "_sent", mutant_sent)
+    elif name == "nested_parts_stacked":        # both face models' nesting
+        _replace_everywhere("equiclass.fab.nesting", "nest_strips", mutant_nest_strips)
+        _replace_everywhere("equiclass.fab.polygons", "nest_polygons", mutant_nest_polygons)
     elif name == "rest_vertices_are_input":     # the server's JSON only (not the CLI's)
         _replace_everywhere("equiclass.core.result", "result_to_json", mutant_result_to_json,
                             within="equiclass.app")
@@ -182,6 +212,12 @@ def planted() -> str:
         field = {"engine_moves_nothing": "vertices", "polygon_panels_are_faces": "panels",
                  "gaps_halved": "gaps", "labels_shifted": "labels"}[name]
         got, want = np.asarray(getattr(fake, field)), np.asarray(getattr(real, field))
+    elif name == "nested_parts_stacked":    # the layout a writer reads
+        from equiclass.fab import nest
+        lay = nest(real, sheet=(400.0, 400.0), units="mm")
+        sh = max(lay.sheets, key=lambda s: len(s.parts))
+        c = [np.nanmean(np.asarray(lay.parts[i].outline, float), axis=0) for i in sh.parts]
+        return "" if len(c) > 1 and np.allclose(c, c[0]) else f"{name}: the parts are not stacked"
     elif name == "hops_mesh_is_input":      # through a Hops solve, as the tests ask it
         sys.path.insert(0, str(ROOT / "tests"))
         from answer_checks import mesh_arrays

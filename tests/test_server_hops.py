@@ -8,12 +8,14 @@ import time
 import numpy as np
 import pytest
 import rhino3dm
+from shapely.geometry import Polygon
 
 from answer_checks import check_rhino_answer, diagonal, mesh_arrays
 from conftest import MOVING_MAX_CLASSES, MOVING_TOLERANCE
 from equiclass.app import create_app
 from equiclass.app.hops import component_description
 from equiclass.core.options import SPEC_BY_NAME
+from fab_checks import interiors_disjoint
 from hops_emulator import HopsEmulator, HopsFailure, flask_transport, grid_mesh, rhino_mesh
 
 URL = "http://127.0.0.1:8750/discretize"
@@ -193,6 +195,17 @@ def test_sheets_are_the_nested_parts_beside_the_outlines(solved, mesh3):
     assert np.all(allp[:, 2] == 0)
     assert allp[:, 0].min() > max(V[:, 0].max(), outl[:, 0].max())
     assert "sheets (Sheets output): %d of 3210 x 6000 mm" % len(borders) in r.single("Report")
+    # each sheet's parts (the curves after its border) lie inside it, no two of them overlapping:
+    # a layout that can be cut (shapely, exact)
+    sheet_of, current = [], -1
+    for c in sheets:
+        current += c.PointCount == 5
+        sheet_of.append(current)
+    for k, b in enumerate(borders):
+        border = Polygon(_points(b)[:4, :2])
+        mine = [Polygon(_points(c)[:3, :2]) for c, s in zip(sheets, sheet_of) if s == k and c.PointCount == 4]
+        assert all(border.buffer(1e-6).contains(p) for p in mine)
+        assert interiors_disjoint(mine), f"parts on sheet {k + 1} overlap"
 
 
 def test_sheets_are_empty_with_a_warning_when_a_panel_does_not_fit(hops, mesh3, monkeypatch):
