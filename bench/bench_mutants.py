@@ -26,7 +26,10 @@ The mutants are the wrong answers the layers around the engine must not pass on:
 - ``gaps_halved``: the certificate reports half the real gaps (per face and max/mean);
 - ``labels_shifted``: each face is labelled with the next class (counts kept consistent);
 - ``nested_parts_stacked``: the nesting puts every part of a sheet on top of its first part (the
-  sheets, parts and yield it reports unchanged).
+  sheets, parts and yield it reports unchanged);
+- ``dxf_parts_grown``: the DXF sheets draw every part 1 % larger about its centre (the layout, the
+  SVG and the cut list unchanged);
+- ``cutlist_edges_grown``: the cut list gives every edge 1 % longer (outlines and areas unchanged).
 """
 from __future__ import annotations
 
@@ -67,6 +70,10 @@ MUTANTS = {
     "nested_parts_stacked": ["tests/test_fab_nesting.py", "tests/test_fab_output.py",
                              "tests/test_io_3dm_nesting.py", "tests/test_server_hops.py",
                              "tests/test_polygons_io.py"],
+    "dxf_parts_grown": ["tests/test_fab_dxf_text.py", "tests/test_fab_output.py",
+                        "tests/test_polygons_io.py"],
+    "cutlist_edges_grown": ["tests/test_fab_labels_cutlist.py", "tests/test_fab_output.py",
+                            "tests/test_polygons_io.py"],
 }
 
 SITECUSTOMIZE = """\
@@ -146,6 +153,21 @@ def mutant_nest_polygons(*args, **kwargs):
     return _stacked(_REAL["nest_polygons"](*args, **kwargs))
 
 
+def mutant_sheet_dxf_text(layout, index):
+    import copy
+    grown = copy.deepcopy(layout)
+    for i in grown.sheets[index].parts:
+        o = grown.parts[i].outline
+        c = np.nanmean(np.asarray(o, float), axis=0)
+        o[...] = c + 1.01 * (np.asarray(o, float) - c)
+    return _REAL["sheet_dxf_text"](grown, index)
+
+
+def mutant_cut_list(*args, **kwargs):
+    rows = _REAL["cut_list"](*args, **kwargs)
+    return [dict(r, edge_lengths=[1.01 * e for e in r["edge_lengths"]]) for r in rows]
+
+
 def mutant_result_to_json(r):
     d = dict(_REAL["result_to_json"](r))
     d["vertices"] = _input_vertices(r).tolist()
@@ -179,6 +201,16 @@ def _replace_everywhere(module_name: str, attr: str, fake, within: str = "equicl
             setattr(m, attr, fake)
 
 
+def _restore_real() -> None:
+    """Undo :func:`install` in this process (the planted check's unmutated answer)."""
+    for name, m in list(sys.modules.items()):
+        if name == "equiclass" or name.startswith("equiclass."):
+            for attr, real in _REAL.items():
+                fake = m.__dict__.get(attr)
+                if fake is not None and getattr(fake, "__module__", "") == __name__:
+                    setattr(m, attr, real)
+
+
 def install(name: str) -> None:
     """Plant mutant ``name`` in this process."""
     if name not in MUTANTS:
@@ -191,6 +223,10 @@ def install(name: str) -> None:
     elif name == "nested_parts_stacked":        # both face models' nesting
         _replace_everywhere("equiclass.fab.nesting", "nest_strips", mutant_nest_strips)
         _replace_everywhere("equiclass.fab.polygons", "nest_polygons", mutant_nest_polygons)
+    elif name == "dxf_parts_grown":
+        _replace_everywhere("equiclass.fab.dxf", "sheet_dxf_text", mutant_sheet_dxf_text)
+    elif name == "cutlist_edges_grown":
+        _replace_everywhere("equiclass.fab.cutlist", "cut_list", mutant_cut_list)
     elif name == "rest_vertices_are_input":     # the server's JSON only (not the CLI's)
         _replace_everywhere("equiclass.core.result", "result_to_json", mutant_result_to_json,
                             within="equiclass.app")
@@ -218,6 +254,12 @@ def planted() -> str:
         sh = max(lay.sheets, key=lambda s: len(s.parts))
         c = [np.nanmean(np.asarray(lay.parts[i].outline, float), axis=0) for i in sh.parts]
         return "" if len(c) > 1 and np.allclose(c, c[0]) else f"{name}: the parts are not stacked"
+    elif name in ("dxf_parts_grown", "cutlist_edges_grown"):   # the files a fabricator gets
+        from equiclass.fab.output import fabrication_files
+        key = "sheets/sheet_001.dxf" if name == "dxf_parts_grown" else "cutlist.csv"
+        got = fabrication_files(real, sheet=(400.0, 400.0))[0][key]
+        _restore_real()
+        want = fabrication_files(real, sheet=(400.0, 400.0))[0][key]
     elif name == "hops_mesh_is_input":      # through a Hops solve, as the tests ask it
         sys.path.insert(0, str(ROOT / "tests"))
         from answer_checks import mesh_arrays

@@ -44,6 +44,23 @@ def test_files_written(written, res):
     json.dumps(rep)
 
 
+def test_the_cut_list_file_gives_each_class_its_own_sides_area_and_faces(written, res):
+    """cutlist.csv as a fabricator reads it, against the result's outlines: the edges AB, BC, CA
+    are the outline's sides (to the file's 6 decimals), the area its area, the faces its faces."""
+    out, _ = written
+    rows = list(csv.DictReader((out / "cutlist.csv").open(newline="")))
+    assert [int(r["id"]) for r in rows] == [c.id for c in res.classes]
+    labels = np.asarray(res.labels)
+    for row, c in zip(rows, res.classes):
+        o = np.asarray(c.outline, float)
+        sides = np.linalg.norm(np.roll(o, -1, axis=0) - o, axis=1)
+        got = [float(row[k]) for k in ("edge_ab_mm", "edge_bc_mm", "edge_ca_mm")]
+        assert np.allclose(got, sides, atol=1e-6), (row["tag"], got, sides)
+        area = 0.5 * abs((o[1, 0] - o[0, 0]) * (o[2, 1] - o[0, 1]) - (o[2, 0] - o[0, 0]) * (o[1, 1] - o[0, 1]))
+        assert float(row["area_mm2"]) == pytest.approx(area, abs=1e-6)
+        assert sorted(map(int, row["face_ids"].split())) == np.flatnonzero(labels == c.id).tolist()
+
+
 def test_dxf_read_back(written, res):
     out, rep = written
     nesting = json.loads((out / "nesting.json").read_text())

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import ezdxf
 import numpy as np
 import pytest
 import rhino3dm
@@ -195,6 +196,24 @@ def test_fabrication_files_for_polygons(tmp_path):
         assert abs(sum(row["angles"]) - 180 * (row["sides"] - 2)) < 1e-6
     assert cl["totals"]["quantity"] == len(F)
     assert any(p.suffix == ".dxf" for p in (tmp_path / "fab" / "sheets").iterdir())
+    # the files as a fabricator reads them, against the result's own outlines: the cut list's
+    # edges are the outline's sides, and every part the DXF sheets cut is a class outline moved
+    dist = lambda P: np.linalg.norm(P[:, None] - P[None], axis=2)  # noqa: E731
+    by_id = {c.id: np.asarray(c.outline, float) for c in r.classes}
+    for row in cl["classes"]:
+        o = by_id[row["id"]]
+        assert np.allclose(row["edge_lengths"], np.linalg.norm(np.roll(o, -1, 0) - o, axis=1), rtol=1e-9)
+    shapes = {}
+    for o in by_id.values():
+        shapes.setdefault(len(o), []).append(np.sort(dist(o).ravel()))
+    cut = 0
+    for f in sorted((tmp_path / "fab" / "sheets").glob("*.dxf")):
+        for pl in ezdxf.readfile(f).modelspace().query("LWPOLYLINE[layer=='CUT']"):
+            pts = np.array([q[:2] for q in pl.get_points()])
+            d = np.sort(dist(pts).ravel())
+            assert any(np.allclose(d, s, atol=1e-6) for s in shapes[len(pts)]), f"{f.name}: a part no class has"
+            cut += 1
+    assert cut == len(F)
     layout = nest_polygons(r, sheet=(3210, 6000), kerf=3, margin=20, spacing=5)
     assert len(layout.parts) == len(F) and not parts_overlap(layout)
     for p in layout.parts:
