@@ -12,8 +12,8 @@ writes into a temporary folder on PYTHONPATH, which calls :func:`install` with t
 file that fails has *killed* the mutant.  A mutant survives when none of its files fails.
 
 Before its files run, each mutant is checked to be planted: on a small example, what its consumers
-read (the result's field, the Mesh item of the Hops answer, the REST JSON's vertices) differs from
-the unmutated answer.  A mutant whose function has moved from under it is reported NOT PLANTED,
+read (the result's field, the Mesh item of a Hops answer, the REST JSON's vertices, the nesting
+layout, the DXF sheet and the cut list) differs from the unmutated answer.  A mutant whose function has moved from under it is reported NOT PLANTED,
 not as survived.
 
 The mutants are the wrong answers the layers around the engine must not pass on:
@@ -34,6 +34,7 @@ The mutants are the wrong answers the layers around the engine must not pass on:
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import os
 import subprocess
@@ -154,7 +155,6 @@ def mutant_nest_polygons(*args, **kwargs):
 
 
 def mutant_sheet_dxf_text(layout, index):
-    import copy
     grown = copy.deepcopy(layout)
     for i in grown.sheets[index].parts:
         o = grown.parts[i].outline
