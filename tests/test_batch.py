@@ -10,10 +10,13 @@ import numpy as np
 import pytest
 import rhino3dm
 
+import equiclass
+from answer_checks import check_answer, diagonal
+from conftest import MOVING_MAX_CLASSES, MOVING_TOLERANCE
 from equiclass.batch import BatchError, plan_jobs, run_batch
 from equiclass.cli import EXIT_BAD_INPUT, EXIT_FAILED, main
 from equiclass.io import rhino as R
-from equiclass.io.meshfile import write_mesh
+from equiclass.io.meshfile import read_mesh, write_mesh
 
 FAST = ["--tolerance", "2", "--max-classes", "4", "--time-limit", "4"]
 FAST_OPTS = {"tolerance": 2.0, "max_classes": 4, "time_limit": 4.0}
@@ -316,10 +319,6 @@ def test_batch_outputs_are_the_engines_answer_and_hold_the_tolerance(tmp_path, m
     from an .obj, solved in the batch's worker processes) is what discretize returns for the mesh
     the file holds at the same options, it moved, and every face fits its class's outline within
     the tolerance."""
-    import equiclass
-    from answer_checks import check_answer, diagonal
-    from conftest import MOVING_MAX_CLASSES, MOVING_TOLERANCE
-    from equiclass.io.meshfile import read_mesh
     V, F = moving_mesh
     d = tmp_path / "in"
     d.mkdir()

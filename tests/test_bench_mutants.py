@@ -1,7 +1,7 @@
 """``bench/bench_mutants.py`` plants wrong answers to show which tests notice them.  A mutant whose
 function has moved from under it changes nothing and would be reported as survived every test;
-each mutant must change what its consumers read (a Hops answer's Mesh, a result's field, the REST
-JSON), checked here on a small example in a process of its own with the mutant installed."""
+each mutant must change what its consumers read (a result's field, a Hops answer's Mesh, the REST
+JSON, the nesting, the DXF sheets, the cut list), checked here on a small example in a process of its own with the mutant installed."""
 from __future__ import annotations
 
 import sys
@@ -24,7 +24,7 @@ def test_every_mutant_is_planted(mutant):
         assert bench_mutants.check_planted(mutant, site) == ""
 
 
-def test_a_mutant_that_changes_nothing_is_not_planted(monkeypatch):
+def test_a_mutant_that_changes_nothing_is_not_planted():
     """The check itself: with the Hops mutant made a no-op (its sitecustomize plants nothing),
     the check says so."""
     with tempfile.TemporaryDirectory() as tmp:

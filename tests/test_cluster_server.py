@@ -16,11 +16,7 @@ pytest.importorskip("distributed")
 
 from answer_checks import check_rhino_answer, diagonal  # noqa: E402
 from cluster_support import dask_cluster  # noqa: E402
-from conftest import (  # noqa: E402
-    MOVING_MAX_CLASSES,
-    MOVING_TOLERANCE,
-    stop_process,  # noqa: E402
-)
+from conftest import MOVING_MAX_CLASSES, MOVING_TOLERANCE, stop_process  # noqa: E402
 from hops_emulator import HopsEmulator, grid_mesh, http_transport, rhino_mesh  # noqa: E402
 
 pytestmark = pytest.mark.skipif(os.name != "posix", reason="starts and kills dask processes")
