@@ -13,7 +13,7 @@ file that fails has *killed* the mutant.  A mutant survives when none of its fil
 
 Before its files run, each mutant is checked to be planted: on a small example, what its consumers
 read (the result's field, the Mesh item of a Hops answer, the REST JSON's vertices, the nesting
-layout, the DXF sheet and the cut list) differs from the unmutated answer.  A mutant whose function has moved from under it is reported NOT PLANTED,
+layout, the DXF sheet, the cut list) differs from the unmutated answer.  A mutant whose function has moved from under it is reported NOT PLANTED,
 not as survived.
 
 The mutants are the wrong answers the layers around the engine must not pass on:
@@ -29,7 +29,9 @@ The mutants are the wrong answers the layers around the engine must not pass on:
   sheets, parts and yield it reports unchanged);
 - ``dxf_parts_grown``: the DXF sheets draw every part 1 % larger about its centre (the layout, the
   SVG and the cut list unchanged);
-- ``cutlist_edges_grown``: the cut list gives every edge 1 % longer (outlines and areas unchanged).
+- ``cutlist_edges_grown``: the cut list gives every edge 1 % longer (outlines and areas unchanged);
+- ``mark_at_corner_b``: the DXF and SVG sheets put each part's "A" mark by its corner B (the part
+  would be installed turned).
 """
 from __future__ import annotations
 
@@ -75,6 +77,8 @@ MUTANTS = {
                         "tests/test_polygons_io.py"],
     "cutlist_edges_grown": ["tests/test_fab_labels_cutlist.py", "tests/test_fab_output.py",
                             "tests/test_polygons_io.py"],
+    "mark_at_corner_b": ["tests/test_fab_dxf_text.py", "tests/test_fab_output.py",
+                         "tests/test_polygons_io.py"],
 }
 
 SITECUSTOMIZE = """\
@@ -168,6 +172,17 @@ def mutant_cut_list(*args, **kwargs):
     return [dict(r, edge_lengths=[1.01 * e for e in r["edge_lengths"]]) for r in rows]
 
 
+def mutant_text_spots(parts):
+    """The label spots with each "A" mark placed from corner B toward the label's centre."""
+    out = []
+    for p, (h, cx, cy, mh, mx, my) in zip(parts, _REAL["text_spots"](parts)):
+        o = np.asarray(p.outline, float)
+        depth = float(np.linalg.norm([mx, my] - o[0]) / max(np.linalg.norm([cx, cy] - o[0]), 1e-300))
+        b = o[1] + depth * (np.array([cx, cy]) - o[1])
+        out.append((h, cx, cy, mh, float(b[0]), float(b[1])))
+    return out
+
+
 def mutant_result_to_json(r):
     d = dict(_REAL["result_to_json"](r))
     d["vertices"] = _input_vertices(r).tolist()
@@ -227,6 +242,8 @@ def install(name: str) -> None:
         _replace_everywhere("equiclass.fab.dxf", "sheet_dxf_text", mutant_sheet_dxf_text)
     elif name == "cutlist_edges_grown":
         _replace_everywhere("equiclass.fab.cutlist", "cut_list", mutant_cut_list)
+    elif name == "mark_at_corner_b":
+        _replace_everywhere("equiclass.fab.labels", "text_spots", mutant_text_spots)
     elif name == "rest_vertices_are_input":     # the server's JSON only (not the CLI's)
         _replace_everywhere("equiclass.core.result", "result_to_json", mutant_result_to_json,
                             within="equiclass.app")
@@ -254,9 +271,9 @@ def planted() -> str:
         sh = max(lay.sheets, key=lambda s: len(s.parts))
         c = [np.nanmean(np.asarray(lay.parts[i].outline, float), axis=0) for i in sh.parts]
         return "" if len(c) > 1 and np.allclose(c, c[0]) else f"{name}: the parts are not stacked"
-    elif name in ("dxf_parts_grown", "cutlist_edges_grown"):   # the files a fabricator gets
+    elif name in ("dxf_parts_grown", "cutlist_edges_grown", "mark_at_corner_b"):   # the files a fabricator gets
         from equiclass.fab.output import fabrication_files
-        key = "sheets/sheet_001.dxf" if name == "dxf_parts_grown" else "cutlist.csv"
+        key = "cutlist.csv" if name == "cutlist_edges_grown" else "sheets/sheet_001.dxf"
         got = fabrication_files(real, sheet=(400.0, 400.0))[0][key]
         _restore_real()
         want = fabrication_files(real, sheet=(400.0, 400.0))[0][key]

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 from shapely import STRtree
-from shapely.geometry import Polygon, box
+from shapely.geometry import Point, Polygon, box
 
 TOL = 1e-6
 
@@ -100,3 +100,21 @@ def is_guillotine(rects, tol=1e-9) -> bool:
             if reach <= order[k + 1][ax] + tol:
                 return is_guillotine(order[:k + 1], tol) and is_guillotine(order[k + 1:], tol)
     return False
+
+
+def marks_by_corner_a(parts, marks) -> None:
+    """Every part (its corners in order, A first) holds exactly one "A" mark, and the mark is
+    nearer its corner A than any other corner (a mark by another corner has the part installed
+    turned)."""
+    polys = [Polygon(np.asarray(p, float)[:, :2]) for p in parts]
+    tree = STRtree(polys)
+    hits = [0] * len(parts)
+    for m in marks:
+        m = np.asarray(m, float)[:2]
+        inside = [int(i) for i in tree.query(Point(m)) if polys[int(i)].contains(Point(m))]
+        assert len(inside) == 1, f"the mark at {m} lies in {len(inside)} parts"
+        i = inside[0]
+        d = np.linalg.norm(np.asarray(parts[i], float)[:, :2] - m, axis=1)
+        assert int(np.argmin(d)) == 0, f"part {i}: its A mark is by corner {'ABCDEFGH'[int(np.argmin(d))]}"
+        hits[i] += 1
+    assert hits == [1] * len(parts), "a part without its A mark, or with two"

@@ -10,6 +10,7 @@ import pytest
 from equiclass.cli import EXIT_BAD_INPUT, EXIT_OK, main
 from equiclass.core.result import dumps
 from equiclass.fab import NestingError, nest, write_fabrication
+from fab_checks import marks_by_corner_a
 from fab_support import congruent_result
 
 SIDES = [(1000.0, 1100.0, 1200.0), (800.0, 800.0, 800.0), (600.0, 800.0, 1000.0)]
@@ -87,6 +88,9 @@ def test_dxf_read_back(written, res):
             assert np.allclose(pts, part["outline"])
         texts = [t.dxf.text for t in text]
         assert texts.count("A") == len(sheet["parts"])
+        # each part's "A" mark by its corner A (the DXF polylines run A, B, C)
+        marks_by_corner_a([np.array([p[:2] for p in pl.get_points()]) for pl in cut],
+                          [(t.dxf.insert.x, t.dxf.insert.y) for t in text if t.dxf.text == "A"])
         labels |= {t for t in texts if t != "A"}
         total_cut += len(cut)
     assert total_cut == len(res.faces)

@@ -16,6 +16,7 @@ from equiclass.cli import EXIT_NOT_CONVERGED, EXIT_OK, main
 from equiclass.core import polygon_examples as E
 from equiclass.io import rhino as R
 from equiclass.io.meshfile import read_mesh
+from fab_checks import marks_by_corner_a
 
 FAST = {"tolerance": 0.1, "max_classes": 8, "time_limit": 30}
 
@@ -208,11 +209,15 @@ def test_fabrication_files_for_polygons(tmp_path):
         shapes.setdefault(len(o), []).append(np.sort(dist(o).ravel()))
     cut = 0
     for f in sorted((tmp_path / "fab" / "sheets").glob("*.dxf")):
-        for pl in ezdxf.readfile(f).modelspace().query("LWPOLYLINE[layer=='CUT']"):
-            pts = np.array([q[:2] for q in pl.get_points()])
+        msp = ezdxf.readfile(f).modelspace()
+        parts = [np.array([q[:2] for q in pl.get_points()]) for pl in msp.query("LWPOLYLINE[layer=='CUT']")]
+        for pts in parts:
             d = np.sort(dist(pts).ravel())
             assert any(np.allclose(d, s, atol=1e-6) for s in shapes[len(pts)]), f"{f.name}: a part no class has"
-            cut += 1
+        # each part's "A" mark by its corner A (the polylines start at corner A)
+        marks_by_corner_a(parts, [(t.dxf.insert.x, t.dxf.insert.y) for t in msp.query("TEXT")
+                                  if t.dxf.text == "A"])
+        cut += len(parts)
     assert cut == len(F)
     layout = nest_polygons(r, sheet=(3210, 6000), kerf=3, margin=20, spacing=5)
     assert len(layout.parts) == len(F) and not parts_overlap(layout)
