@@ -31,7 +31,9 @@ The mutants are the wrong answers the layers around the engine must not pass on:
   SVG and the cut list unchanged);
 - ``cutlist_edges_grown``: the cut list gives every edge 1 % longer (outlines and areas unchanged);
 - ``mark_at_corner_b``: the DXF and SVG sheets put each part's "A" mark by its corner B (the part
-  would be installed turned).
+  would be installed turned);
+- ``labels_on_wrong_parts``: the nesting's label dots (the ``.3dm`` nesting layer, the Rhino
+  bake) each sit on the next part of their sheet, whose label is another.
 """
 from __future__ import annotations
 
@@ -79,6 +81,7 @@ MUTANTS = {
                             "tests/test_polygons_io.py"],
     "mark_at_corner_b": ["tests/test_fab_dxf_text.py", "tests/test_fab_output.py",
                          "tests/test_polygons_io.py"],
+    "labels_on_wrong_parts": ["tests/test_io_3dm_nesting.py", "tests/test_plugin_command.py"],
 }
 
 SITECUSTOMIZE = """\
@@ -183,6 +186,24 @@ def mutant_text_spots(parts):
     return out
 
 
+def mutant_nesting_labels(*args, **kwargs):
+    """The label dots of each sheet's parts moved one part on (each text at the next part's spot;
+    the sheet names stay)."""
+    out = list(_REAL["nesting_labels"](*args, **kwargs))
+    layout = args[0] if args else kwargs["layout"]
+    names = {s.name for s in layout.sheets}
+    i = 0
+    while i < len(out):
+        j = i + 1
+        while j < len(out) and out[j][0] not in names:
+            j += 1
+        run = out[i + 1:j]            # this sheet's part labels, after its name
+        if len(run) > 1:
+            out[i + 1:j] = [(t, p) for (t, _), (_, p) in zip(run, run[1:] + run[:1])]
+        i = j
+    return out
+
+
 def mutant_result_to_json(r):
     d = dict(_REAL["result_to_json"](r))
     d["vertices"] = _input_vertices(r).tolist()
@@ -244,6 +265,8 @@ def install(name: str) -> None:
         _replace_everywhere("equiclass.fab.cutlist", "cut_list", mutant_cut_list)
     elif name == "mark_at_corner_b":
         _replace_everywhere("equiclass.fab.labels", "text_spots", mutant_text_spots)
+    elif name == "labels_on_wrong_parts":
+        _replace_everywhere("equiclass.fab.nesting", "nesting_labels", mutant_nesting_labels)
     elif name == "rest_vertices_are_input":     # the server's JSON only (not the CLI's)
         _replace_everywhere("equiclass.core.result", "result_to_json", mutant_result_to_json,
                             within="equiclass.app")
@@ -271,6 +294,11 @@ def planted() -> str:
         sh = max(lay.sheets, key=lambda s: len(s.parts))
         c = [np.nanmean(np.asarray(lay.parts[i].outline, float), axis=0) for i in sh.parts]
         return "" if len(c) > 1 and np.allclose(c, c[0]) else f"{name}: the parts are not stacked"
+    elif name == "labels_on_wrong_parts":   # the dots the .3dm nesting layer gets
+        from equiclass.fab import nest, nesting_labels
+        lay = nest(real, sheet=(400.0, 400.0), units="mm")
+        got = [(t, np.asarray(p).tolist()) for t, p in nesting_labels(lay)]
+        want = [(t, np.asarray(p).tolist()) for t, p in _REAL["nesting_labels"](lay)]
     elif name in ("dxf_parts_grown", "cutlist_edges_grown", "mark_at_corner_b"):   # the files a fabricator gets
         from equiclass.fab.output import fabrication_files
         key = "cutlist.csv" if name == "cutlist_edges_grown" else "sheets/sheet_001.dxf"

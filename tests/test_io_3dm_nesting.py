@@ -4,6 +4,7 @@ import json
 import numpy as np
 import pytest
 import rhino3dm
+from shapely.geometry import Point, Polygon
 
 import equiclass
 from equiclass.fab import NestingError, nest, panel_labels
@@ -104,6 +105,12 @@ def check_nesting_layer(f, name, res, sheet_size):
     assert all(not overlap(bs[i], bs[j]) for i in range(len(bs)) for j in range(i))
     texts = sorted(o.Geometry.Text for o in dots)
     assert texts == sorted([o.Attributes.Name for o in parts] + list(boxes))
+    # each part's label dot lies on that part (a dot on another part mislabels two panels)
+    outline = {o.Attributes.Name: Polygon(points_of(o.Geometry)[:3, :2]) for o in parts}
+    for o in dots:
+        if o.Geometry.Text in outline:
+            p = o.Geometry.Point
+            assert outline[o.Geometry.Text].contains(Point(p.X, p.Y)), f"label {o.Geometry.Text} is off its part"
     return [o.Attributes.Name for o in parts]
 
 
