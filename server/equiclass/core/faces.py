@@ -367,7 +367,13 @@ def lower_bound_keys(a: np.ndarray) -> tuple:
     set of pairwise-separated faces needs one class each.  The sorted side lengths of the faces
     a (m, 3) and the order the greedy count visits them in (largest side first: deterministic)."""
     s = side_lengths(a)
-    return s, np.lexsort((s[:, 0], s[:, 1], -s[:, 2]))
+    return s, _greedy_order(s)
+
+
+def _greedy_order(s: np.ndarray) -> np.ndarray:
+    """The order the lower bound's greedy count visits faces by their sorted keys s (f, d):
+    largest last key first, then by the others (deterministic)."""
+    return np.lexsort(tuple(s[:, i] for i in range(s.shape[1] - 1)) + (-s[:, -1],))
 
 
 def _separated(s: np.ndarray, order: np.ndarray, eps: float, cap: int, n: int) -> int:
@@ -816,7 +822,7 @@ class Polygons:
             out = []
             for k, idx in self.groups.items():
                 s = P.pair_distances_sorted(V0[self.corners_of[k]])
-                out.append((s, np.lexsort(tuple(s[:, i] for i in range(s.shape[1] - 1)) + (-s[:, -1],))))
+                out.append((s, _greedy_order(s)))
             return out
         n = 0
         for s, order in _of_mesh(self, "lower bound", V0, keys):
