@@ -8,7 +8,10 @@ engine that moves nothing, an output that echoes the input, or a panel that is n
 shape fails a test instead of passing for a quick solve."""
 from __future__ import annotations
 
+import json
+
 import numpy as np
+import rhino3dm
 
 
 def correspondences(n: int):
@@ -188,3 +191,18 @@ def check_rhino_answer(V_in, F_in, mesh, labels, outlines, panels, *, tolerance,
                         tolerance=tolerance, reference=reference,
                         panels=panel_polygons(panels, faces), max_gap=max_gap, counts=counts,
                         planar=planar)
+
+
+def written_panels_answer(path, name: str):
+    """What a reader of a ``.3dm`` equiclass wrote finds for ``name``: the vertices and faces of
+    its ``name::panels`` mesh, and from the mesh's user strings the labels, the class outlines in
+    label order, the counts and the reported max gap."""
+    f = rhino3dm.File3dm.Read(str(path))
+    layer = [i for i, lay in enumerate(f.Layers) if lay.FullPath == f"{name}::panels"]
+    assert layer, f"{path} has no {name}::panels layer"
+    (g,) = [o.Geometry for o in f.Objects if o.Attributes.LayerIndex == layer[0]]
+    X, faces = mesh_arrays(g)
+    classes = sorted(json.loads(g.GetUserString("equiclass.classes")), key=lambda c: c["id"])
+    assert [c["id"] for c in classes] == list(range(len(classes)))
+    return (X, faces, json.loads(g.GetUserString("equiclass.labels")), [c["outline"] for c in classes],
+            [c["count"] for c in classes], json.loads(g.GetUserString("equiclass.stats"))["max_gap"])

@@ -11,7 +11,7 @@ import pytest
 import rhino3dm
 
 import equiclass
-from answer_checks import check_answer, diagonal
+from answer_checks import check_answer, diagonal, written_panels_answer
 from conftest import MOVING_MAX_CLASSES, MOVING_TOLERANCE
 from equiclass.batch import BatchError, plan_jobs, run_batch
 from equiclass.cli import EXIT_BAD_INPUT, EXIT_FAILED, main
@@ -330,14 +330,8 @@ def test_batch_outputs_are_the_engines_answer_and_hold_the_tolerance(tmp_path, m
     assert rc == 0
     for path, name, (Vf, Ff) in ((out / "roof.3dm", "roof", (V, F)),
                                  (out / "shell.3dm", "shell", read_mesh(d / "shell.obj")[:2])):
-        f = rhino3dm.File3dm.Read(str(path))
-        layer = next(i for i, lay in enumerate(f.Layers) if lay.FullPath == f"{name}::panels")
-        g = next(o.Geometry for o in f.Objects if o.Attributes.LayerIndex == layer)
-        X, Fo, _ = R.mesh_to_arrays(g)
+        X, Fo, labels, outlines, counts, max_gap = written_panels_answer(path, name)
         assert np.array_equal(Fo, Ff)
-        classes = sorted(json.loads(g.GetUserString("equiclass.classes")), key=lambda c: c["id"])
         ref = equiclass.discretize(Vf, Ff, tolerance=MOVING_TOLERANCE, max_classes=MOVING_MAX_CLASSES)
-        check_answer(Vf, Ff, X, json.loads(g.GetUserString("equiclass.labels")),
-                     [c["outline"] for c in classes], tolerance=MOVING_TOLERANCE / 100 * diagonal(Vf),
-                     reference=ref.vertices, counts=[c["count"] for c in classes],
-                     max_gap=json.loads(g.GetUserString("equiclass.stats"))["max_gap"])
+        check_answer(Vf, Ff, X, labels, outlines, tolerance=MOVING_TOLERANCE / 100 * diagonal(Vf),
+                     reference=ref.vertices, counts=counts, max_gap=max_gap)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import rhino3dm
 
-from answer_checks import check_answer, diagonal
+from answer_checks import check_answer, diagonal, written_panels_answer
 from conftest import MOVING_MAX_CLASSES, MOVING_TOLERANCE
 from equiclass.core.mesh import MeshError
 from equiclass.core.options import OptionsError
@@ -428,20 +428,6 @@ def test_written_file_keeps_every_layer_and_object_kind(tmp_path):
     assert all(o.Attributes.Name == o.Geometry.Text + " label" for o in dots)
 
 
-def _written_answer(path, name):
-    """(vertices, faces, labels, outlines by label, counts, the reported max gap) of ``name``'s
-    panels mesh in the .3dm at ``path``, as a reader of the file finds them (the mesh and its user
-    strings)."""
-    f = rhino3dm.File3dm.Read(str(path))
-    g = objects_on(f, f"{name}::panels")[0].Geometry
-    X, F, _ = R.mesh_to_arrays(g)
-    labels = json.loads(g.GetUserString("equiclass.labels"))
-    classes = sorted(json.loads(g.GetUserString("equiclass.classes")), key=lambda c: c["id"])
-    assert [c["id"] for c in classes] == list(range(len(classes)))
-    max_gap = json.loads(g.GetUserString("equiclass.stats"))["max_gap"]
-    return X, F, labels, [c["outline"] for c in classes], [c["count"] for c in classes], max_gap
-
-
 def test_the_written_panels_are_the_engines_answer_and_hold_the_tolerance(tmp_path, moving_mesh,
                                                                           moving_reference):
     """Checked against a computation of its own: the panels mesh of the written file is what
@@ -456,7 +442,7 @@ def test_the_written_panels_are_the_engines_answer_and_hold_the_tolerance(tmp_pa
     f.Objects.AddMesh(R.arrays_to_mesh(V, F), a)
     assert f.Write(str(src), 8)
     process_3dm(src, out, {"tolerance": MOVING_TOLERANCE, "max_classes": MOVING_MAX_CLASSES})
-    X, Fo, labels, outlines, counts, max_gap = _written_answer(out, "roof")
+    X, Fo, labels, outlines, counts, max_gap = written_panels_answer(out, "roof")
     assert np.array_equal(Fo, F)
     check_answer(V, F, X, labels, outlines, tolerance=MOVING_TOLERANCE / 100 * diagonal(V),
                  reference=moving_reference.vertices, counts=counts, max_gap=max_gap)
