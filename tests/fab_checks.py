@@ -118,3 +118,12 @@ def marks_by_corner_a(parts, marks) -> None:
         assert int(np.argmin(d)) == 0, f"part {i}: its A mark is by corner {'ABCDEFGH'[int(np.argmin(d))]}"
         hits[i] += 1
     assert hits == [1] * len(parts), "a part without its A mark, or with two"
+
+
+def labels_on_their_parts(parts, dots) -> None:
+    """Every label dot (text, x, y) whose text names a part of ``parts`` ({label: corners}) lies on
+    that part (a dot on another part mislabels two panels)."""
+    polys = {name: Polygon(np.asarray(p, float)[:, :2]) for name, p in parts.items()}
+    for text, x, y in dots:
+        if text in polys:
+            assert polys[text].contains(Point(x, y)), f"label {text} is off its part"

@@ -4,13 +4,13 @@ import json
 import numpy as np
 import pytest
 import rhino3dm
-from shapely.geometry import Point, Polygon
 
 import equiclass
 from equiclass.fab import NestingError, nest, panel_labels
 from equiclass.io import rhino as R
 from equiclass.io.model3dm import process_3dm, write_result_3dm
 from equiclass.io.sheets import default_sheet, mm_per_unit, nest_options
+from fab_checks import labels_on_their_parts
 from test_io_3dm import FAST, make_model, sheet
 
 
@@ -106,11 +106,8 @@ def check_nesting_layer(f, name, res, sheet_size):
     texts = sorted(o.Geometry.Text for o in dots)
     assert texts == sorted([o.Attributes.Name for o in parts] + list(boxes))
     # each part's label dot lies on that part (a dot on another part mislabels two panels)
-    outline = {o.Attributes.Name: Polygon(points_of(o.Geometry)[:3, :2]) for o in parts}
-    for o in dots:
-        if o.Geometry.Text in outline:
-            p = o.Geometry.Point
-            assert outline[o.Geometry.Text].contains(Point(p.X, p.Y)), f"label {o.Geometry.Text} is off its part"
+    labels_on_their_parts({o.Attributes.Name: points_of(o.Geometry)[:3] for o in parts},
+                          [(o.Geometry.Text, o.Geometry.Point.X, o.Geometry.Point.Y) for o in dots])
     return [o.Attributes.Name for o in parts]
 
 

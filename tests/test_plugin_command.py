@@ -15,10 +15,10 @@ import uuid
 from pathlib import Path
 
 import pytest
-from shapely.geometry import Point, Polygon
 
 import rhino_model as rm
 from answer_checks import check_answer, diagonal
+from fab_checks import labels_on_their_parts
 from plugin_support import PLUGIN, free_port, running_server
 
 
@@ -93,11 +93,12 @@ def test_a_run_bakes_every_layer_of_the_3dm_writer(server, monkeypatch):
     assert sheets and all(isinstance(o.Geometry, rm.PolylineCurve) for o in sheets)
     # every part's label dot lies on that part (a dot on another part mislabels two panels)
     nested = doc.on("membrane::nesting")
-    parts = {o.Attributes.Name: Polygon([(p.X, p.Y) for p in o.Geometry.points])
+    parts = {o.Attributes.Name: [(p.X, p.Y) for p in o.Geometry.points]
              for o in nested if isinstance(o.Geometry, rm.PolylineCurve) and o not in sheets}
-    dots = [o.Geometry for o in nested if isinstance(o.Geometry, rm.TextDot) and o.Geometry.Text in parts]
+    dots = [(o.Geometry.Text, o.Geometry.Point.X, o.Geometry.Point.Y)
+            for o in nested if isinstance(o.Geometry, rm.TextDot) and o.Geometry.Text in parts]
     assert len(parts) == 32 and len(dots) == 32
-    assert all(parts[d.Text].contains(Point(d.Point.X, d.Point.Y)) for d in dots)
+    labels_on_their_parts(parts, dots)
     # every object added is tied to the mesh it came from; the mesh itself is untouched
     ours = [o for o in doc.Objects.objects if o is not obj]
     assert ours and all(o.Attributes.GetUserString("equiclass.source") == str(obj.Id) for o in ours)
